@@ -61,7 +61,9 @@ def previous_cpu_hash() -> str | None:
     lock = ROOT / "environment.lock"
     if not lock.exists():
         return None
-    found = re.search(r"CPU build torch-2\.13\.0\+cpu.*\ntorch==\S+ \\\n +--hash=sha256:([0-9a-f]{64})", lock.read_text())
+    found = re.search(
+        r"CPU build torch-2\.13\.0\+cpu.*\ntorch==\S+ \\\n +--hash=sha256:([0-9a-f]{64})", lock.read_text()
+    )
     return found.group(1) if found else None
 
 
@@ -86,7 +88,8 @@ def main() -> None:
         main_entries.append(entry)
     (ROOT / "environment.lock").write_text(HEADER + "".join(main_entries))
     (ROOT / "environment.cuda.lock").write_text(
-        HEADER + "# CUDA runtime of the registry's torch wheel; make setup adds it when pip picks that build.\n"
+        HEADER
+        + "# CUDA runtime of the registry's torch wheel; make setup adds it when pip picks that build.\n"
         + "".join(cuda_entries)
     )
     print(f"environment.lock: {len(main_entries)} packages; environment.cuda.lock: {len(cuda_entries)}")

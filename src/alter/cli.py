@@ -14,6 +14,7 @@ from alter.errors import AlterError
 
 COMMAND_MODULES = (
     "alter.commands.setup",
+    "alter.commands.hardware",
     "alter.commands.sim",
     "alter.commands.policy",
 )

@@ -1,0 +1,51 @@
+# The two commands that do everything on a fresh machine:
+#   make reproduce   set up, then run the whole pipeline at the default scale (snakemake --cores 2)
+#   make test        set up, then lint + pytest + the smoke-scale pipeline
+SHELL := /bin/bash
+PYTHON ?= python3.11
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+SCALE ?= default
+export MUJOCO_GL ?= egl
+export PYTHONHASHSEED := 0
+
+.PHONY: setup reproduce test lint pytest smoke lock dag clean-smoke
+
+setup: $(STAMP)
+	@requirements/system-packages.sh
+	@$(BIN)/alter check-render
+
+# The venv is rebuilt only when the lock or the package metadata change: a second `make setup` is a no-op.
+$(STAMP): environment.lock environment.cuda.lock pyproject.toml
+	@requirements/system-packages.sh
+	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python requirements/install.py
+	$(BIN)/python -m pip install -q --no-deps --no-build-isolation -e .
+	@touch $@
+
+reproduce: setup
+	$(BIN)/snakemake --cores 2 --config scale=$(SCALE)
+
+test: setup lint pytest smoke
+
+lint: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+	$(BIN)/snakefmt --check Snakefile workflow/rules
+	$(BIN)/snakemake --lint --config scale=smoke
+
+# Exit code 5 means "no tests collected": that is a failure here, not a pass.
+pytest: $(STAMP)
+	@$(BIN)/pytest -q || { rc=$$?; [ $$rc -ne 5 ] || echo "pytest collected no tests: that is a failure" >&2; exit $$rc; }
+
+smoke: $(STAMP)
+	$(BIN)/snakemake --cores 2 --config scale=smoke
+
+# Regenerate environment.lock and environment.cuda.lock from requirements/main.in.
+lock: $(STAMP)
+	$(BIN)/python requirements/lock.py $(BIN)/uv
+
+# The DAG picture in the README (needs graphviz's `dot`).
+dag: $(STAMP)
+	$(BIN)/snakemake --rulegraph --config scale=default | dot -Tsvg > docs/dag.svg

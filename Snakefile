@@ -1,0 +1,24 @@
+# ALTER reproduction pipeline. `snakemake --cores 2` runs the default scale;
+# `--config scale=smoke` or `scale=paper` selects another (workflow/config/SCALE.yaml).
+from snakemake.utils import min_version, validate
+
+min_version("9.0")
+
+
+configfile: f"workflow/config/{config.get('scale', 'default')}.yaml"
+
+
+validate(config, "workflow/schemas/config.schema.yaml")
+
+SCALE = config["scale"]
+RESULTS = f"results/{SCALE}"
+LOGS = f"results/{SCALE}/logs"
+
+
+include: "workflow/rules/hardware.smk"
+
+
+rule all:
+    default_target: True
+    input:
+        f"{RESULTS}/eval/hardware/summary.json",

@@ -1,0 +1,102 @@
+"""The pipeline configuration: one YAML file per scale, validated against workflow/schemas/.
+
+The same JSON schema serves Snakemake (`validate` in the Snakefile) and the library, so a bad key
+fails the same way in both, with one line that names the key, the value and what is allowed.
+Defaults are filled from the schema.
+"""
+
+import copy
+from pathlib import Path
+from typing import Any
+
+import jsonschema
+import yaml
+from referencing import Registry, Resource
+
+from alter.errors import AlterError
+
+ROOT = Path(__file__).resolve().parents[2]
+SCHEMA_DIR = ROOT / "workflow" / "schemas"
+CONFIG_DIR = ROOT / "workflow" / "config"
+SCALES = ("smoke", "default", "paper")
+
+
+def _read_yaml(path: Path) -> Any:
+    try:
+        return yaml.safe_load(path.read_text())
+    except FileNotFoundError:
+        raise AlterError(f"{path}: file not found") from None
+    except yaml.YAMLError as error:
+        raise AlterError(f"{path}: not valid YAML ({str(error).splitlines()[0]})") from None
+
+
+def _registry() -> Registry:
+    resources = []
+    for path in sorted(SCHEMA_DIR.glob("*.schema.yaml")):
+        contents = _read_yaml(path)
+        contents.setdefault("$schema", "https://json-schema.org/draft/2020-12/schema")
+        resources.append((path.resolve().as_uri(), Resource.from_contents(contents)))
+    return Registry().with_resources(resources)
+
+
+def _validator_with_defaults() -> type:
+    """A Draft 2020-12 validator that also fills `default` values, as Snakemake's validate does."""
+    base = jsonschema.Draft202012Validator
+    check_properties = base.VALIDATORS["properties"]
+
+    def properties(validator, props, instance, schema):
+        if isinstance(instance, dict):
+            for name, sub in props.items():
+                if "default" in sub:
+                    instance.setdefault(name, copy.deepcopy(sub["default"]))
+        yield from check_properties(validator, props, instance, schema)
+
+    return jsonschema.validators.extend(base, {"properties": properties})
+
+
+def _describe(error: jsonschema.ValidationError) -> str:
+    key = ".".join(str(part) for part in error.absolute_path) or "(top level)"
+    if error.validator == "additionalProperties":
+        allowed = sorted(error.schema.get("properties", {}))
+        unknown = sorted(set(error.instance) - set(allowed))
+        return f"unknown key {key + '.' if error.absolute_path else ''}{unknown[0]!s}; allowed: {', '.join(allowed)}"
+    return f"key {key} = {error.instance!r}: {error.message}"
+
+
+def validate(config: dict, source: str = "config") -> dict:
+    """Validate `config` in place (filling defaults) and return it; AlterError on the first problem."""
+    schema_path = SCHEMA_DIR / "config.schema.yaml"
+    schema = _read_yaml(schema_path)
+    schema["$id"] = schema_path.resolve().as_uri()
+    validator = _validator_with_defaults()(schema, registry=_registry())
+    errors = sorted(validator.iter_errors(config), key=lambda e: list(e.absolute_path))
+    if errors:
+        raise AlterError(f"{source}: {_describe(errors[0])}")
+    return config
+
+
+def _set_dotted(config: dict, assignment: str) -> None:
+    key, sep, value = assignment.partition("=")
+    if not sep:
+        raise AlterError(f"override {assignment!r}: expected KEY=VALUE, e.g. train.steps=100")
+    node = config
+    *parents, leaf = key.split(".")
+    for part in parents:
+        node = node.setdefault(part, {})
+    node[leaf] = yaml.safe_load(value)
+
+
+def load_config(scale_or_path: str = "default", overrides: list[str] | tuple[str, ...] = ()) -> dict:
+    """Load a scale by name (smoke/default/paper) or a YAML file, apply KEY=VALUE overrides, validate."""
+    if scale_or_path in SCALES:
+        path = CONFIG_DIR / f"{scale_or_path}.yaml"
+    elif scale_or_path.endswith((".yaml", ".yml")):
+        path = Path(scale_or_path)
+    else:
+        raise AlterError(f"unknown scale {scale_or_path!r}; allowed: {', '.join(SCALES)} or a YAML file")
+    config = _read_yaml(path)
+    if not isinstance(config, dict):
+        raise AlterError(f"{path}: expected a mapping of config keys")
+    for assignment in overrides:
+        _set_dotted(config, assignment)
+    return validate(config, source=str(path))

@@ -1,0 +1,29 @@
+"""Success panels: rates with 95 % Wilson score intervals."""
+
+import math
+
+Z95 = 1.959963984540054  # two-sided 95 % quantile of the standard normal
+
+
+def wilson_interval(successes: int, trials: int, z: float = Z95) -> tuple[float, float]:
+    """Wilson score interval (p + z^2/2n -+ z sqrt(p(1-p)/n + z^2/4n^2)) / (1 + z^2/n), as fractions."""
+    if trials <= 0:
+        raise ValueError("a success rate needs at least one trial")
+    if not 0 <= successes <= trials:
+        raise ValueError(f"successes={successes} must lie in [0, trials={trials}]")
+    p = successes / trials
+    denominator = 1 + z * z / trials
+    centre = p + z * z / (2 * trials)
+    margin = z * math.sqrt(p * (1 - p) / trials + z * z / (4 * trials * trials))
+    return max(0.0, (centre - margin) / denominator), min(1.0, (centre + margin) / denominator)
+
+
+def success_summary(successes: int, trials: int) -> dict:
+    """Rate and 95 % Wilson interval, in percent, ready for a results JSON or a table cell."""
+    low, high = wilson_interval(successes, trials)
+    return {
+        "successes": successes,
+        "trials": trials,
+        "rate": 100.0 * successes / trials,
+        "ci95": [100.0 * low, 100.0 * high],
+    }

@@ -1,0 +1,21 @@
+import pytest
+
+from alter.metrics import success_summary, wilson_interval
+
+
+def test_wilson_interval_known_values():
+    # 18/20: the standard Wilson 95 % interval is [0.6990, 0.9721]
+    low, high = wilson_interval(18, 20)
+    assert low == pytest.approx(0.69897, abs=1e-4) and high == pytest.approx(0.97213, abs=1e-4)
+    assert wilson_interval(0, 10)[0] == 0.0 and wilson_interval(10, 10)[1] == pytest.approx(1.0)
+    low, high = wilson_interval(0, 10)
+    assert high == pytest.approx(0.27753, abs=1e-4)
+
+
+def test_summary_in_percent_and_bad_counts():
+    summary = success_summary(70, 200)
+    assert summary["rate"] == 35.0 and summary["ci95"][0] < 35.0 < summary["ci95"][1]
+    with pytest.raises(ValueError):
+        wilson_interval(3, 2)
+    with pytest.raises(ValueError):
+        wilson_interval(0, 0)

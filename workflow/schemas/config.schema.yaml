@@ -1,0 +1,22 @@
+$schema: https://json-schema.org/draft/2020-12/schema
+title: ALTER pipeline configuration
+description: >
+  One file per scale under workflow/config/. Defaults are filled from this schema; unknown keys are
+  rejected. Sections are defined in the schema fragments beside this file.
+type: object
+additionalProperties: false
+required: [scale]
+properties:
+  scale:
+    description: Which scale this file describes (selects workflow/config/SCALE.yaml).
+    enum: [smoke, default, paper]
+  seed:
+    description: Root seed of the pipeline; every stage derives its own seeds from it.
+    type: integer
+    minimum: 0
+    default: 0
+  threads:
+    description: Threads per training or evaluation job.
+    type: integer
+    minimum: 1
+    default: 2
