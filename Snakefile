@@ -22,3 +22,8 @@ rule all:
     default_target: True
     input:
         f"{RESULTS}/eval/hardware/summary.json",
+
+
+localrules:
+    all,
+    hardware_trials,
