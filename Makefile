@@ -9,6 +9,8 @@ STAMP := $(VENV)/.installed
 SCALE ?= default
 export MUJOCO_GL ?= egl
 export PYTHONHASHSEED := 0
+# Rules call `alter`, `snakemake` calls itself: the venv comes first on PATH.
+export PATH := $(abspath $(BIN)):$(PATH)
 
 .PHONY: setup reproduce test lint pytest smoke lock dag clean-smoke
 

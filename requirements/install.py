@@ -19,6 +19,16 @@ ROOT = Path(__file__).resolve().parent.parent
 PIP = [sys.executable, "-m", "pip", "--disable-pip-version-check"]
 
 
+def pip(*args: str) -> None:
+    """Run pip; drop its warnings about configured local index folders that lack a package."""
+    done = subprocess.run([*PIP, *args], stderr=subprocess.PIPE, text=True)
+    for line in done.stderr.splitlines():
+        if "is ignored: it is neither a file nor a directory" not in line:
+            print(line, file=sys.stderr)
+    if done.returncode != 0:
+        sys.exit(f"install: pip {args[0]} failed (exit code {done.returncode})")
+
+
 def torch_entry(lock: str) -> tuple[str, list[str]]:
     found = re.search(r"^torch==(\S+)((?: \\\n +--hash=sha256:[0-9a-f]{64})+)", lock, re.M)
     if not found:
@@ -50,13 +60,13 @@ def main() -> None:
         build, url = chosen_torch(version)
         with tempfile.NamedTemporaryFile("w", suffix=".txt", delete=False) as req:
             req.write(f"torch @ {url} " + " ".join(hashes) + "\n")
-        subprocess.run([*PIP, "install", "-q", "--require-hashes", "--no-deps", "-r", req.name], check=True)
+        pip("install", "-q", "--require-hashes", "--no-deps", "-r", req.name)
         Path(req.name).unlink()
         have = build
     locks = ["-r", str(ROOT / "environment.lock")]
     if "+cpu" not in have:
         locks += ["-r", str(ROOT / "environment.cuda.lock")]
-    subprocess.run([*PIP, "install", "-q", "--require-hashes", "--no-deps", *locks], check=True)
+    pip("install", "-q", "--require-hashes", "--no-deps", *locks)
     print(f"install: environment.lock installed (torch {have})")
 
 

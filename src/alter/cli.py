@@ -15,6 +15,7 @@ from alter.errors import AlterError
 COMMAND_MODULES = (
     "alter.commands.setup",
     "alter.commands.hardware",
+    "alter.commands.report",
     "alter.commands.sim",
     "alter.commands.policy",
 )

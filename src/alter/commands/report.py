@@ -1,0 +1,60 @@
+"""`alter tables` and `alter figures`: the paper's tables and figures from the results JSON files."""
+
+import argparse
+import json
+from pathlib import Path
+
+
+def _load_json(path: str) -> dict:
+    from alter.errors import AlterError
+
+    try:
+        return json.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise AlterError(f"{path}: results file not found; run the pipeline stage that makes it") from None
+    except json.JSONDecodeError as error:
+        raise AlterError(
+            f"{path}: not valid JSON ({error.msg} at line {error.lineno}); rerun its stage"
+        ) from None
+
+
+def tables(args: argparse.Namespace) -> int:
+    from alter.io import write_text_atomic
+    from alter.logs import stage
+    from alter.report.reference import load_reference
+    from alter.report.tables import hardware_table
+
+    reference = load_reference(args.reference)
+    out = Path(args.out)
+    with stage(f"tables -> {out}"):
+        made = [hardware_table(_load_json(args.hardware), reference)]
+        for table in made:
+            write_text_atomic(out / f"{table.name}.tex", table.to_tex(args.scale))
+            write_text_atomic(out / f"{table.name}.csv", table.to_csv(args.scale))
+    print(f"tables: {', '.join(t.name for t in made)} -> {out}")
+    return 0
+
+
+def figures(args: argparse.Namespace) -> int:
+    from alter.logs import stage
+    from alter.report.figures import hardware_figure
+    from alter.report.reference import load_reference
+
+    reference = load_reference(args.reference)
+    out = Path(args.out)
+    with stage(f"figures -> {out}"):
+        hardware_figure(_load_json(args.hardware), reference, out / "hardware", args.scale)
+    print(f"figures: hardware -> {out}")
+    return 0
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    for name, func, what in (("tables", tables, "booktabs .tex + .csv"), ("figures", figures, "PDF + PNG")):
+        parser = subparsers.add_parser(name, help=f"the paper's {name} ({what}) from results JSON files")
+        parser.add_argument(
+            "--scale", required=True, help="the scale that produced the results (shown in headers)"
+        )
+        parser.add_argument("--hardware", required=True, help="summary JSON of the hardware_trials rule")
+        parser.add_argument("--reference", default="data/reference/paper.csv")
+        parser.add_argument("--out", required=True, help="output folder")
+        parser.set_defaults(func=func)

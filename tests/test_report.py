@@ -1,0 +1,69 @@
+from pathlib import Path
+
+import pytest
+
+from alter import hardware
+from alter.errors import AlterError
+from alter.report.figures import hardware_figure
+from alter.report.reference import load_reference
+from alter.report.tables import Measured, Table, hardware_table
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def reference():
+    return load_reference(ROOT / "data/reference/paper.csv")
+
+
+@pytest.fixture(scope="module")
+def hardware_summary():
+    trials = hardware.read_log(ROOT / "data/hardware/trials.csv")
+    return {"summary": hardware.summarise(trials), "transcribed_from_paper": True}
+
+
+def test_reference_holds_the_papers_numbers(reference):
+    assert reference["twoarm_primary", "ALTER", 60, "coordination_success"].value == 87.0
+    assert reference["hardware", "FS", 69, "lid_removal_success"].text() == "9/20"
+    assert reference["head_size_params", "ALTER-L", 20, "total_params_millions"].trials is None
+
+
+def test_reference_errors_name_the_file(tmp_path):
+    with pytest.raises(AlterError, match="not found"):
+        load_reference(tmp_path / "nope.csv")
+    bad = tmp_path / "bad.csv"
+    bad.write_text("a,b\n1,2\n")
+    with pytest.raises(AlterError, match=r"bad\.csv:1: expected the columns"):
+        load_reference(bad)
+
+
+def test_hardware_table_cells_and_bold(hardware_summary, reference):
+    table = hardware_table(hardware_summary, reference)
+    tex = table.to_tex("smoke")
+    assert "Scale: smoke" in tex
+    alter_row = next(line for line in tex.splitlines() if line.startswith("ALTER"))
+    assert r"\textbf{18/20 [70, 97]} (18/20)" in alter_row
+    fs_row = next(line for line in tex.splitlines() if line.startswith("FS"))
+    assert r"\textbf" not in fs_row.split("&")[1]  # 13/20 is not the best coordination
+    base_row = next(line for line in tex.splitlines() if line.startswith("Base"))
+    assert r"\textbf" not in base_row  # the lone base row is a reference, not ranked
+    csv_text = table.to_csv("smoke")
+    assert "ALTER,18/20,69.9,97.2,18/20" in csv_text
+
+
+def test_ties_are_all_bold():
+    cell = Measured(5, 10, 50.0, (23.7, 76.3))
+    table = Table("t", "c.", ["Method", "x"], [["A", cell], ["B", cell]])
+    assert table.to_tex("smoke").count(r"\textbf") == 2
+
+
+def test_figures_are_byte_identical_on_rerun(tmp_path, hardware_summary, reference):
+    first = [
+        p.read_bytes() for p in hardware_figure(hardware_summary, reference, tmp_path / "a" / "hw", "smoke")
+    ]
+    again = [
+        p.read_bytes() for p in hardware_figure(hardware_summary, reference, tmp_path / "b" / "hw", "smoke")
+    ]
+    assert first == again
+    assert first[0].startswith(b"%PDF") and b"CreationDate" not in first[0]
+    assert b"/FontFile2" in first[0]  # TrueType fonts embedded

@@ -1,0 +1,38 @@
+rule tables:
+    """The paper's tables as booktabs .tex and .csv, from the results JSON files only."""
+    input:
+        hardware=f"{RESULTS}/eval/hardware/summary.json",
+        reference="data/reference/paper.csv",
+    output:
+        tex=f"{RESULTS}/tables/hardware.tex",
+        csv=f"{RESULTS}/tables/hardware.csv",
+    log:
+        f"{LOGS}/tables.log",
+    conda:
+        "../envs/alter.yaml"
+    params:
+        scale=SCALE,
+        out=lambda wildcards, output: os.path.dirname(output.tex),
+    shell:
+        "alter tables --scale {params.scale} --hardware {input.hardware} --reference {input.reference}"
+        " --out {params.out} > {log} 2>&1"
+
+
+rule figures:
+    """The paper's figures as PDF and PNG (byte-identical on rerun)."""
+    input:
+        hardware=f"{RESULTS}/eval/hardware/summary.json",
+        reference="data/reference/paper.csv",
+    output:
+        pdf=f"{RESULTS}/figures/hardware.pdf",
+        png=f"{RESULTS}/figures/hardware.png",
+    log:
+        f"{LOGS}/figures.log",
+    conda:
+        "../envs/alter.yaml"
+    params:
+        scale=SCALE,
+        out=lambda wildcards, output: os.path.dirname(output.pdf),
+    shell:
+        "alter figures --scale {params.scale} --hardware {input.hardware} --reference {input.reference}"
+        " --out {params.out} > {log} 2>&1"
