@@ -16,6 +16,7 @@ export PATH := $(abspath $(BIN)):$(PATH)
 
 setup: $(STAMP)
 	@requirements/system-packages.sh
+	@requirements/system-packages.sh --tex
 	@$(BIN)/alter check-render
 
 # The venv is rebuilt only when the lock or the package metadata change: a second `make setup` is a no-op.

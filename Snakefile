@@ -1,8 +1,11 @@
 # ALTER reproduction pipeline. `snakemake --cores 2` runs the default scale;
 # `--config scale=smoke` or `scale=paper` selects another (workflow/config/SCALE.yaml).
 import os
+import sys
 
 from snakemake.utils import min_version, validate
+
+from alter.report.paper import INSTALL_HINT as TEX_HINT, tex_available
 
 min_version("9.0")
 
@@ -21,12 +24,21 @@ include: "workflow/rules/hardware.smk"
 include: "workflow/rules/report.smk"
 
 
+# The report needs TeX; without it everything else still runs and this says what to install.
+REPORT = [rules.paper.output] if tex_available() else []
+if not REPORT:
+    print(
+        f"TeX not found: skipping the report (rule paper); {TEX_HINT}", file=sys.stderr
+    )
+
+
 rule all:
     default_target: True
     input:
         f"{RESULTS}/eval/hardware/summary.json",
         rules.tables.output,
         rules.figures.output,
+        REPORT,
 
 
 localrules:
@@ -34,3 +46,4 @@ localrules:
     hardware_trials,
     tables,
     figures,
+    paper,

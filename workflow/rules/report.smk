@@ -36,3 +36,25 @@ rule figures:
     shell:
         "alter figures --scale {params.scale} --hardware {input.hardware} --reference {input.reference}"
         " --out {params.out} > {log} 2>&1"
+
+
+rule paper:
+    """The LaTeX reproduction report, built with latexmk from the generated tables and figures."""
+    input:
+        source="paper/alter-reproduction.tex",
+        tables=rules.tables.output,
+        figures=rules.figures.output,
+    output:
+        f"paper/build/{SCALE}/alter-reproduction.pdf",
+    log:
+        f"{LOGS}/paper.log",
+    conda:
+        "../envs/alter.yaml"
+    params:
+        scale=SCALE,
+        results=lambda wildcards, input: os.path.dirname(
+            os.path.dirname(input.tables[0])
+        ),
+    shell:
+        "alter paper --scale {params.scale} --source {input.source} --results {params.results}"
+        " --out {output} > {log} 2>&1"

@@ -48,6 +48,16 @@ def figures(args: argparse.Namespace) -> int:
     return 0
 
 
+def paper(args: argparse.Namespace) -> int:
+    from alter.logs import stage
+    from alter.report.paper import build_report
+
+    with stage(f"report {args.source} -> {args.out}"):
+        build_report(Path(args.source), Path(args.results), args.scale, Path(args.out))
+    print(f"report: {args.out}")
+    return 0
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
     for name, func, what in (("tables", tables, "booktabs .tex + .csv"), ("figures", figures, "PDF + PNG")):
         parser = subparsers.add_parser(name, help=f"the paper's {name} ({what}) from results JSON files")
@@ -58,3 +68,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         parser.add_argument("--reference", default="data/reference/paper.csv")
         parser.add_argument("--out", required=True, help="output folder")
         parser.set_defaults(func=func)
+
+    parser = subparsers.add_parser("paper", help="build the LaTeX reproduction report with latexmk")
+    parser.add_argument("--scale", required=True)
+    parser.add_argument("--source", default="paper/alter-reproduction.tex")
+    parser.add_argument("--results", required=True, help="the scale's results folder (tables/, figures/)")
+    parser.add_argument("--out", required=True, help="the PDF to write")
+    parser.set_defaults(func=paper)
