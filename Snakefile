@@ -43,7 +43,6 @@ rule all:
 
 localrules:
     all,
-    hardware_trials,
     tables,
     figures,
     paper,
