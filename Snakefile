@@ -38,6 +38,7 @@ rule all:
         f"{RESULTS}/eval/hardware/summary.json",
         rules.tables.output,
         rules.figures.output,
+        rules.metrics.output,
         REPORT,
 
 
@@ -46,3 +47,4 @@ localrules:
     tables,
     figures,
     paper,
+    metrics,

@@ -58,3 +58,19 @@ rule paper:
     shell:
         "alter paper --scale {params.scale} --source {input.source} --results {params.results}"
         " --out {output} > {log} 2>&1"
+
+
+rule metrics:
+    """Key success rates in one flat JSON: what `dvc metrics show` reports."""
+    input:
+        hardware=f"{RESULTS}/eval/hardware/summary.json",
+    output:
+        f"{RESULTS}/metrics.json",
+    log:
+        f"{LOGS}/metrics.log",
+    conda:
+        "../envs/alter.yaml"
+    params:
+        scale=SCALE,
+    shell:
+        "alter metrics --scale {params.scale} --hardware {input.hardware} --out {output} > {log} 2>&1"

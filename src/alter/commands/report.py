@@ -48,6 +48,19 @@ def figures(args: argparse.Namespace) -> int:
     return 0
 
 
+def metrics(args: argparse.Namespace) -> int:
+    """Key success rates as one flat JSON (for `dvc metrics show` and a quick look)."""
+    from alter.io import write_json_atomic
+
+    values: dict[str, float] = {}
+    for method, tasks in _load_json(args.hardware)["summary"].items():
+        for task, cell in tasks.items():
+            values[f"hardware/{method}/{task}"] = round(cell["rate"], 2)
+    write_json_atomic(args.out, {"scale": args.scale, "success_percent": dict(sorted(values.items()))})
+    print(f"metrics: {len(values)} success rates -> {args.out}")
+    return 0
+
+
 def paper(args: argparse.Namespace) -> int:
     from alter.logs import stage
     from alter.report.paper import build_report
@@ -68,6 +81,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         parser.add_argument("--reference", default="data/reference/paper.csv")
         parser.add_argument("--out", required=True, help="output folder")
         parser.set_defaults(func=func)
+
+    parser = subparsers.add_parser("metrics", help="key success rates as one flat JSON (DVC metrics)")
+    parser.add_argument("--scale", required=True)
+    parser.add_argument("--hardware", required=True, help="summary JSON of the hardware_trials rule")
+    parser.add_argument("--out", required=True)
+    parser.set_defaults(func=metrics)
 
     parser = subparsers.add_parser("paper", help="build the LaTeX reproduction report with latexmk")
     parser.add_argument("--scale", required=True)
