@@ -12,7 +12,7 @@ export PYTHONHASHSEED := 0
 # Rules call `alter`, `snakemake` calls itself: the venv comes first on PATH.
 export PATH := $(abspath $(BIN)):$(PATH)
 
-.PHONY: setup reproduce test lint pytest smoke lock dag clean-smoke
+.PHONY: setup reproduce test lint pytest smoke notebooks lock dag
 
 setup: $(STAMP)
 	@requirements/system-packages.sh
@@ -30,7 +30,7 @@ $(STAMP): environment.lock environment.cuda.lock pyproject.toml
 reproduce: setup
 	$(BIN)/snakemake --cores 2 --config scale=$(SCALE)
 
-test: setup lint pytest smoke
+test: setup lint pytest smoke notebooks
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
@@ -44,6 +44,10 @@ pytest: $(STAMP)
 
 smoke: $(STAMP)
 	$(BIN)/snakemake --cores 2 --config scale=smoke
+
+# The notebooks, executed against the smoke outputs (their committed .ipynb carry no outputs).
+notebooks: smoke
+	cd notebooks && ALTER_SCALE=smoke ../$(BIN)/pytest --nbmake -q -p no:cacheprovider *.ipynb
 
 # Regenerate environment.lock and environment.cuda.lock from requirements/main.in.
 lock: $(STAMP)
