@@ -12,7 +12,7 @@ export PYTHONHASHSEED := 0
 # Rules call `alter`, `snakemake` calls itself: the venv comes first on PATH.
 export PATH := $(abspath $(BIN)):$(PATH)
 
-.PHONY: setup reproduce test lint pytest smoke notebooks lock dag
+.PHONY: setup reproduce test lint pytest smoke notebooks test-slurm lock dag
 
 setup: $(STAMP)
 	@requirements/system-packages.sh
@@ -48,6 +48,10 @@ smoke: $(STAMP)
 # The notebooks, executed against the smoke outputs (their committed .ipynb carry no outputs).
 notebooks: smoke
 	cd notebooks && ALTER_SCALE=smoke ../$(BIN)/pytest --nbmake -q -p no:cacheprovider *.ipynb
+
+# The smoke DAG through profiles/slurm on a one-node SLURM cluster on loopback (root, apt; ~0.5-2 min).
+test-slurm: $(STAMP)
+	bash tests/slurm/run.sh
 
 # Regenerate environment.lock and environment.cuda.lock from requirements/main.in.
 lock: $(STAMP)

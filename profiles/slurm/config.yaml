@@ -1,10 +1,15 @@
-# Cluster execution through snakemake-executor-plugin-slurm (an optional extra, not in the lock):
-#   .venv/bin/pip install 'snakemake-executor-plugin-slurm>=1'
+# Cluster execution through snakemake-executor-plugin-slurm (an optional extra, not in the lock:
+# tests/slurm/run.sh installs it into a separate .venv-slurm layered on .venv), e.g.
 #   snakemake --profile profiles/slurm --config scale=paper
 # Each job runs `alter ...` from the shared checkout: the .venv must be visible on the compute nodes
-# (or add `--sdm conda` to build workflow/envs/alter.yaml there). Set your partition and account
-# below or with --default-resources. Rules declared `localrules` in the Snakefile (cheap summaries,
-# tables, figures, the report) run on the submitting node.
+# and first on PATH at submission (jobs inherit the submitting environment), or add `--sdm conda`
+# to build workflow/envs/alter.yaml there. Rules declared `localrules` in the Snakefile (cheap
+# summaries, tables, figures, the report) run on the submitting node.
+# Set your partition and account below. `--default-resources` on the command line replaces this
+# whole list (unset keys fall back to snakemake's defaults), so give all of them there; to change
+# one rule only, use `--set-resources RULE:KEY=VALUE`, which keeps the rest.
+# The plugin polls job states with `sacct` whenever that command exists, which needs slurmdbd
+# accounting; on a cluster without it, add `--slurm-status-command squeue`.
 executor: slurm
 jobs: 64
 latency-wait: 60
@@ -13,9 +18,17 @@ printshellcmds: true
 retries: 1
 default-resources:
   slurm_partition: "cpu"
-  slurm_account: ""
-  runtime: 60
+  slurm_account: "" # empty: the plugin guesses it from `sacct`, or submits without one
+  runtime: 60 # minutes
   mem_mb: 8000
   cpus_per_task: 4
-# GPU jobs: training and evaluation (rules added by later stages are listed as they land).
-set-resources: {}
+# GPU jobs (training and evaluation): one entry per rule, added as those rules land; names of rules
+# not in the workflow are ignored. An empty `set-resources:` mapping is not allowed (snakemake then
+# passes `--set-resources` with no value and stops), so the template stays commented out:
+# set-resources:
+#   RULE_NAME:
+#     slurm_partition: "gpu"
+#     gpu: 1 # sbatch --gpus=1; or gres: "gpu:1", and gpu_model: "a100" where the cluster types them
+#     cpus_per_task: 8
+#     mem_mb: 32000
+#     runtime: 720
