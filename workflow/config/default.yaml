@@ -1,4 +1,29 @@
-# Scale 'default'. Keys and defaults: workflow/schemas/config.schema.yaml
+# Scale 'default': the CPU reproduction that `snakemake --cores 2` runs (budget: one hour, 2 cores).
+# Keys and defaults: workflow/schemas/*.schema.yaml (`alter config --scale default` prints all of them).
 scale: default
 seed: 0
 threads: 2
+
+model:  # low-dimensional `state` view + proprioception, a small DiT trunk (1.12M parameters)
+  obs_keys: [state, proprio]
+  state_tokens: 4
+  d_model: 128
+  depth: 2
+  heads: 4
+  ff_dim: 512
+  horizon: 20
+
+train:
+  steps: 3000
+  batch_size: 256
+  lr: 0.0002
+  weight_decay: 0.0001
+  grad_clip: 10.0
+  ema_decay: 0.999
+  checkpoint_every: 500
+  log_every: 50
+
+eval:
+  sampler: heun
+  steps: 10
+  replan_every: 15

@@ -1,4 +1,33 @@
-# Scale 'paper'. Keys and defaults: workflow/schemas/config.schema.yaml
+# Scale 'paper': the paper's exact hyperparameters (for GPUs; see README, "Scaling out").
+# Keys and defaults: workflow/schemas/*.schema.yaml (`alter config --scale paper` prints all of them).
 scale: paper
 seed: 0
-threads: 2
+threads: 8
+
+model:  # one 128 x 128 shoulder camera + proprioception: 17,446,215 parameters with a 13-D proprio
+  obs_keys: [rgb, proprio]
+  image_size: 128
+  resnet_width: 64
+  proprio_dim: 13
+  d_model: 256
+  depth: 3
+  heads: 8
+  ff_dim: 1024
+  horizon: 20
+
+train:  # AdamW, constant lr, 900k steps, EMA checkpoints every 100k
+  steps: 900000
+  batch_size: 512
+  lr: 0.0002
+  weight_decay: 0.0001
+  grad_clip: 10.0
+  ema_decay: 0.999
+  ema_warmup: false
+  checkpoint_every: 100000
+  log_every: 1000
+
+eval:  # Karras Algorithm 1, 50 steps; replan every 15 env steps; 1,800-step cap
+  sampler: heun
+  steps: 50
+  replan_every: 15
+  max_steps: 1800

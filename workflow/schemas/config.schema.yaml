@@ -20,3 +20,12 @@ properties:
     type: integer
     minimum: 1
     default: 2
+  model:
+    $ref: policy.schema.yaml#/$defs/model
+    default: {}
+  train:
+    $ref: policy.schema.yaml#/$defs/train
+    default: {}
+  eval:
+    $ref: policy.schema.yaml#/$defs/eval
+    default: {}

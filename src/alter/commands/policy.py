@@ -1,0 +1,207 @@
+"""`alter params`, `alter pretrain`, `alter evaluate`, `alter bench policy`: the base diffusion policy.
+
+Model/train/eval settings per scale come from workflow/config/SCALE.yaml (alter.models.config.get_scale).
+"""
+
+import argparse
+import json
+import sys
+
+
+def _scale_model(scale: str, state_dim: int | None = None, proprio_dim: int | None = None):
+    """The scale's ModelConfig with observation sizes filled (flags, else the env's layout)."""
+    from alter.models.config import get_scale
+
+    model = get_scale(scale).model
+    changes = {}
+    if state_dim is not None:
+        changes["state_dim"] = state_dim
+    if proprio_dim is not None:
+        changes["proprio_dim"] = proprio_dim
+    model = model.replace(**changes)
+    needs = {"state_dim": "state" in model.obs_keys, "proprio_dim": "proprio" in model.obs_keys}
+    if any(needs[key] and getattr(model, key) == 0 for key in needs):
+        from alter.envs import PROPRIO_DIM, STATE_DIM
+
+        env_dims = {"state_dim": STATE_DIM, "proprio_dim": PROPRIO_DIM}
+        model = model.replace(**{k: env_dims[k] for k in needs if needs[k] and getattr(model, k) == 0})
+    return model
+
+
+def params(args: argparse.Namespace) -> int:
+    from alter.models.dit import DiT, parameter_breakdown
+
+    model = _scale_model(args.scale, args.state_dim, args.proprio_dim)
+    counts = parameter_breakdown(DiT(model))
+    report = {
+        "scale": args.scale,
+        "base_total": counts["total"],
+        "breakdown": counts,
+        "model": model.to_dict(),
+    }
+    json.dump(report, sys.stdout, indent=2, sort_keys=True)
+    print()
+    return 0
+
+
+def pretrain(args: argparse.Namespace) -> int:
+    from alter.errors import AlterError
+    from alter.models.config import get_scale
+    from alter.policy import pretrain_base
+
+    scale = get_scale(args.scale)
+    train_config = scale.train
+    if args.steps is not None:
+        if args.steps < 1:
+            raise AlterError(f"--steps {args.steps}: must be at least 1")
+        every = min(train_config.checkpoint_every, args.steps)
+        log_every = min(train_config.log_every, every)
+        every -= every % log_every
+        train_config = train_config.replace(steps=args.steps, checkpoint_every=every, log_every=log_every)
+    if args.batch_size is not None:
+        train_config = train_config.replace(batch_size=args.batch_size)
+    result = pretrain_base(
+        args.data,
+        args.out,
+        scale.model,
+        train_config,
+        scale.eval,
+        seed=args.seed,
+        threads=args.threads,
+        device=args.device,
+        scale=args.scale,
+    )
+    print(f"pretrained {args.out}: {result.step} steps, final loss {result.final_loss:.4f}, "
+          f"{result.samples_per_s:.0f} samples/s")  # fmt: skip
+    return 0
+
+
+def evaluate(args: argparse.Namespace) -> int:
+    from alter.policy import DiffusionPolicy
+    from alter.rollout import evaluate_panel
+
+    sampling = DiffusionPolicy.from_checkpoint(args.policy).eval_config
+    changes = {
+        "sampler": args.sampler,
+        "steps": args.sampler_steps,
+        "replan_every": args.replan_every,
+        "max_steps": args.max_steps,
+    }
+    sampling = sampling.replace(**{k: v for k, v in changes.items() if v is not None})
+    report = evaluate_panel(
+        args.policy,
+        args.task,
+        args.episodes,
+        args.seed,
+        out=args.out,
+        workers=args.workers,
+        sampling=sampling,
+        robot=args.robot,
+        threads_per_worker=args.threads_per_worker,
+    )
+    print(f"{args.task}: {report['successes']}/{report['episodes']} successes -> {args.out}")
+    return 0
+
+
+def bench_policy(args: argparse.Namespace) -> int:
+    import platform
+
+    import torch
+
+    from alter.io import write_json_atomic
+    from alter.logs import stage
+    from alter.models.config import get_scale
+    from alter.provenance import package_versions
+
+    torch.set_num_threads(args.threads)
+    report = {"cpu": platform.processor() or platform.machine(), "threads": args.threads,
+              "versions": package_versions(), "scales": {}}  # fmt: skip
+    plan = {
+        "default": (args.default_steps, None),
+        "paper": (args.paper_steps, args.paper_batch),
+        "smoke": (10, None),
+    }
+    from alter.policy import benchmark
+
+    for name in args.scales:
+        scale = get_scale(name)
+        steps, batch = plan.get(name, (args.default_steps, None))
+        batch = batch or scale.train.batch_size
+        with stage(f"bench {name}: {steps} training steps of batch {batch}, inference"):
+            result = benchmark(
+                _scale_model(name), scale.train, scale.eval, steps, batch, threads=args.threads
+            )
+        report["scales"][name] = result
+        train, infer = result["train"], result["inference"]
+        print(f"{name}: {result['parameters']['total']:,} parameters, {train['samples_per_s']:.0f} samples/s "
+              f"(batch {batch}), {infer['chunk_ms']:.1f} ms per chunk ({infer['sampler']} "
+              f"{infer['sampler_steps']} steps = {infer['denoiser_calls_per_chunk']} calls, "
+              f"{infer['denoiser_call_ms']:.2f} ms per call, encode {infer['encode_ms']:.2f} ms)")  # fmt: skip
+    write_json_atomic(args.out, report)
+    print(f"wrote {args.out}")
+    return 0
+
+
+def _bench_subparsers(subparsers: argparse._SubParsersAction) -> argparse._SubParsersAction:
+    """The `bench` group's sub-commands, created here or shared with another command module."""
+    bench = subparsers.choices.get("bench")
+    if bench is None:
+        bench = subparsers.add_parser("bench", help="measure speeds on this machine")
+        return bench.add_subparsers(dest="bench_command", metavar="WHAT", required=True)
+    for action in bench._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            return action
+    return bench.add_subparsers(dest="bench_command", metavar="WHAT", required=True)
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    from alter.config import SCALES
+
+    scales = list(SCALES)
+    parser = subparsers.add_parser("params", help="parameter count of the base denoiser at a scale (JSON)")
+    parser.add_argument("--scale", default="paper", choices=scales)
+    parser.add_argument(
+        "--state-dim", type=int, help="length of `state` (default: the scale's, else the env's)"
+    )
+    parser.add_argument(
+        "--proprio-dim", type=int, help="length of `proprio` (default: the scale's, else the env's)"
+    )
+    parser.set_defaults(func=params)
+
+    parser = subparsers.add_parser("pretrain", help="train the base diffusion policy on single-arm demos")
+    parser.add_argument("--data", nargs="+", required=True, metavar="FILE.hdf5")
+    parser.add_argument("--out", required=True, metavar="DIR")
+    parser.add_argument("--scale", default="default", choices=scales)
+    parser.add_argument("--steps", type=int, help="override train.steps")
+    parser.add_argument("--batch-size", type=int, help="override train.batch_size")
+    parser.add_argument("--threads", type=int, default=2, help="torch threads (Snakemake passes {threads})")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--device", default="cpu", help="cpu or cuda")
+    parser.set_defaults(func=pretrain)
+
+    parser = subparsers.add_parser("evaluate", help="run an evaluation panel of a policy (JSON)")
+    parser.add_argument(
+        "--policy", required=True, metavar="DIR", help="checkpoint folder or .safetensors file"
+    )
+    parser.add_argument("--task", required=True)
+    parser.add_argument("--episodes", type=int, required=True)
+    parser.add_argument("--seed", type=int, required=True, help="panel seed: the same panel for every method")
+    parser.add_argument("--out", required=True, metavar="FILE.json")
+    parser.add_argument("--workers", type=int, default=1, help="parallel episode processes")
+    parser.add_argument("--threads-per-worker", type=int, default=1)
+    parser.add_argument("--robot", default="Kinova3")
+    parser.add_argument("--sampler", choices=("heun", "euler"), help="override the checkpoint's eval.sampler")
+    parser.add_argument("--sampler-steps", type=int, help="override eval.steps")
+    parser.add_argument("--replan-every", type=int, help="override eval.replan_every")
+    parser.add_argument("--max-steps", type=int, help="override the episode cap")
+    parser.set_defaults(func=evaluate)
+
+    bench = _bench_subparsers(subparsers)
+    parser = bench.add_parser("policy", help="training samples/s and inference ms of the diffusion policy")
+    parser.add_argument("--out", default="results/bench/policy.json")
+    parser.add_argument("--scales", nargs="+", default=["default", "paper"], choices=scales)
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--default-steps", type=int, default=30, help="timed training steps at default size")
+    parser.add_argument("--paper-steps", type=int, default=3, help="timed training steps at paper size")
+    parser.add_argument("--paper-batch", type=int, default=16, help="batch at paper size (CPU)")
+    parser.set_defaults(func=bench_policy)

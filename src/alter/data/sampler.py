@@ -1,0 +1,245 @@
+"""Training samples for the diffusion policy: (one agent's observation o^i_t, its action chunk a^i_{t:t+H}).
+
+Episodes are read once from HDF5 files in the robomimic layout into flat in-memory arrays:
+
+    file attrs: task, n_agents, obs keys
+    data/demo_K/obs/agent{i}_state    (T, S) float32
+    data/demo_K/obs/agent{i}_proprio  (T, P) float32
+    data/demo_K/obs/agent{i}_rgb      (T, H, W, 3) uint8   (optional)
+    data/demo_K/actions               (T, 7 n_agents) float32; agent i owns columns 7i:7i+7
+    data/demo_K attrs: task, mode, seed, length, success, n_agents
+
+Each agent of each episode is one *stream*. `ChunkSampler` draws samples hierarchically,
+task/mode -> episode -> agent -> timestep, each level uniform, and pads action chunks at the
+episode end by repeating the last action. A sample holds exactly one stream's observation and
+that same stream's actions, so no sample contains another agent's observation.
+
+Sampling is a few numpy gathers on the in-memory arrays, driven by a seed per batch
+(`sample(n, seed)`), so a training step at step k draws the same batch whether or not the run
+was resumed, and the batch of step k + 1 can be drawn in a background thread.
+
+`Normaliser` (z-score with buffers) lives inside the policy; `normalisers_from` fits the action
+and state/proprio normalisers on a dataset.
+"""
+
+import os
+import re
+from collections import defaultdict
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import h5py
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from alter.errors import AlterError
+
+ACTION_DIM = 7
+LOW_DIM_KEYS = ("state", "proprio")
+
+
+@dataclass
+class Stream:
+    """One agent's observations and actions over one episode."""
+
+    task: str
+    mode: str
+    episode: str  # "file.hdf5:demo_K"
+    agent: int
+    obs: dict[str, np.ndarray]  # key -> (T, ...)
+    actions: np.ndarray  # (T, 7)
+
+    @property
+    def length(self) -> int:
+        return len(self.actions)
+
+
+def _attr(value: object) -> object:
+    return value.decode() if isinstance(value, bytes) else value
+
+
+def _demo_order(name: str) -> tuple[int, str]:
+    digits = re.findall(r"\d+", name)
+    return (int(digits[-1]) if digits else -1, name)
+
+
+def read_streams(
+    paths: Sequence[str | os.PathLike], obs_keys: Sequence[str], only_successful: bool = False
+) -> list[Stream]:
+    """Read every agent stream of every demo in `paths` (only the observation keys asked for)."""
+    streams: list[Stream] = []
+    for path in paths:
+        try:
+            handle = h5py.File(path, "r")
+        except (FileNotFoundError, OSError) as error:
+            raise AlterError(f"{path}: cannot open as HDF5 ({error}); run the stage that writes it") from None
+        with handle:
+            if "data" not in handle:
+                raise AlterError(f"{path}: no 'data' group; expected the robomimic layout data/demo_K/...")
+            file_task = _attr(handle.attrs.get("task", ""))
+            for demo in sorted(handle["data"], key=_demo_order):
+                group = handle["data"][demo]
+                attrs = {k: _attr(v) for k, v in group.attrs.items()}
+                if only_successful and not bool(attrs.get("success", True)):
+                    continue
+                task = str(attrs.get("task", file_task))
+                mode = str(attrs.get("mode", ""))
+                n_agents = int(attrs.get("n_agents", handle.attrs.get("n_agents", 1)))
+                actions = np.asarray(group["actions"], dtype=np.float32)
+                if actions.shape[1] != ACTION_DIM * n_agents:
+                    raise AlterError(
+                        f"{path}:data/{demo}/actions has {actions.shape[1]} columns; expected 7 x n_agents = "
+                        f"{ACTION_DIM * n_agents}"
+                    )
+                for agent in range(n_agents):
+                    obs = {}
+                    for key in obs_keys:
+                        name = f"agent{agent}_{key}"
+                        if name not in group["obs"]:
+                            raise AlterError(
+                                f"{path}:data/{demo}/obs has no {name}; the policy needs observation keys "
+                                f"{list(obs_keys)} (write them when collecting, or change model.obs_keys)"
+                            )
+                        obs[key] = np.asarray(group["obs"][name])
+                    cols = actions[:, ACTION_DIM * agent : ACTION_DIM * (agent + 1)]
+                    streams.append(
+                        Stream(task, mode, f"{os.path.basename(path)}:{demo}", agent, obs, cols.copy())
+                    )
+    if not streams:
+        raise AlterError(
+            f"{', '.join(map(str, paths))}: no episodes found (only_successful={only_successful})"
+        )
+    return streams
+
+
+def observation_dims(streams: Sequence[Stream]) -> dict[str, int]:
+    """state_dim / proprio_dim / image_size as found in the data (for ModelConfig)."""
+    first = streams[0].obs
+    dims = {}
+    if "state" in first:
+        dims["state_dim"] = int(first["state"].shape[1])
+    if "proprio" in first:
+        dims["proprio_dim"] = int(first["proprio"].shape[1])
+    if "rgb" in first:
+        dims["image_size"] = int(first["rgb"].shape[1])
+    return dims
+
+
+def chunk_indices(start: np.ndarray, length: np.ndarray, t: np.ndarray, horizon: int) -> np.ndarray:
+    """Flat row indices of a^i_{t:t+H}: start + min(t + k, T - 1), k < H (edge padding at the end)."""
+    steps = t[:, None] + np.arange(horizon)[None, :]
+    return start[:, None] + np.minimum(steps, length[:, None] - 1)
+
+
+@dataclass
+class ChunkSampler:
+    """Hierarchical sampler over streams held in flat arrays (see the module docstring)."""
+
+    streams: Sequence[Stream]
+    horizon: int
+    obs: dict[str, np.ndarray] = field(init=False)
+    actions: np.ndarray = field(init=False)
+
+    def __post_init__(self) -> None:
+        keys = list(self.streams[0].obs)
+        self.obs = {key: np.concatenate([s.obs[key] for s in self.streams]) for key in keys}
+        self.actions = np.concatenate([s.actions for s in self.streams]).astype(np.float32)
+        lengths = np.array([s.length for s in self.streams], dtype=np.int64)
+        self.stream_start = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64)
+        self.stream_length = lengths
+        # hierarchy: group (task, mode) -> episode -> agent stream
+        episodes: dict[tuple[str, str], dict[str, list[int]]] = defaultdict(dict)
+        for index, stream in enumerate(self.streams):
+            episodes[(stream.task, stream.mode)].setdefault(stream.episode, []).append(index)
+        self.groups = sorted(episodes)
+        episode_streams = [streams for g in self.groups for streams in episodes[g].values()]
+        n_episodes = [len(episodes[g]) for g in self.groups]
+        self.group_first_episode = np.concatenate([[0], np.cumsum(n_episodes)[:-1]]).astype(np.int64)
+        self.group_episodes = np.array(n_episodes, dtype=np.int64)
+        self.episode_first_stream = np.array([s[0] for s in episode_streams], dtype=np.int64)
+        self.episode_agents = np.array([len(s) for s in episode_streams], dtype=np.int64)
+        for streams in episode_streams:  # agents of an episode are consecutive streams
+            assert streams == list(range(streams[0], streams[0] + len(streams)))
+
+    @property
+    def n_samples(self) -> int:
+        return len(self.actions)
+
+    def sample_streams(self, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """(stream index, timestep) of n samples: task/mode -> episode -> agent -> timestep, uniform."""
+        group = rng.integers(len(self.groups), size=n)
+        episode = self.group_first_episode[group] + (rng.random(n) * self.group_episodes[group]).astype(
+            np.int64
+        )
+        agent = (rng.random(n) * self.episode_agents[episode]).astype(np.int64)
+        stream = self.episode_first_stream[episode] + agent
+        t = (rng.random(n) * self.stream_length[stream]).astype(np.int64)
+        return stream, t
+
+    def sample(self, n: int, seed: int | Sequence[int] | np.random.Generator) -> dict[str, np.ndarray]:
+        """A batch: obs keys -> (n, ...) and "actions" -> (n, H, 7), plus "stream" and "t" indices."""
+        rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+        stream, t = self.sample_streams(n, rng)
+        start, length = self.stream_start[stream], self.stream_length[stream]
+        batch = {key: values[start + t] for key, values in self.obs.items()}
+        batch["actions"] = self.actions[chunk_indices(start, length, t, self.horizon)]
+        batch["stream"], batch["t"] = stream, t
+        return batch
+
+
+@dataclass
+class MixedSampler:
+    """Fixed per-step composition of several samplers (e.g. 256 two-arm + 256 single-arm rows).
+
+    `batch["source"]` says which sampler each row came from (0, 1, ... in the order given).
+    """
+
+    parts: Sequence[tuple[ChunkSampler, int]]
+
+    @property
+    def batch_size(self) -> int:
+        return sum(count for _, count in self.parts)
+
+    def sample(self, seed: int | Sequence[int]) -> dict[str, np.ndarray]:
+        seeds = np.random.SeedSequence(seed).spawn(len(self.parts))
+        batches = [
+            sampler.sample(count, np.random.default_rng(s))
+            for (sampler, count), s in zip(self.parts, seeds, strict=True)
+        ]
+        keys = set.intersection(*(set(b) for b in batches))
+        out = {key: np.concatenate([b[key] for b in batches]) for key in keys}
+        out["source"] = np.concatenate([np.full(count, i) for i, (_, count) in enumerate(self.parts)])
+        return out
+
+
+class Normaliser(nn.Module):
+    """z-score with stored statistics: normalise(x) = (x - mean) / std, unnormalise(z) = z std + mean."""
+
+    def __init__(self, dim: int):
+        super().__init__()
+        self.register_buffer("mean", torch.zeros(dim))
+        self.register_buffer("std", torch.ones(dim))
+
+    @torch.no_grad()
+    def fit(self, values: np.ndarray, min_std: float = 1e-2) -> "Normaliser":
+        """Fit on rows of `values` (N, dim); std is floored at min_std (constant dims stay finite)."""
+        values = np.asarray(values, dtype=np.float64).reshape(-1, self.mean.numel())
+        self.mean.copy_(torch.from_numpy(values.mean(0)))
+        self.std.copy_(torch.from_numpy(np.maximum(values.std(0), min_std)))
+        return self
+
+    def normalise(self, x: Tensor) -> Tensor:
+        return (x - self.mean) / self.std
+
+    def unnormalise(self, z: Tensor) -> Tensor:
+        return z * self.std + self.mean
+
+
+def normalisers_from(sampler: ChunkSampler) -> dict[str, Normaliser]:
+    """Action normaliser and one per low-dimensional observation key, fitted on every row."""
+    out = {"actions": Normaliser(ACTION_DIM).fit(sampler.actions)}
+    for key in LOW_DIM_KEYS:
+        if key in sampler.obs:
+            out[key] = Normaliser(sampler.obs[key].shape[1]).fit(sampler.obs[key])
+    return out

@@ -1,0 +1,129 @@
+"""Model, training and evaluation settings of the diffusion policy, and their values per scale.
+
+The per-scale values live in the scale files workflow/config/SCALE.yaml (`get_scale` reads them);
+workflow/schemas/policy.schema.yaml holds the keys and their defaults, which are also the defaults of
+these dataclasses (tests/test_train.py checks that they agree).
+Configs are plain frozen dataclasses so a checkpoint's config.json rebuilds the model without code
+evaluation: `ModelConfig.from_dict(json.load(...))`.
+"""
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any, Self
+
+from alter.errors import AlterError
+
+OBS_KEYS = ("rgb", "state", "proprio")
+SAMPLER_NAMES = ("heun", "euler")
+
+
+class _Config:
+    """from_dict / to_dict with a one-line error for an unknown key."""
+
+    @classmethod
+    def from_dict(cls, values: dict[str, Any], source: str = "config") -> Self:
+        names = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+        unknown = sorted(set(values) - names)
+        if unknown:
+            raise AlterError(f"{source}: unknown key {unknown[0]}; allowed: {', '.join(sorted(names))}")
+        values = {k: tuple(v) if isinstance(v, list) else v for k, v in values.items()}
+        return cls(**values)
+
+    def to_dict(self) -> dict[str, Any]:
+        out = dataclasses.asdict(self)  # type: ignore[call-overload]
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in out.items()}
+
+    def replace(self, **changes: Any) -> Self:
+        return dataclasses.replace(self, **changes)  # type: ignore[type-var]
+
+
+@dataclass(frozen=True)
+class ModelConfig(_Config):
+    """Base denoiser: observation tokenisers + DiT trunk (see alter.models.dit)."""
+
+    obs_keys: tuple[str, ...] = ("state", "proprio")  # which of rgb / state / proprio the policy sees
+    image_size: int = 128  # square RGB input; (size/32)^2 image tokens
+    resnet_width: int = 64  # ResNet-18 stem width (64 = the standard 64-128-256-512 channels)
+    state_dim: int = 0  # filled from the data at pretraining
+    proprio_dim: int = 0  # filled from the data at pretraining
+    state_tokens: int = 4  # tokens made from the `state` vector
+    d_model: int = 128
+    depth: int = 2  # encoder blocks = decoder blocks
+    heads: int = 4
+    ff_dim: int = 512
+    horizon: int = 20  # prediction horizon H (action-chunk length)
+    action_dim: int = 7  # x_dim: 6-D delta pose + gripper
+    noise_embed_dim: int = 16  # Fourier features of c_noise before the MLP
+    cross_attention: bool = False  # decoder blocks also attend to the encoder tokens
+    dropout: float = 0.0
+    sigma_data: float = 1.0
+
+    def __post_init__(self) -> None:
+        bad = [key for key in self.obs_keys if key not in OBS_KEYS]
+        if bad or not self.obs_keys:
+            raise AlterError(f"model.obs_keys = {list(self.obs_keys)}: choose from {', '.join(OBS_KEYS)}")
+        if self.d_model % self.heads:
+            raise AlterError(f"model.d_model = {self.d_model} is not divisible by model.heads = {self.heads}")
+
+
+@dataclass(frozen=True)
+class TrainConfig(_Config):
+    """One training run (alter.train.train): AdamW, constant lr, EMA, periodic EMA checkpoints."""
+
+    steps: int = 3000
+    batch_size: int = 256
+    lr: float = 2e-4
+    weight_decay: float = 1e-4
+    grad_clip: float = 10.0
+    ema_decay: float = 0.999
+    ema_warmup: bool = True  # decay_n = min(ema_decay, (1 + n) / (10 + n)); off = the paper's plain EMA
+    checkpoint_every: int = 500  # EMA checkpoint (safetensors) and resumable state every K steps
+    log_every: int = 50  # rows of loss.csv
+    cond_dropout: float = 0.0  # classifier-free guidance: drop the observation with this probability
+    random_crop: bool = True  # random resized crop (area 0.8-1.0) of images, training only
+    p_mean: float = -1.2  # ln sigma ~ N(p_mean, p_std^2)
+    p_std: float = 1.2
+
+    def __post_init__(self) -> None:
+        if self.checkpoint_every % self.log_every:
+            raise AlterError(
+                f"train.checkpoint_every = {self.checkpoint_every} is not a multiple of train.log_every = "
+                f"{self.log_every} (a resumed run's loss.csv rows would not line up)"
+            )
+
+
+@dataclass(frozen=True)
+class EvalConfig(_Config):
+    """Receding-horizon execution and the ODE sampler used by DiffusionPolicy.act."""
+
+    sampler: str = "heun"  # heun (Karras Algorithm 1) or euler
+    steps: int = 10  # sampler steps N (Heun: 2N - 1 denoiser calls)
+    guidance: float = 1.0  # classifier-free guidance weight (1 = off; needs train.cond_dropout > 0)
+    replan_every: int = 15  # execute this many actions of each chunk, then replan
+    max_steps: int | None = None  # episode cap in env steps; None = the env's own max_steps
+
+    def __post_init__(self) -> None:
+        if self.sampler not in SAMPLER_NAMES:
+            raise AlterError(f"eval.sampler = {self.sampler!r}: choose from {', '.join(SAMPLER_NAMES)}")
+
+
+@dataclass(frozen=True)
+class Scale:
+    model: ModelConfig = field(default_factory=ModelConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"model": self.model.to_dict(), "train": self.train.to_dict(), "eval": self.eval.to_dict()}
+
+
+def get_scale(name: str) -> Scale:
+    """The model, train and eval settings of a scale (a name or a YAML file), from its config file."""
+    from alter.config import load_config
+
+    config = load_config(name)
+    return Scale(
+        model=ModelConfig.from_dict(config["model"], "model"),
+        train=TrainConfig.from_dict(config["train"], "train"),
+        eval=EvalConfig.from_dict(config["eval"], "eval"),
+    )

@@ -1,0 +1,384 @@
+"""The base diffusion policy pi_base: observation of ONE agent -> action chunk (H x 7).
+
+    policy = DiffusionPolicy.from_checkpoint("results/models/base")
+    chunks = policy.act([obs_agent0, obs_agent1], generator=torch.Generator().manual_seed(0))
+    # chunks: float32 numpy (B, H, 7) in env units (clipped to [-1, 1]); row i depends only on obs i
+
+An observation is a dict with the keys of model.obs_keys: `state` (S,), `proprio` (P,) float arrays,
+`rgb` uint8 (H, W, 3). The policy owns its normalisers (z-scores of actions, state and proprio as
+buffers), so its checkpoint (safetensors + JSON config) is all an evaluation needs. `act` encodes
+the observations once and reuses them for every denoiser call of the sampler; all rows of a batch
+go through one network call per sampler step.
+
+`base_denoising_loss` is the EDM loss of the base policy for alter.train.train;
+`pretrain_base` is what `alter pretrain` runs.
+"""
+
+import os
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from alter.data.sampler import ACTION_DIM, LOW_DIM_KEYS, Normaliser
+from alter.errors import AlterError
+from alter.models import edm
+from alter.models.config import EvalConfig, ModelConfig, TrainConfig
+from alter.models.dit import DiT, ObservationContext
+from alter.models.encoders import images_to_float, random_resized_crop
+
+CHECKPOINT_FORMAT = "alter.diffusion_policy/1"
+
+
+class DiffusionPolicy(nn.Module):
+    """EDM denoiser D (DiT inside) + normalisers + the sampler settings of `act`."""
+
+    def __init__(self, model: ModelConfig, sampling: EvalConfig | None = None):
+        super().__init__()
+        self.model_config = model
+        self.eval_config = sampling or EvalConfig()
+        self.denoiser = edm.Denoiser(DiT(model), model.sigma_data)
+        norms = {"actions": Normaliser(ACTION_DIM)}
+        if "state" in model.obs_keys:
+            norms["state"] = Normaliser(model.state_dim)
+        if "proprio" in model.obs_keys:
+            norms["proprio"] = Normaliser(model.proprio_dim)
+        self.normalisers = nn.ModuleDict(norms)
+
+    @property
+    def network(self) -> DiT:
+        return self.denoiser.network
+
+    @property
+    def device(self) -> torch.device:
+        return next(self.parameters()).device
+
+    # --- observations ----------------------------------------------------------------------------
+
+    def observation_tensors(self, batch: dict[str, Any]) -> dict[str, Tensor]:
+        """Raw batched observations (numpy or tensors) -> normalised network inputs on the device."""
+        out = {}
+        for key in self.model_config.obs_keys:
+            if key not in batch:
+                raise AlterError(
+                    f"observation has no {key!r}; this policy needs {list(self.model_config.obs_keys)}"
+                )
+            value = torch.as_tensor(
+                np.asarray(batch[key]) if not isinstance(batch[key], Tensor) else batch[key]
+            )
+            value = value.to(self.device)
+            out[key] = self.normalisers[key].normalise(value.float()) if key in LOW_DIM_KEYS else value
+        return out
+
+    def stack_observations(self, observations: Sequence[dict[str, Any]]) -> dict[str, Tensor]:
+        """A list of per-agent observation dicts -> one normalised batch."""
+        keys = self.model_config.obs_keys
+        missing = sorted({k for o in observations for k in keys if k not in o})
+        if missing:
+            raise AlterError(f"observation has no {missing[0]!r}; this policy needs {list(keys)}")
+        return self.observation_tensors({k: np.stack([np.asarray(o[k]) for o in observations]) for k in keys})
+
+    def encode(self, obs: dict[str, Tensor], drop: Tensor | None = None) -> ObservationContext:
+        return self.network.encode(obs, drop)
+
+    # --- acting ----------------------------------------------------------------------------------
+
+    def denoise_fn(
+        self, context: ObservationContext, uncond: ObservationContext | None = None, guidance: float = 1.0
+    ):
+        """D(x, sigma) for the sampler. With an unconditional context and guidance w != 1, the
+        conditional and unconditional rows go through one network call and are combined by edm.guided."""
+        if uncond is None or guidance == 1.0:
+            return lambda x, sigma: self.denoiser(x, sigma, context)
+        both = ObservationContext.cat([context, uncond])
+
+        def denoise(x: Tensor, sigma: Tensor) -> Tensor:
+            d_cond, d_uncond = self.denoiser(torch.cat([x, x]), torch.cat([sigma, sigma]), both).chunk(2)
+            return edm.guided(d_cond, d_uncond, guidance)
+
+        return denoise
+
+    @torch.inference_mode()
+    def sample_normalised(self, obs: dict[str, Tensor], generator: torch.Generator | None) -> Tensor:
+        """z-scored action chunks (B, H, 7) from normalised observations."""
+        cfg = self.eval_config
+        batch = next(iter(obs.values())).shape[0]
+        context = self.encode(obs)
+        uncond = None
+        if cfg.guidance != 1.0:
+            uncond = self.encode(obs, drop=torch.ones(batch, dtype=torch.bool, device=self.device))
+        shape = (batch, self.model_config.horizon, self.model_config.action_dim)
+        denoise = self.denoise_fn(context, uncond, cfg.guidance)
+        return edm.sample(denoise, shape, cfg.steps, cfg.sampler, generator, device=self.device)
+
+    @torch.inference_mode()
+    def act(
+        self, observations: Sequence[dict[str, Any]], generator: torch.Generator | int | None = None
+    ) -> np.ndarray:
+        """Action chunks (B, H, 7) in env units, clipped to [-1, 1], one per observation dict."""
+        if isinstance(generator, int):
+            generator = torch.Generator().manual_seed(generator)
+        was_training = self.training
+        self.eval()
+        try:
+            z = self.sample_normalised(self.stack_observations(observations), generator)
+        finally:
+            self.train(was_training)
+        return self.normalisers["actions"].unnormalise(z).clamp(-1.0, 1.0).cpu().numpy()
+
+    # --- checkpoints -----------------------------------------------------------------------------
+
+    def checkpoint_config(self, extra: dict[str, Any] | None = None) -> dict[str, Any]:
+        return {
+            "format": CHECKPOINT_FORMAT,
+            "model": self.model_config.to_dict(),
+            "eval": self.eval_config.to_dict(),
+            **(extra or {}),
+        }
+
+    def save(self, path: str | os.PathLike, extra: dict[str, Any] | None = None) -> None:
+        """Write DIR/model.safetensors and DIR/config.json."""
+        from alter.io import write_json_atomic
+        from alter.train import FINAL_WEIGHTS, save_weights
+
+        config = self.checkpoint_config(extra)
+        save_weights(self, Path(path) / FINAL_WEIGHTS, config)
+        write_json_atomic(Path(path) / "config.json", config)
+
+    @classmethod
+    def from_checkpoint(
+        cls, path: str | os.PathLike, sampling: EvalConfig | None = None, device: str | torch.device = "cpu"
+    ) -> "DiffusionPolicy":
+        """Load DIR (its model.safetensors) or one .safetensors file (e.g. DIR/checkpoints/ema_0100000...).
+
+        `sampling` overrides the sampler settings stored in the checkpoint.
+        """
+        from alter.train import FINAL_WEIGHTS, load_weights
+
+        path = Path(path)
+        file = path / FINAL_WEIGHTS if path.is_dir() else path
+        state, config = load_weights(file)
+        if config.get("format") != CHECKPOINT_FORMAT:
+            raise AlterError(f"{file}: format {config.get('format')!r} is not {CHECKPOINT_FORMAT}")
+        model = ModelConfig.from_dict(config["model"], source=f"{file} model")
+        sampling = sampling or EvalConfig.from_dict(config.get("eval", {}), source=f"{file} eval")
+        policy = cls(model, sampling)
+        policy.load_state_dict(state)
+        return policy.to(device).eval()
+
+
+# --- training ---------------------------------------------------------------------------------
+
+
+def training_inputs(
+    policy: DiffusionPolicy, batch: dict[str, Tensor], config: TrainConfig, generator: torch.Generator
+) -> tuple[dict[str, Tensor], Tensor]:
+    """(normalised observations with train-time augmentation, z-scored action chunks)."""
+    obs = policy.observation_tensors(batch)
+    if "rgb" in obs:
+        images = images_to_float(obs["rgb"])
+        obs["rgb"] = random_resized_crop(images, generator) if config.random_crop else images
+    return obs, policy.normalisers["actions"].normalise(batch["actions"].float())
+
+
+def base_denoising_loss(config: TrainConfig):
+    """loss_fn(policy, batch, generator): E[lambda(sigma) ||D(x + sigma n, sigma, o) - x||^2] (paper eq. 2).
+
+    With train.cond_dropout > 0 the observation of each row is dropped with that probability
+    (classifier-free guidance).
+    """
+
+    def loss_fn(policy: DiffusionPolicy, batch: dict[str, Tensor], generator: torch.Generator) -> Tensor:
+        obs, x = training_inputs(policy, batch, config, generator)
+        rows = x.shape[0]
+        drop = None
+        if config.cond_dropout > 0:
+            drop = (torch.rand(rows, generator=generator) < config.cond_dropout).to(x.device)
+        context = policy.encode(obs, drop)
+        sigma = edm.sample_training_sigma(rows, generator, config.p_mean, config.p_std).to(x.device)
+        noise = torch.randn(x.shape, generator=generator).to(x.device)
+        return edm.denoising_loss(lambda y, s: policy.denoiser(y, s, context), x, sigma, noise)
+
+    return loss_fn
+
+
+def build_policy(
+    model: ModelConfig, sampling: EvalConfig, sampler, data_dims: dict[str, int] | None = None
+) -> DiffusionPolicy:
+    """A fresh policy sized to the data (state/proprio/image dims) with normalisers fitted on it."""
+    from alter.data.sampler import normalisers_from
+
+    model = model.replace(**(data_dims or {}))
+    policy = DiffusionPolicy(model, sampling)
+    for key, normaliser in normalisers_from(sampler).items():
+        if key in policy.normalisers:
+            policy.normalisers[key].load_state_dict(normaliser.state_dict())
+    return policy
+
+
+def pretrain_base(
+    data: Sequence[str | os.PathLike],
+    out_dir: str | os.PathLike,
+    model: ModelConfig,
+    train_config: TrainConfig,
+    sampling: EvalConfig,
+    seed: int = 0,
+    threads: int | None = None,
+    device: str = "cpu",
+    progress: bool = True,
+    scale: str | None = None,
+):
+    """Read demos, fit normalisers, train the base policy with the EDM loss; returns the TrainResult."""
+    from alter.data.sampler import ChunkSampler, observation_dims, read_streams
+    from alter.logs import stage
+    from alter.provenance import input_hashes
+    from alter.train import train
+
+    if threads:
+        torch.set_num_threads(threads)
+    with stage(f"read {len(data)} demo file(s)"):
+        streams = read_streams(data, model.obs_keys)
+        sampler = ChunkSampler(streams, model.horizon)
+    dims = observation_dims(streams)
+    if "rgb" in model.obs_keys and dims.get("image_size") != model.image_size:
+        raise AlterError(
+            f"{data[0]}: images are {dims.get('image_size')} px but model.image_size = {model.image_size}; "
+            "collect at that size or change the scale"
+        )
+    torch.manual_seed(seed)
+    policy = build_policy(model, sampling, sampler, dims)
+    extra = {
+        "data": {"files": input_hashes(list(data)), "streams": len(streams), "samples": sampler.n_samples},
+        "scale": scale,
+    }
+    batch_size = train_config.batch_size
+
+    def sample_batch(step: int) -> dict[str, np.ndarray]:
+        batch = sampler.sample(batch_size, seed=[seed, 1, step])
+        return {k: v for k, v in batch.items() if k not in ("stream", "t")}
+
+    with stage(f"pretrain base policy ({train_config.steps} steps) -> {out_dir}"):
+        return train(
+            policy,
+            base_denoising_loss(train_config),
+            sample_batch,
+            train_config,
+            out_dir,
+            checkpoint_config=policy.checkpoint_config(extra),
+            seed=seed,
+            threads=threads,
+            device=device,
+            progress=progress,
+            description="pretrain",
+        )
+
+
+# --- benchmark --------------------------------------------------------------------------------
+
+
+def synthetic_streams(model: ModelConfig, episodes: int = 8, length: int = 100, seed: int = 0):
+    """Random in-memory streams with the model's observation shapes (for benchmarks)."""
+    from alter.data.sampler import Stream
+
+    rng = np.random.default_rng(seed)
+    streams = []
+    for index in range(episodes):
+        obs = {}
+        if "state" in model.obs_keys:
+            obs["state"] = rng.normal(size=(length, model.state_dim)).astype(np.float32)
+        if "proprio" in model.obs_keys:
+            obs["proprio"] = rng.normal(size=(length, model.proprio_dim)).astype(np.float32)
+        if "rgb" in model.obs_keys:
+            size = model.image_size
+            obs["rgb"] = rng.integers(0, 256, (length, size, size, 3), dtype=np.uint8)
+        actions = rng.uniform(-1, 1, (length, ACTION_DIM)).astype(np.float32)
+        streams.append(Stream("bench", f"m{index % 2}", f"bench:{index}", 0, obs, actions))
+    return streams
+
+
+def benchmark(
+    model: ModelConfig,
+    train_config: TrainConfig,
+    sampling: EvalConfig,
+    train_steps: int,
+    batch_size: int,
+    act_repeats: int = 20,
+    threads: int | None = None,
+) -> dict[str, Any]:
+    """Training samples/s (the real loop: loss, AdamW, EMA, prefetch) and inference latency on this CPU."""
+    import tempfile
+    import time
+
+    from alter.data.sampler import ChunkSampler
+    from alter.models.dit import parameter_breakdown
+    from alter.train import train
+
+    if threads:
+        torch.set_num_threads(threads)
+    torch.manual_seed(0)
+    sampler = ChunkSampler(synthetic_streams(model), model.horizon)
+    policy = build_policy(model, sampling, sampler)
+    config = train_config.replace(
+        steps=train_steps + 3, batch_size=batch_size, checkpoint_every=10**9, log_every=1
+    )
+    starts: dict[int, float] = {}
+
+    def sample_batch(step: int) -> dict[str, np.ndarray]:
+        starts[step - 1] = time.perf_counter()  # batch k + 1 is prefetched when step k starts
+        batch = sampler.sample(batch_size, seed=[0, step])
+        return {k: v for k, v in batch.items() if k not in ("stream", "t")}
+
+    with tempfile.TemporaryDirectory() as scratch:
+        train(
+            policy,
+            base_denoising_loss(config),
+            sample_batch,
+            config,
+            scratch,
+            progress=False,
+            threads=threads,
+        )
+    train_seconds = starts[train_steps + 1] - starts[1]  # steps 1 .. train_steps (step 0 warms up)
+    policy.eval()
+    obs = sampler.sample(2, seed=1)
+    single = [{k: obs[k][0] for k in model.obs_keys}]
+    pair = [single[0], {k: obs[k][1] for k in model.obs_keys}]
+    policy.act(single, generator=0)  # warm-up
+
+    def timed(fn, repeats: int) -> float:
+        start = time.perf_counter()
+        for _ in range(repeats):
+            fn()
+        return (time.perf_counter() - start) / repeats * 1e3
+
+    with torch.no_grad():
+        tensors = policy.stack_observations(single)
+        context = policy.encode(tensors)
+        x = torch.randn(1, model.horizon, model.action_dim)
+        sigma = torch.ones(1)
+        encode_ms = timed(lambda: policy.encode(tensors), act_repeats)
+        call_ms = timed(lambda: policy.denoiser(x, sigma, context), act_repeats * 5)
+    chunk_ms = timed(lambda: policy.act(single, generator=0), act_repeats)
+    pair_ms = timed(lambda: policy.act(pair, generator=0), act_repeats)
+    return {
+        "parameters": parameter_breakdown(policy.network),
+        "train": {
+            "batch_size": batch_size,
+            "steps_timed": train_steps,
+            "samples_per_s": train_steps * batch_size / train_seconds,
+            "s_per_step": train_seconds / train_steps,
+        },
+        "inference": {
+            "sampler": sampling.sampler,
+            "sampler_steps": sampling.steps,
+            "denoiser_calls_per_chunk": edm.denoiser_calls(sampling.sampler, sampling.steps),
+            "encode_ms": encode_ms,
+            "denoiser_call_ms": call_ms,
+            "chunk_ms": chunk_ms,
+            "two_agent_chunks_ms": pair_ms,
+        },
+        "threads": torch.get_num_threads(),
+    }

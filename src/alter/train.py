@@ -1,0 +1,276 @@
+"""One training loop for every method: base pretraining, the coordination head, the baselines.
+
+    train(model, loss_fn, sample_batch, config, out_dir, trainable=..., checkpoint_config=...)
+
+- `loss_fn(model, batch, generator) -> scalar`: what is minimised (pluggable per method);
+  `generator` is a torch.Generator seeded from (seed, step) for every random draw of the step.
+- `sample_batch(step) -> dict of numpy arrays or tensors`: must be a pure function of the step
+  (e.g. `sampler.sample(n, seed=[seed, step])`), so the batch of step k + 1 is drawn in a background
+  thread while step k trains, and a resumed run sees exactly the batches it would have seen.
+- `trainable`: the parameters AdamW updates (default: all with requires_grad); the rest stay frozen.
+
+AdamW (constant lr, weight decay), gradient clipping by global norm, an EMA of the weights.
+Every `checkpoint_every` steps and at the end, in `out_dir`:
+
+    checkpoints/ema_{step:07d}.safetensors   EMA weights; the JSON config rides in the metadata
+    config.json                              the same config (loads the checkpoint without code)
+    train_state.pt                           model, EMA, optimiser, step, RNG: resumes a killed run
+    loss.csv                                 step, loss, grad_norm, samples_per_s, elapsed_s
+and at the end model.safetensors (final EMA weights) and train.json (summary). Every file is written
+atomically; a rerun after the end does nothing, a rerun after a kill resumes from train_state.pt and
+ends at the same step with the same weights as an uninterrupted run.
+"""
+
+import copy
+import csv
+import io
+import json
+import math
+import os
+import time
+from collections.abc import Callable, Iterable
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from safetensors.torch import load_file, safe_open, save_file
+from torch import Tensor, nn
+from tqdm import tqdm
+
+from alter.errors import AlterError
+from alter.io import atomic_path, write_json_atomic, write_text_atomic
+from alter.logs import LOG
+from alter.models.config import TrainConfig
+from alter.provenance import config_hash, package_versions
+
+LossFn = Callable[[nn.Module, dict[str, Tensor], torch.Generator], Tensor]
+LOSS_COLUMNS = ("step", "loss", "grad_norm", "samples_per_s", "elapsed_s")
+STATE_FILE = "train_state.pt"
+FINAL_WEIGHTS = "model.safetensors"
+
+
+# --- checkpoints: safetensors + JSON config ----------------------------------------------------
+
+
+def save_weights(module: nn.Module, path: str | os.PathLike, config: dict[str, Any]) -> None:
+    """state_dict -> safetensors with `config` (JSON) in the metadata; atomic."""
+    tensors = {k: v.detach().cpu().contiguous() for k, v in module.state_dict().items()}
+    with atomic_path(path) as tmp:
+        save_file(tensors, str(tmp), metadata={"config": json.dumps(config, sort_keys=True)})
+
+
+def load_weights(path: str | os.PathLike) -> tuple[dict[str, Tensor], dict[str, Any]]:
+    """(state_dict, config) of a safetensors checkpoint written by save_weights."""
+    try:
+        with safe_open(str(path), "pt") as handle:
+            metadata = handle.metadata() or {}
+        tensors = load_file(str(path))
+    except (FileNotFoundError, OSError) as error:
+        raise AlterError(f"{path}: cannot read the checkpoint ({error})") from None
+    if "config" not in metadata:
+        raise AlterError(f"{path}: no config in the safetensors metadata; not written by alter.train")
+    return tensors, json.loads(metadata["config"])
+
+
+def checkpoint_name(step: int) -> str:
+    return f"ema_{step:07d}.safetensors"
+
+
+# --- EMA -----------------------------------------------------------------------------------------
+
+
+@torch.no_grad()
+def update_ema(ema: nn.Module, model: nn.Module, decay: float) -> None:
+    """theta_ema <- decay theta_ema + (1 - decay) theta; buffers are copied."""
+    ema_params = [p for p in ema.parameters()]
+    params = [p.detach() for p in model.parameters()]
+    torch._foreach_lerp_(ema_params, params, 1.0 - decay)
+    for ema_buffer, buffer in zip(ema.buffers(), model.buffers(), strict=True):
+        ema_buffer.copy_(buffer)
+
+
+def ema_decay_at(step: int, config: TrainConfig) -> float:
+    """decay, or with warm-up min(decay, (1 + n) / (10 + n)) after n updates."""
+    if not config.ema_warmup:
+        return config.ema_decay
+    return min(config.ema_decay, (1 + step) / (10 + step))
+
+
+# --- the loop ------------------------------------------------------------------------------------
+
+
+def step_generator(seed: int, step: int) -> torch.Generator:
+    """The torch.Generator of one training step: a pure function of (seed, step)."""
+    state = np.random.SeedSequence([seed, step]).generate_state(2, dtype=np.uint32)
+    return torch.Generator().manual_seed(int(state[0]) << 32 | int(state[1]))
+
+
+def to_tensors(batch: dict[str, Any], device: torch.device | str = "cpu") -> dict[str, Tensor]:
+    return {k: (torch.from_numpy(v) if isinstance(v, np.ndarray) else v).to(device) for k, v in batch.items()}
+
+
+@dataclass
+class TrainResult:
+    step: int
+    ema: nn.Module
+    final_loss: float  # mean loss of the last loss.csv window
+    samples_per_s: float
+    resumed_from: int
+
+
+def _read_loss_rows(path: Path, up_to: int) -> list[dict[str, float]]:
+    if not path.exists():
+        return []
+    with path.open() as handle:
+        return [row for row in csv.DictReader(handle) if int(float(row["step"])) <= up_to]
+
+
+def _write_loss_rows(path: Path, rows: list[dict[str, Any]]) -> None:
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, fieldnames=LOSS_COLUMNS)
+    writer.writeheader()
+    writer.writerows(rows)
+    write_text_atomic(path, buffer.getvalue())
+
+
+def _save_state(path: Path, step: int, model, ema, optimizer, run_hash: str) -> None:
+    state = {
+        "step": step,
+        "run_hash": run_hash,
+        "model": model.state_dict(),
+        "ema": ema.state_dict(),
+        "optimizer": optimizer.state_dict(),
+        "torch_rng": torch.get_rng_state(),
+    }
+    with atomic_path(path) as tmp:
+        torch.save(state, tmp)
+
+
+def train(
+    model: nn.Module,
+    loss_fn: LossFn,
+    sample_batch: Callable[[int], dict[str, Any]],
+    config: TrainConfig,
+    out_dir: str | os.PathLike,
+    trainable: Iterable[nn.Parameter] | None = None,
+    checkpoint_config: dict[str, Any] | None = None,
+    seed: int = 0,
+    threads: int | None = None,
+    device: str | torch.device = "cpu",
+    progress: bool = True,
+    description: str = "train",
+) -> TrainResult:
+    """Train `model` in place for config.steps steps (resuming from out_dir if a run was killed)."""
+    if threads:
+        torch.set_num_threads(threads)
+    out = Path(out_dir)
+    (out / "checkpoints").mkdir(parents=True, exist_ok=True)
+    checkpoint_config = dict(checkpoint_config or {})
+    # what changes the numbers; steps / log_every / checkpoint_every may change between a run and its resume
+    math_config = {
+        k: v for k, v in config.to_dict().items() if k not in ("steps", "log_every", "checkpoint_every")
+    }
+    run_hash = config_hash({"train": math_config, "checkpoint": checkpoint_config, "seed": seed})
+    model.to(device)
+    trainable = (
+        list(trainable) if trainable is not None else [p for p in model.parameters() if p.requires_grad]
+    )
+    trainable_ids = {id(p) for p in trainable}
+    for p in model.parameters():
+        p.requires_grad_(id(p) in trainable_ids)
+    optimizer = torch.optim.AdamW(trainable, lr=config.lr, weight_decay=config.weight_decay)
+    ema = copy.deepcopy(model).requires_grad_(False)
+
+    step, resumed_from = 0, 0
+    state_path = out / STATE_FILE
+    if state_path.exists():
+        state = torch.load(state_path, map_location=device, weights_only=True)
+        if state["run_hash"] != run_hash:
+            raise AlterError(
+                f"{state_path}: left by a run with a different config or seed; "
+                f"delete {out} or choose another output folder"
+            )
+        model.load_state_dict(state["model"])
+        ema.load_state_dict(state["ema"])
+        optimizer.load_state_dict(state["optimizer"])
+        torch.set_rng_state(state["torch_rng"].cpu())
+        step = resumed_from = int(state["step"])
+        if step > config.steps:
+            raise AlterError(f"{state_path}: already at step {step} > train.steps = {config.steps}")
+        LOG.info("%s: resuming %s at step %d of %d", description, out, step, config.steps)
+    rows = _read_loss_rows(out / "loss.csv", step)
+    summary_path = out / "train.json"
+    if step >= config.steps and (out / FINAL_WEIGHTS).exists() and summary_path.exists():
+        summary = json.loads(summary_path.read_text())
+        return TrainResult(step, ema, summary["final_loss"], summary["samples_per_s"], resumed_from)
+
+    config_json = {**checkpoint_config, "train": config.to_dict(), "seed": seed}
+    write_json_atomic(out / "config.json", config_json)
+    model.train()
+    start = time.perf_counter()
+    # window sums stay on the device (no host sync per step); they are read every log_every steps
+    window_loss, window_norm, window_n, window_start, total_samples = 0.0, 0.0, 0, start, 0
+    loss_value = float(rows[-1]["loss"]) if rows else math.nan
+    bar = tqdm(total=config.steps, initial=step, desc=description, disable=not progress, dynamic_ncols=True)
+    with ThreadPoolExecutor(max_workers=1) as prefetch:
+        upcoming = prefetch.submit(sample_batch, step) if step < config.steps else None
+        while step < config.steps:
+            batch = to_tensors(upcoming.result(), device)
+            upcoming = prefetch.submit(sample_batch, step + 1) if step + 1 < config.steps else None
+            loss = loss_fn(model, batch, step_generator(seed, step))
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            grad_norm = torch.nn.utils.clip_grad_norm_(trainable, config.grad_clip)
+            optimizer.step()
+            update_ema(ema, model, ema_decay_at(step, config))
+            step += 1
+            batch_rows = len(next(iter(batch.values())))
+            total_samples += batch_rows
+            window_loss = window_loss + loss.detach()
+            window_norm = window_norm + grad_norm.detach()
+            window_n += 1
+            bar.update(1)
+            if step % config.log_every == 0 or step == config.steps:
+                now = time.perf_counter()
+                loss_value = float(window_loss) / window_n
+                if not math.isfinite(loss_value):
+                    raise AlterError(
+                        f"{description}: loss is {loss_value} before step {step}; lower train.lr"
+                    )
+                rows.append(
+                    {
+                        "step": step,
+                        "loss": loss_value,
+                        "grad_norm": float(window_norm) / window_n,
+                        "samples_per_s": window_n * batch_rows / max(now - window_start, 1e-9),
+                        "elapsed_s": now - start,
+                    }
+                )
+                bar.set_postfix(loss=f"{loss_value:.4f}")
+                window_loss, window_norm, window_n, window_start = 0.0, 0.0, 0, now
+            if step % config.checkpoint_every == 0 or step == config.steps:
+                save_weights(ema, out / "checkpoints" / checkpoint_name(step), {**config_json, "step": step})
+                _save_state(state_path, step, model, ema, optimizer, run_hash)
+                _write_loss_rows(out / "loss.csv", rows)
+    bar.close()
+    elapsed = time.perf_counter() - start
+    samples_per_s = total_samples / elapsed if elapsed > 0 and total_samples else 0.0
+    save_weights(ema, out / FINAL_WEIGHTS, {**config_json, "step": step})
+    write_json_atomic(
+        summary_path,
+        {
+            "steps": step,
+            "resumed_from": resumed_from,
+            "final_loss": loss_value,
+            "samples_per_s": samples_per_s,
+            "wall_time_s": elapsed,
+            "config_hash": run_hash,
+            "versions": package_versions(),
+            "trainable_parameters": sum(p.numel() for p in trainable),
+            "total_parameters": sum(p.numel() for p in model.parameters()),
+        },
+    )
+    return TrainResult(step, ema, loss_value, samples_per_s, resumed_from)

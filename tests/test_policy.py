@@ -1,0 +1,217 @@
+"""DiffusionPolicy.act and decentralised rollouts / evaluation panels against a fake env."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from alter.errors import AlterError
+from alter.models.config import EvalConfig, ModelConfig
+from alter.policy import DiffusionPolicy
+from alter.rollout import evaluate_panel, make_panel, run_episode
+
+
+@pytest.fixture(autouse=True)
+def one_torch_thread():
+    """One intra-op thread: with a busy second core, two OpenMP threads run ~15x slower."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+TINY = ModelConfig(
+    obs_keys=("state", "proprio"),
+    state_dim=4,
+    proprio_dim=2,
+    d_model=32,
+    depth=1,
+    heads=2,
+    ff_dim=64,
+    horizon=5,
+)
+
+
+def observation(agent: int, seed: int = 0, t: int = 0) -> dict[str, np.ndarray]:
+    return {"state": np.array([agent, seed % 97, t, 0.0], np.float32), "proprio": np.zeros(2, np.float32)}
+
+
+class FakeEnv:
+    """The alter.envs contract in miniature. Success iff the env seed is even; 2 agents on 'duo'.
+
+    It checks that every agent's action is (7,) and was computed from that agent's observation
+    when the policy is the `EchoPolicy` below (action[0] == agent index).
+    """
+
+    def __init__(self, task, robot="Kinova3", obs=("state",), image_size=84, max_steps=23, fail_at_seed=None):
+        self.n_agents = 2 if task == "duo" else 1
+        self.modes = ["left", "right", "up"]
+        self.max_steps = max_steps
+        self.fail_at_seed = fail_at_seed
+        self.checks_echo = False
+
+    def reset(self, seed=None, mode=None):
+        assert mode in self.modes
+        if seed == self.fail_at_seed:
+            raise RuntimeError("simulated crash")
+        self.seed, self.t = seed, 0
+        return [observation(i, seed) for i in range(self.n_agents)]
+
+    def step(self, actions):
+        assert len(actions) == self.n_agents and all(np.shape(a) == (7,) for a in actions)
+        if self.checks_echo:
+            assert [a[0] for a in actions] == list(range(self.n_agents))
+        self.t += 1
+        return [observation(i, self.seed, self.t) for i in range(self.n_agents)], self.t >= self.max_steps, {}
+
+    def success(self):
+        return self.seed % 2 == 0
+
+    def close(self):
+        pass
+
+
+def make_fake_env(task, **kwargs):
+    return FakeEnv(task, **kwargs)
+
+
+class EchoPolicy:
+    """act: row i = observation i's agent index in column 0 (what decentralised wiring must deliver)."""
+
+    def __init__(self, horizon=5):
+        self.horizon, self.calls = horizon, 0
+
+    def act(self, observations, generator=None):
+        self.calls += 1
+        out = np.zeros((len(observations), self.horizon, 7), np.float32)
+        out[:, :, 0] = np.array([o["state"][0] for o in observations])[:, None]
+        return out
+
+
+def saved_policy(tmp_path, mean=0.2, std=0.1) -> str:
+    torch.manual_seed(0)
+    policy = DiffusionPolicy(TINY, EvalConfig(steps=3))
+    policy.normalisers["actions"].mean.fill_(mean)
+    policy.normalisers["actions"].std.fill_(std)
+    policy.save(tmp_path / "policy")
+    return str(tmp_path / "policy")
+
+
+def test_untrained_policy_samples_the_unit_gaussian_in_action_units(tmp_path):
+    """F == 0 at init makes D = c_skip x, the exact denoiser of N(0, 1): act returns mean + std z."""
+    policy = DiffusionPolicy.from_checkpoint(
+        saved_policy(tmp_path), sampling=EvalConfig(sampler="heun", steps=40)
+    )
+    chunks = policy.act([observation(i % 2) for i in range(400)], generator=torch.Generator().manual_seed(0))
+    assert chunks.shape == (400, 5, 7) and chunks.dtype == np.float32
+    assert chunks.mean() == pytest.approx(0.2, abs=0.005)
+    assert chunks.std() == pytest.approx(0.1, rel=0.03)
+
+
+def test_actions_are_clipped_to_the_env_range(tmp_path):
+    policy = DiffusionPolicy.from_checkpoint(saved_policy(tmp_path, mean=0.9, std=1.0))
+    chunks = policy.act([observation(0)] * 50, generator=1)
+    assert chunks.max() == 1.0 and chunks.min() >= -1.0
+
+
+def test_a_row_depends_only_on_its_own_observation(tmp_path):
+    policy = DiffusionPolicy.from_checkpoint(saved_policy(tmp_path))
+    with torch.no_grad():
+        for p in policy.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+    a = policy.act([observation(0, 1), observation(1, 2)], generator=3)
+    b = policy.act([observation(0, 1), observation(1, 50)], generator=3)
+    np.testing.assert_allclose(a[0], b[0], rtol=0, atol=1e-6)
+    assert not np.allclose(a[1], b[1])
+    guided = DiffusionPolicy.from_checkpoint(
+        saved_policy(tmp_path), sampling=EvalConfig(steps=2, guidance=1.5)
+    )
+    assert np.isfinite(guided.act([observation(0)], generator=0)).all()
+
+
+def test_checkpoint_errors_are_one_line(tmp_path):
+    with pytest.raises(AlterError, match="cannot read the checkpoint"):
+        DiffusionPolicy.from_checkpoint(tmp_path / "nothing.safetensors")
+    policy = DiffusionPolicy.from_checkpoint(saved_policy(tmp_path))
+    with pytest.raises(AlterError, match="observation has no 'proprio'"):
+        policy.act([{"state": np.zeros(4, np.float32)}])
+
+
+def test_panel_is_fixed_by_its_seed_with_modes_spread_evenly():
+    modes = ["a", "b", "c", "d"]
+    panel = make_panel(10, 42, modes)
+    assert panel == make_panel(10, 42, modes) and panel != make_panel(10, 43, modes)
+    assert len({e["seed"] for e in panel}) == 10
+    counts = [sum(e["mode"] == m for e in panel) for m in modes]
+    assert max(counts) - min(counts) <= 1 and sum(counts) == 10
+
+
+def test_each_agent_executes_its_own_chunk_and_replans():
+    env = FakeEnv("duo", max_steps=23)
+    env.checks_echo = True
+    policy = EchoPolicy(horizon=5)
+    result = run_episode(env, policy, seed=4, mode="up", replan_every=3, max_steps=100, generator=None)
+    assert result["length"] == 23 and result["success"] and policy.calls == 8  # ceil(23 / 3)
+    capped = run_episode(
+        FakeEnv("duo"), EchoPolicy(), seed=3, mode="up", replan_every=3, max_steps=10, generator=None
+    )
+    assert capped["length"] == 10 and not capped["success"]
+
+
+def test_evaluate_writes_one_json_with_outcomes_and_provenance(tmp_path):
+    out = tmp_path / "eval.json"
+    report = evaluate_panel(
+        saved_policy(tmp_path), "duo", 6, panel_seed=5, out=out, make_env=make_fake_env, progress=False
+    )
+    on_disk = json.loads(out.read_text())
+    assert (
+        on_disk["successes"]
+        == report["successes"]
+        == sum(e["seed"] % 2 == 0 for e in make_panel(6, 5, FakeEnv("duo").modes))
+    )
+    assert on_disk["episodes"] == 6 and len(on_disk["per_episode"]) == 6
+    assert on_disk["success_rate"] == pytest.approx(on_disk["successes"] / 6)
+    assert {"success", "length", "mode", "seed"} <= set(on_disk["per_episode"][0])
+    assert {"torch", "numpy", "mujoco", "robosuite"} <= set(on_disk["versions"])
+    assert len(on_disk["config_hash"]) == 16 and on_disk["wall_time_s"] > 0
+    assert all(e["length"] == 23 for e in on_disk["per_episode"])
+
+
+def test_an_interrupted_evaluation_leaves_no_file(tmp_path):
+    crash_seed = make_panel(4, 5, FakeEnv("duo").modes)[2]["seed"]
+
+    def crashing_env(task, **kwargs):
+        return FakeEnv(task, fail_at_seed=crash_seed, **kwargs)
+
+    out = tmp_path / "eval.json"
+    with pytest.raises(RuntimeError, match="simulated crash"):
+        evaluate_panel(saved_policy(tmp_path), "duo", 4, 5, out=out, make_env=crashing_env, progress=False)
+    assert not out.exists() and not list(tmp_path.glob(".eval.json*"))
+
+
+def test_parallel_workers_give_the_same_panel_as_one_process(tmp_path):
+    policy = saved_policy(tmp_path)
+    one = evaluate_panel(policy, "duo", 4, 9, make_env=make_fake_env, progress=False)
+    two = evaluate_panel(policy, "duo", 4, 9, workers=2, make_env=make_fake_env, progress=False)
+    strip = lambda r: [{k: v for k, v in e.items() if k != "wall_s"} for e in r["per_episode"]]  # noqa: E731
+    assert strip(one) == strip(two) and one["config_hash"] == two["config_hash"]
+
+
+def test_guidance_runs_cond_and_uncond_in_one_batched_call(tmp_path):
+    policy = DiffusionPolicy.from_checkpoint(
+        saved_policy(tmp_path), sampling=EvalConfig(steps=2, guidance=1.5)
+    )
+    with torch.no_grad():
+        for p in policy.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+    obs = policy.stack_observations([observation(0), observation(1)])
+    cond = policy.encode(obs)
+    uncond = policy.encode(obs, drop=torch.ones(2, dtype=torch.bool))
+    x, sigma = torch.randn(2, 5, 7), torch.full((2,), 0.7)
+    with torch.no_grad():
+        expected = policy.denoiser(x, sigma, uncond) + 1.5 * (
+            policy.denoiser(x, sigma, cond) - policy.denoiser(x, sigma, uncond)
+        )
+        got = policy.denoise_fn(cond, uncond, 1.5)(x, sigma)
+    torch.testing.assert_close(got, expected, rtol=1e-5, atol=1e-6)

@@ -1,0 +1,202 @@
+"""The training loop: a killed run resumes to the same weights; checkpoints reload bit-identically."""
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import yaml
+from test_sampler import write_demo_file
+
+from alter.config import SCALES
+from alter.errors import AlterError
+from alter.models.config import EvalConfig, ModelConfig, Scale, TrainConfig, get_scale
+from alter.policy import DiffusionPolicy, pretrain_base
+from alter.train import load_weights, train
+
+
+@pytest.fixture(autouse=True)
+def one_torch_thread():
+    """One intra-op thread: with a busy second core, two OpenMP threads run ~15x slower."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+TINY = ModelConfig(
+    obs_keys=("state", "proprio"), d_model=32, depth=1, heads=2, ff_dim=64, horizon=4, state_tokens=2
+)
+TINY_TRAIN = TrainConfig(steps=14, batch_size=16, checkpoint_every=6, log_every=2)
+SAMPLING = EvalConfig(sampler="heun", steps=4)
+
+
+@pytest.fixture
+def demos(tmp_path):
+    return write_demo_file(tmp_path / "demos.hdf5", episodes=[("m0", 30), ("m1", 25), ("m0", 20)])
+
+
+def run(demos, out, model=TINY, train_config=TINY_TRAIN, seed=0):
+    return pretrain_base([demos], out, model, train_config, SAMPLING, seed=seed, threads=1, progress=False)
+
+
+def weights(path: Path) -> dict[str, torch.Tensor]:
+    return load_weights(path)[0]
+
+
+def test_a_killed_run_resumes_from_its_checkpoint_to_the_same_weights(demos, tmp_path, monkeypatch):
+    whole = run(demos, tmp_path / "whole")
+    assert whole.step == 14 and whole.resumed_from == 0
+
+    import alter.policy as policy_module
+
+    real_loss = policy_module.base_denoising_loss
+
+    def dying_loss(config):
+        inner, calls = real_loss(config), [0]
+
+        def loss_fn(model, batch, generator):
+            calls[0] += 1
+            if calls[0] == 9:  # killed between the checkpoints at steps 6 and 12
+                raise KeyboardInterrupt
+            return inner(model, batch, generator)
+
+        return loss_fn
+
+    monkeypatch.setattr(policy_module, "base_denoising_loss", dying_loss)
+    with pytest.raises(KeyboardInterrupt):
+        run(demos, tmp_path / "killed")
+    killed = tmp_path / "killed"
+    assert not (killed / "model.safetensors").exists()
+    assert sorted(p.name for p in (killed / "checkpoints").iterdir()) == ["ema_0000006.safetensors"]
+    monkeypatch.setattr(policy_module, "base_denoising_loss", real_loss)
+
+    resumed = run(demos, killed)
+    assert resumed.resumed_from == 6 and resumed.step == 14
+    a, b = weights(tmp_path / "whole" / "model.safetensors"), weights(killed / "model.safetensors")
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    state_a = torch.load(tmp_path / "whole" / "train_state.pt", weights_only=True)
+    state_b = torch.load(killed / "train_state.pt", weights_only=True)
+    assert all(torch.equal(state_a["model"][k], state_b["model"][k]) for k in state_a["model"])
+    with (killed / "loss.csv").open() as handle:
+        steps = [int(row["step"]) for row in csv.DictReader(handle)]
+    assert steps == [2, 4, 6, 8, 10, 12, 14]
+    with (tmp_path / "whole" / "loss.csv").open() as h1, (killed / "loss.csv").open() as h2:
+        assert [r["loss"] for r in csv.DictReader(h1)] == [r["loss"] for r in csv.DictReader(h2)]
+
+    again = run(demos, killed)  # a finished run is not trained again
+    assert again.step == 14 and again.resumed_from == 14
+
+
+def test_resume_with_another_config_is_refused(demos, tmp_path):
+    run(demos, tmp_path / "out", train_config=TINY_TRAIN.replace(steps=5))
+    with pytest.raises(AlterError, match="different config or seed"):
+        run(demos, tmp_path / "out", train_config=TINY_TRAIN.replace(steps=5), seed=1)
+
+
+def test_checkpoint_reloads_to_bit_identical_actions(demos, tmp_path):
+    result = run(demos, tmp_path / "out")
+    obs = [{"state": np.full(5, 0.3, np.float32), "proprio": np.zeros(3, np.float32)} for _ in range(3)]
+    in_memory = result.ema.act(obs, generator=torch.Generator().manual_seed(7))
+    loaded = DiffusionPolicy.from_checkpoint(tmp_path / "out")
+    from_disk = loaded.act(obs, generator=torch.Generator().manual_seed(7))
+    assert from_disk.shape == (3, 4, 7) and np.array_equal(in_memory, from_disk)
+    assert np.array_equal(from_disk, DiffusionPolicy.from_checkpoint(tmp_path / "out").act(obs, 7))
+    assert not np.array_equal(from_disk, loaded.act(obs, 8))
+    # every EMA checkpoint is self-contained: safetensors + its config in the metadata
+    ckpt = DiffusionPolicy.from_checkpoint(tmp_path / "out" / "checkpoints" / "ema_0000012.safetensors")
+    assert ckpt.model_config == loaded.model_config
+    config = json.loads((tmp_path / "out" / "config.json").read_text())
+    assert config["model"]["state_dim"] == 5 and config["model"]["proprio_dim"] == 3
+    # normaliser statistics live in the state dict
+    state = weights(tmp_path / "out" / "model.safetensors")
+    assert {"normalisers.actions.mean", "normalisers.state.std", "normalisers.proprio.mean"} <= set(state)
+
+
+def test_rgb_pathway_trains_and_acts(tmp_path):
+    demos = write_demo_file(tmp_path / "rgb.hdf5", episodes=[("m0", 10), ("m1", 12)], image_size=32)
+    model = get_scale("smoke").model.replace(horizon=4)
+    result = run(demos, tmp_path / "out", model=model, train_config=TINY_TRAIN.replace(steps=3, batch_size=4))
+    policy = DiffusionPolicy.from_checkpoint(tmp_path / "out")
+    obs = {
+        "state": np.zeros(5, np.float32),
+        "proprio": np.zeros(3, np.float32),
+        "rgb": np.zeros((32, 32, 3), np.uint8),
+    }
+    chunk = policy.act([obs, obs], generator=0)
+    assert chunk.shape == (2, 4, 7) and np.all(np.abs(chunk) <= 1) and np.isfinite(result.final_loss)
+
+
+def test_frozen_parameters_stay_frozen(demos, tmp_path):
+    from alter.data.sampler import ChunkSampler, read_streams
+    from alter.policy import base_denoising_loss, build_policy
+
+    sampler = ChunkSampler(read_streams([demos], TINY.obs_keys), TINY.horizon)
+    policy = build_policy(TINY, SAMPLING, sampler, {"state_dim": 5, "proprio_dim": 3})
+    before = {k: v.clone() for k, v in policy.state_dict().items()}
+    trainable = [*policy.network.decoder.parameters(), *policy.network.final.parameters()]
+    config = TINY_TRAIN.replace(steps=3)
+    train(policy, base_denoising_loss(config), lambda step: sampler.sample(8, [0, step]) | {}, config,
+          tmp_path / "head", trainable=trainable, threads=1, progress=False)  # fmt: skip
+    after = policy.state_dict()
+    changed = {k for k in before if not torch.equal(before[k], after[k])}
+    assert any(k.startswith("denoiser.network.decoder.") for k in changed)
+    assert all(k.startswith(("denoiser.network.decoder.", "denoiser.network.final.")) for k in changed)
+
+
+def test_schema_defaults_are_the_dataclass_defaults():
+    schema = yaml.safe_load((Path(__file__).parents[1] / "workflow/schemas/policy.schema.yaml").read_text())
+    default = Scale().to_dict()
+    for section in ("model", "train", "eval"):
+        props = schema["$defs"][section]["properties"]
+        assert set(props) == set(default[section]), section
+        assert schema["$defs"][section]["additionalProperties"] is False
+        for key, value in default[section].items():
+            assert props[key]["default"] == value, f"{section}.{key}"
+
+
+def test_every_scale_validates_against_the_schema():
+    import jsonschema
+
+    schema = yaml.safe_load((Path(__file__).parents[1] / "workflow/schemas/policy.schema.yaml").read_text())
+    for scale in map(get_scale, SCALES):
+        for section, values in scale.to_dict().items():
+            jsonschema.validate(values, schema["$defs"][section])
+    with pytest.raises(jsonschema.ValidationError):
+        jsonschema.validate({"d_model": 128, "bogus": 1}, schema["$defs"]["model"])
+    with pytest.raises(AlterError, match="unknown key bogus"):
+        ModelConfig.from_dict({"d_model": 128, "bogus": 1})
+
+
+def test_alter_pretrain_cli_trains_the_smoke_scale_with_images(tmp_path, capsys):
+    from alter.cli import main
+
+    demos = write_demo_file(tmp_path / "rgb.hdf5", episodes=[("m0", 10), ("m1", 12)], image_size=32)
+    out = tmp_path / "base"
+    argv = [
+        "pretrain",
+        "--data",
+        str(demos),
+        "--out",
+        str(out),
+        "--scale",
+        "smoke",
+        "--steps",
+        "4",
+        "--threads",
+        "1",
+    ]
+    assert main(argv) == 0
+    assert "pretrained" in capsys.readouterr().out
+    config = json.loads((out / "config.json").read_text())
+    assert (
+        config["scale"] == "smoke"
+        and config["train"]["steps"] == 4
+        and config["model"]["obs_keys"][0] == "rgb"
+    )
+    assert DiffusionPolicy.from_checkpoint(out).model_config.image_size == 32
+    assert (
+        main(["pretrain", "--data", str(tmp_path / "none.hdf5"), "--out", str(out), "--scale", "smoke"]) == 2
+    )

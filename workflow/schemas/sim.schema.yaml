@@ -1,0 +1,72 @@
+$schema: https://json-schema.org/draft/2020-12/schema
+title: Simulation and demonstration settings
+description: >
+  Schema fragment for the `sim` and `demos` sections of a scale file; reference them as
+  sim.schema.yaml#/$defs/sim and sim.schema.yaml#/$defs/demos. Defaults are the `default` scale
+  (docs/simulation.md explains the choices; the paper scale sets max_steps to 1800 everywhere).
+$defs:
+  sim:
+    description: The simulated tasks (alter.envs.make arguments).
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      robot:
+        description: Arm model in both robot slots (Kinova3 is the authors' simulation arm and the measured default).
+        enum: [Kinova3, XArm7]
+        default: Kinova3
+      control_freq:
+        description: Control steps per simulated second (the authors used 10-20 Hz); 2 ms physics steps.
+        type: integer
+        enum: [10, 20]
+        default: 20
+      image_size:
+        description: Side of the square shoulder-camera images in pixels (rendered when obs has rgb).
+        type: integer
+        minimum: 16
+        maximum: 512
+        default: 84
+      obs:
+        description: Which per-agent observations environments produce and demos record (state is always there).
+        type: array
+        items: {enum: [state, rgb]}
+        contains: {const: state}
+        uniqueItems: true
+        default: [state]
+      fast_render:
+        description: Rendering fast path (no multisampling, reflections, shadows or pedestal meshes).
+        type: boolean
+        default: true
+      max_steps:
+        description: Episode cap in env steps per task (the paper's cap is 1800; scripted experts need ~140 / ~215 / ~225).
+        type: object
+        additionalProperties: false
+        default: {}
+        properties:
+          place_return: {type: integer, minimum: 1, maximum: 1800, default: 450}
+          wipe_return: {type: integer, minimum: 1, maximum: 1800, default: 600}
+          place_wipe: {type: integer, minimum: 1, maximum: 1800, default: 700}
+  demos:
+    description: Scripted expert demonstrations (alter demos); successful episodes only.
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      source_episodes:
+        description: Single-arm expert episodes per source task (the base policy's training data).
+        type: object
+        additionalProperties: false
+        default: {}
+        properties:
+          place_return: {type: integer, minimum: 1, default: 60}
+          wipe_return: {type: integer, minimum: 1, default: 60}
+      collab_episodes:
+        description: Two-arm episodes collected once; the adaptation budgets are its nested prefixes (largest budget).
+        type: integer
+        minimum: 1
+        default: 60
+      seed:
+        description: Base seed of the demos; episode k's seed derives from it and k only.
+        type: integer
+        minimum: 0
+        default: 0
