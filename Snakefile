@@ -20,6 +20,8 @@ RESULTS = f"results/{SCALE}"
 LOGS = f"results/{SCALE}/logs"
 
 
+include: "workflow/rules/demos.smk"
+include: "workflow/rules/base.smk"
 include: "workflow/rules/hardware.smk"
 include: "workflow/rules/report.smk"
 
@@ -35,6 +37,8 @@ if not REPORT:
 rule all:
     default_target: True
     input:
+        expand(f"{RESULTS}/eval/base/source_{{task}}.json", task=SOURCE_TASKS),
+        rules.collab_demos.output,
         f"{RESULTS}/eval/hardware/summary.json",
         rules.tables.output,
         rules.figures.output,

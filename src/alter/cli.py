@@ -7,6 +7,7 @@ so `alter --help` stays fast.
 
 import argparse
 import importlib
+import os
 import sys
 import traceback
 
@@ -37,6 +38,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    # Headless rendering: EGL on Mesa's llvmpipe unless the caller chose (osmesa also works).
+    os.environ.setdefault("MUJOCO_GL", "egl")
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

@@ -4,6 +4,21 @@ scale: default
 seed: 0
 threads: 2
 
+sim:
+  robot: Kinova3
+  obs: [state]
+  max_steps: {place_return: 450, wipe_return: 600, place_wipe: 700}
+
+demos:  # 60 expert demos per source task for the base; 60 two-arm demos (budgets 20/40/60 are prefixes)
+  source_episodes: {place_return: 60, wipe_return: 60}
+  collab_episodes: 60
+  seed: 0
+
+panels:
+  source_episodes: 50
+  source_seed: 101
+  workers: 2
+
 model:  # low-dimensional `state` view + proprioception, a small DiT trunk (1.12M parameters)
   obs_keys: [state, proprio]
   state_tokens: 4

@@ -4,6 +4,22 @@ scale: paper
 seed: 0
 threads: 8
 
+sim:  # 128 x 128 shoulder cameras; the paper's 1,800-step cap
+  robot: Kinova3
+  obs: [state, rgb]
+  image_size: 128
+  max_steps: {place_return: 1800, wipe_return: 1800, place_wipe: 1800}
+
+demos:  # 400 expert demos for the base (the paper used 400 of 600); 60 two-arm demos
+  source_episodes: {place_return: 200, wipe_return: 200}
+  collab_episodes: 60
+  seed: 0
+
+panels:  # 100 + 100 source episodes per policy
+  source_episodes: 100
+  source_seed: 101
+  workers: 8
+
 model:  # one 128 x 128 shoulder camera + proprioception: 17,446,215 parameters with a 13-D proprio
   obs_keys: [rgb, proprio]
   image_size: 128

@@ -4,6 +4,22 @@ scale: smoke
 seed: 0
 threads: 2
 
+sim:  # 32 x 32 images so the RGB path runs in CI; short caps keep failing rollouts short
+  robot: Kinova3
+  obs: [state, rgb]
+  image_size: 32
+  max_steps: {place_return: 200, wipe_return: 300, place_wipe: 300}
+
+demos:
+  source_episodes: {place_return: 4, wipe_return: 2}
+  collab_episodes: 4
+  seed: 0
+
+panels:
+  source_episodes: 2
+  source_seed: 101
+  workers: 2
+
 model:  # base denoiser: 32 x 32 images (1 image token) + state + proprio, a tiny trunk
   obs_keys: [rgb, state, proprio]
   image_size: 32
@@ -25,3 +41,4 @@ eval:
   sampler: heun
   steps: 3
   replan_every: 15
+  max_steps: 60  # a few replans: the smoke policy is not trained to succeed

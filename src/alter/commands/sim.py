@@ -1,0 +1,231 @@
+"""`alter demos`, `alter experts`, `alter video`, `alter bench sim`: scripted demonstrations, expert
+success rates, replays and simulator speed."""
+
+import argparse
+import json
+import sys
+
+TASKS = ("place_return", "wipe_return", "place_wipe")
+MAX_ATTEMPTS = 10  # per episode slot before `alter demos` gives up on the expert
+
+
+def parse_obs(text: str) -> tuple[str, ...]:
+    from alter.errors import AlterError
+
+    keys = tuple(k.strip() for k in text.split(",") if k.strip())
+    if "state" not in keys or set(keys) - {"state", "rgb"}:
+        raise AlterError(f"--obs {text!r}: use 'state' or 'state,rgb'")
+    return keys
+
+
+def demos(args: argparse.Namespace) -> int:
+    import numpy as np
+    from tqdm import tqdm
+
+    import alter.envs as envs
+    from alter.data.store import EpisodeWriter, env_metadata
+    from alter.errors import AlterError
+    from alter.experts import make_expert, run_episode
+    from alter.experts.rollout import episode_seed
+    from alter.logs import stage
+
+    if args.episodes < 1:
+        raise AlterError(f"--episodes {args.episodes}: must be at least 1")
+    obs = parse_obs(args.obs)
+    env = envs.make(
+        args.task, robot=args.robot, obs=obs, image_size=args.image_size, max_steps=args.max_steps
+    )
+    expert = make_expert(env)
+    stats = {m: {"attempts": 0, "successes": 0, "lengths": []} for m in env.modes}
+    meta = env_metadata(env)
+    extra = {"seed": args.seed, "episodes": args.episodes, "source": "scripted expert (alter.experts)"}
+    try:
+        with (
+            stage(f"demos {args.task}: {args.episodes} expert episodes -> {args.out}"),
+            EpisodeWriter(args.out, meta, extra) as writer,
+        ):
+            for index in tqdm(range(args.episodes), desc=f"demos {args.task}", unit="ep", file=sys.stderr):
+                mode = index % len(env.modes)  # round robin over modes
+                for attempt in range(MAX_ATTEMPTS):
+                    episode = run_episode(env, episode_seed(args.seed, index, attempt), mode, expert=expert)
+                    s = stats[env.modes[mode]]
+                    s["attempts"] += 1
+                    if episode.success:
+                        s["successes"] += 1
+                        s["lengths"].append(episode.length)
+                        writer.add(episode)
+                        break
+                else:
+                    raise AlterError(
+                        f"{args.out}: the {args.task} expert failed {MAX_ATTEMPTS} times in a row at episode "
+                        f"{index} (mode {env.modes[mode]}); check the scene constants in alter/envs/scene.py"
+                    )
+            summary = {
+                m: {
+                    "attempts": s["attempts"],
+                    "successes": s["successes"],
+                    "success_rate": s["successes"] / max(s["attempts"], 1),
+                    "mean_length": float(np.mean(s["lengths"])) if s["lengths"] else None,
+                }
+                for m, s in stats.items()
+            }
+            attempts = sum(s["attempts"] for s in stats.values())
+            writer.extra.update({"attempts": attempts, "expert_stats": summary})
+    finally:
+        env.close()
+    print(f"wrote {args.episodes} successful {args.task} episodes to {args.out} after {attempts} attempts")
+    json.dump(summary, sys.stdout, indent=2, sort_keys=True)
+    print()
+    return 0
+
+
+def experts(args: argparse.Namespace) -> int:
+    import alter.envs as envs
+    from alter.experts.rollout import evaluate_expert
+    from alter.io import write_json_atomic
+    from alter.logs import stage
+
+    env = envs.make(args.task, robot=args.robot, max_steps=args.max_steps)
+    try:
+        with stage(f"experts {args.task} ({args.robot}): {args.episodes} episodes"):
+            report = {
+                "task": args.task,
+                "robot": args.robot,
+                "seed": args.seed,
+                "per_mode": evaluate_expert(env, args.episodes, args.seed),
+            }
+    finally:
+        env.close()
+    json.dump(report, sys.stdout, indent=2, sort_keys=True)
+    print()
+    if args.out:
+        write_json_atomic(args.out, report)
+    return 0
+
+
+def video(args: argparse.Namespace) -> int:
+    import imageio.v2 as imageio
+    import numpy as np
+    from tqdm import tqdm
+
+    import alter.envs as envs
+    from alter.data.store import read_demo, validate
+    from alter.envs.wrapper import FRONT_CAMERA
+    from alter.errors import AlterError
+    from alter.io import atomic_path
+
+    suffix = str(args.out).rsplit(".", 1)[-1].lower()
+    if suffix not in ("gif", "mp4"):
+        raise AlterError(f"--out {args.out}: write a .gif or an .mp4")
+    if suffix == "mp4":
+        try:
+            import imageio_ffmpeg  # noqa: F401
+        except ImportError:
+            raise AlterError(
+                f"--out {args.out}: mp4 needs the imageio-ffmpeg package, which this environment lacks; "
+                "write a .gif instead (or pip install imageio-ffmpeg)"
+            ) from None
+    meta = validate(args.demo)
+    demo = read_demo(args.demo, args.index)
+    attrs = demo["attrs"]
+    env = envs.make(meta["task"], robot=meta.get("robot", "Kinova3"), max_steps=meta.get("max_steps"))
+    try:
+        env.reset(seed=attrs["seed"], mode=attrs["mode_index"])
+        if not np.allclose(env.flat_state(), demo["states"][0]):
+            print(f"warning: {args.demo}: the stored initial state differs from this code's reset; "
+                  "replaying the stored states anyway (dirt tiles may differ)", file=sys.stderr)  # fmt: skip
+        frames = []
+        cameras = [*env.cameras, FRONT_CAMERA]
+        for t in tqdm(range(0, len(demo["states"]), args.every), desc="video", unit="frame", file=sys.stderr):
+            for k in range(max(0, t - args.every + 1), t + 1):  # keep the dirt mask in step
+                env.replay_state(demo["states"][k])
+            frames.append(np.concatenate([env.render(c, args.size) for c in cameras], axis=1))
+    finally:
+        env.close()
+    fps = meta.get("control_freq", 20) / args.every
+    with atomic_path(args.out) as tmp:
+        if suffix == "gif":
+            imageio.mimsave(tmp, frames, duration=1000.0 / fps, loop=0)
+        else:
+            imageio.mimsave(tmp, frames, fps=fps)
+    print(f"wrote {args.out}: {len(frames)} frames of {demo['name']} ({attrs['task']}, {attrs['mode']}); "
+          f"views: {', '.join(cameras)}")  # fmt: skip
+    return 0
+
+
+def bench_sim(args: argparse.Namespace) -> int:
+    from alter.envs.bench import benchmark
+    from alter.io import write_json_atomic
+    from alter.logs import stage
+
+    with stage("bench sim"):
+        report = benchmark(robot=args.robot, tasks=args.tasks, steps=args.steps, image_size=args.image_size)
+    json.dump(report, sys.stdout, indent=2, sort_keys=True)
+    print()
+    write_json_atomic(args.out, report)
+    print(f"wrote {args.out}", file=sys.stderr)
+    if args.frames:
+        from alter.envs.bench import write_sample_frames
+
+        for path in write_sample_frames(args.frames, robot=args.robot):
+            print(f"wrote {path}", file=sys.stderr)
+    return 0
+
+
+def _bench_subparsers(subparsers: argparse._SubParsersAction) -> argparse._SubParsersAction:
+    """The `bench` group's sub-commands, created here or shared with another command module."""
+    bench = subparsers.choices.get("bench")
+    if bench is None:
+        bench = subparsers.add_parser("bench", help="measure speeds on this machine")
+        return bench.add_subparsers(dest="bench_command", metavar="WHAT", required=True)
+    for action in bench._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            return action
+    return bench.add_subparsers(dest="bench_command", metavar="WHAT", required=True)
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    robots = ("Kinova3", "XArm7")
+    parser = subparsers.add_parser(
+        "demos", help="scripted expert demonstrations -> HDF5 (successful episodes only)"
+    )
+    parser.add_argument("--task", required=True, choices=TASKS)
+    parser.add_argument("--episodes", type=int, required=True, help="successful episodes to keep")
+    parser.add_argument("--seed", type=int, required=True, help="base seed; episode k's seed derives from it")
+    parser.add_argument("--out", required=True, help="output .hdf5 (written atomically)")
+    parser.add_argument("--obs", default="state", help="'state' or 'state,rgb' (default: state)")
+    parser.add_argument("--image-size", type=int, default=84)
+    parser.add_argument("--robot", default="Kinova3", choices=robots)
+    parser.add_argument("--max-steps", type=int, default=None, help="episode cap (default 1800)")
+    parser.set_defaults(func=demos)
+
+    parser = subparsers.add_parser(
+        "experts", help="scripted-expert success rate and episode length per mode (JSON)"
+    )
+    parser.add_argument("--task", required=True, choices=TASKS)
+    parser.add_argument("--episodes", type=int, default=60)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--robot", default="Kinova3", choices=robots)
+    parser.add_argument("--max-steps", type=int, default=None, help="episode cap (default 1800)")
+    parser.add_argument("--out", default=None, help="also write the JSON here")
+    parser.set_defaults(func=experts)
+
+    parser = subparsers.add_parser(
+        "video", help="replay a stored episode: both shoulder views + a front view"
+    )
+    parser.add_argument("--demo", required=True, help="episode file (.hdf5)")
+    parser.add_argument("--index", type=int, default=0, help="demo index K (data/demo_K)")
+    parser.add_argument("--out", required=True, help="output .gif or .mp4")
+    parser.add_argument("--size", type=int, default=128, help="pixels per view (square)")
+    parser.add_argument("--every", type=int, default=1, help="keep every n-th step")
+    parser.set_defaults(func=video)
+
+    bench = _bench_subparsers(subparsers)
+    parser = bench.add_parser("sim", help="env steps/s, render ms/frame, reset ms, physics bound (JSON)")
+    parser.add_argument("--out", default="results/bench/sim.json")
+    parser.add_argument("--robot", default="Kinova3", choices=robots)
+    parser.add_argument("--tasks", nargs="+", default=list(TASKS), choices=TASKS)
+    parser.add_argument("--steps", type=int, default=200, help="env steps timed per measurement")
+    parser.add_argument("--image-size", type=int, default=84)
+    parser.add_argument("--frames", default=None, help="also write one sample PNG per task and camera here")
+    parser.set_defaults(func=bench_sim)

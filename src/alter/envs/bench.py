@@ -1,0 +1,167 @@
+"""Simulator speed: env steps/s, render ms per frame, reset ms, and the raw-physics bound.
+
+Steps are timed on scripted-expert episodes (realistic contacts), restarting episodes as needed.
+The physics bound is mujoco.mj_step alone on the same model, expressed in env steps/s
+(mj_step calls per second / substeps per env step); physics_bound_fraction is how much of it
+the env step reaches. `robosuite_loop_steps_per_s` runs robosuite's own MujocoEnv.step on the same
+scene for comparison with our lean step loop.
+"""
+
+import os
+import platform
+import time
+
+import mujoco
+import numpy as np
+from robosuite import macros
+
+from alter.data.store import package_versions
+from alter.envs import TASKS, make, scene
+from alter.experts import make_expert
+
+SUBSTEPS = round(1.0 / scene.CONTROL_FREQ / macros.SIMULATION_TIMESTEP)
+
+
+def _timed_steps(env, steps: int, seed: int = 0, step_fn=None, record=None) -> float:
+    """Env steps/s over `steps` expert-driven steps (time spent inside env.step only). `record`, a
+    list, receives (qpos, qvel, ctrl) before every step for the physics bound."""
+    expert = make_expert(env)
+    env.reset(seed=seed, mode=0)
+    expert.reset()
+    elapsed, done, episode = 0.0, False, 0
+    data = env.env.sim.data
+    for _ in range(steps):
+        if done or expert.done:
+            episode += 1
+            env.reset(seed=seed + episode, mode=episode % len(env.modes))
+            expert.reset()
+        actions = expert.act()
+        if record is not None:
+            record.append((data.qpos.copy(), data.qvel.copy(), data.ctrl.copy()))
+        start = time.perf_counter()
+        if step_fn is None:
+            _, done, _ = env.step(actions)
+        else:
+            done = step_fn(env, actions)
+        elapsed += time.perf_counter() - start
+    return steps / elapsed
+
+
+def _robosuite_step(env, actions) -> bool:
+    """robosuite's own step loop (MujocoEnv.step: per-substep observable updates, robot.control)."""
+    from robosuite.environments.base import MujocoEnv
+
+    MujocoEnv.step(env.env, np.clip(np.concatenate(actions), -1, 1))
+    env.env.update_wipe()
+    return False
+
+
+def _render_ms(env, size: int, frames: int = 30) -> float:
+    camera = env.cameras[0]
+    env.render(camera, size)  # context creation and first upload are not per-frame costs
+    start = time.perf_counter()
+    for _ in range(frames):
+        env.render(camera, size)
+    return 1000.0 * (time.perf_counter() - start) / frames
+
+
+def _reset_ms(env, n: int = 10) -> float:
+    start = time.perf_counter()
+    for i in range(n):
+        env.reset(seed=i)
+    return 1000.0 * (time.perf_counter() - start) / n
+
+
+def _physics_bound(env, states) -> float:
+    """mujoco.mj_step alone from the recorded states of the timed episodes, in env steps/s."""
+    raw = env.env
+    model = raw.sim.model._model
+    data = mujoco.MjData(model)
+    per_step = round(raw.control_timestep / raw.model_timestep)
+    elapsed = 0.0
+    for qpos, qvel, ctrl in states:
+        data.qpos[:], data.qvel[:], data.ctrl[:] = qpos, qvel, ctrl
+        start = time.perf_counter()
+        for _ in range(per_step):
+            mujoco.mj_step(model, data)
+        elapsed += time.perf_counter() - start
+    return len(states) / elapsed
+
+
+def benchmark_task(task: str, robot: str, steps: int, image_size: int) -> dict:
+    out = {}
+    env = make(task, robot=robot)
+    try:
+        out["reset_ms"] = _reset_ms(env)
+        states = []
+        out["steps_per_s"] = _timed_steps(env, steps, record=states)
+        out["robosuite_loop_steps_per_s"] = _timed_steps(env, steps, step_fn=_robosuite_step)
+        out["physics_bound_steps_per_s"] = _physics_bound(env, states)
+        out["physics_bound_fraction"] = out["steps_per_s"] / out["physics_bound_steps_per_s"]
+        out["render_ms_per_frame"] = _render_ms(env, image_size)
+        out["n_agents"] = env.n_agents
+    finally:
+        env.close()
+    env = make(task, robot=robot, obs=("state", "rgb"), image_size=image_size)
+    try:
+        out["steps_per_s_with_images"] = _timed_steps(env, max(steps // 2, 1))
+    finally:
+        env.close()
+    env = make(task, robot=robot, fast_render=False)
+    try:
+        out["stock_render_ms_per_frame"] = _render_ms(env, image_size)
+    finally:
+        env.close()
+    out["substeps_per_step"] = SUBSTEPS
+    return out
+
+
+def benchmark(
+    robot: str = "Kinova3", tasks=TASKS, steps: int = 200, image_size: int = scene.IMAGE_SIZE
+) -> dict:
+    start = time.perf_counter()
+    report = {
+        "robot": robot,
+        "image_size": image_size,
+        "steps_timed": steps,
+        "control_freq": scene.CONTROL_FREQ,
+        "machine": {
+            "cpus": os.cpu_count(),
+            "platform": platform.platform(),
+            "mujoco_gl": os.environ.get("MUJOCO_GL"),
+        },
+        "versions": package_versions(),
+        "tasks": {task: benchmark_task(task, robot, steps, image_size) for task in tasks},
+    }
+    report["wall_s"] = time.perf_counter() - start
+    return report
+
+
+SAMPLE_FRAME_STEPS = {"place_return": 20, "wipe_return": 20, "place_wipe": 110}
+
+
+def write_sample_frames(out_dir, size: int = 256, robot: str = "Kinova3") -> list[str]:
+    """One PNG per task and shoulder camera, mid-episode (expert driving): docs/frames/."""
+    from pathlib import Path
+
+    import imageio.v2 as imageio
+
+    from alter.io import atomic_path
+
+    written = []
+    for task, steps in SAMPLE_FRAME_STEPS.items():
+        env = make(task, robot=robot)
+        try:
+            expert = make_expert(env)
+            env.reset(seed=0, mode=0)
+            expert.reset()
+            for _ in range(steps):
+                env.step(expert.act())
+            for agent, camera in enumerate(env.cameras):
+                path = Path(out_dir) / f"{task}_agent{agent}.png"
+                with atomic_path(path) as tmp:
+                    imageio.imwrite(tmp, env.render(camera, size))
+                written.append(str(path))
+        finally:
+            env.close()
+    return written

@@ -1,0 +1,149 @@
+"""A lean per-substep OSC torque loop with robosuite's arithmetic (the env step's hot path).
+
+robosuite computes a robot's torques at every 2 ms physics substep through ~40 Python calls per arm
+(controller bookkeeping, name lookups, two Jacobian calls per site, a second base-pose lookup, the
+gripper controller). Only the OSC law itself depends on the substep's state; the goal is set once per
+control step. `ArmTorques` runs robosuite's own code on the first substep of a control step (goal
+update, torques, the gripper command, which depends on the goal only) and evaluates the OSC law on
+the other substeps with the same operations in one compiled call (osc_law), reusing robosuite's own numba kernels
+(opspace_matrices, nullspace_torques, orientation_error). tests/test_envs.py checks that trajectories
+agree with robosuite's FixedBaseRobot.control to float rounding.
+"""
+
+import mujoco
+import numba
+import numpy as np
+from robosuite.controllers.parts.arm.osc import OperationalSpaceController
+from robosuite.utils.control_utils import nullspace_torques, opspace_matrices, orientation_error
+
+
+@numba.njit(cache=True)
+def osc_law(jacp, jacr, cjacp, cjacr, qvel, qpos, qvel_index, qpos_index, mass_matrix_full, origin_pos,
+            origin_ori, ref_pos, ref_ori, goal_pos, goal_ori, kp, kd, initial_joint, bias, uncoupling):  # fmt: skip
+    """robosuite's OperationalSpaceController.run_controller (fixed impedance, base input frame, no
+    interpolator) on the current substep's kinematics, in one compiled call."""
+    n = qvel_index.shape[0]
+    j_pos = np.empty((3, n))
+    j_ori = np.empty((3, n))
+    mass_matrix = np.empty((n, n))
+    joint_pos = np.empty(n)
+    joint_vel = np.empty(n)
+    for a in range(n):
+        ia = qvel_index[a]
+        for r in range(3):
+            j_pos[r, a] = jacp[r, ia]
+            j_ori[r, a] = jacr[r, ia]
+        for b in range(n):
+            mass_matrix[a, b] = mass_matrix_full[ia, qvel_index[b]]
+        joint_pos[a] = qpos[qpos_index[a]]
+        joint_vel[a] = qvel[ia]
+    j_full = np.vstack((j_pos, j_ori))
+    ref_pos_vel = np.dot(jacp, qvel)
+    ref_ori_vel = np.dot(jacr, qvel)
+    desired_world_pos = origin_pos + np.dot(origin_ori, goal_pos)
+    desired_world_ori = np.dot(origin_ori, goal_ori)
+    ori_error = orientation_error(desired_world_ori, ref_ori)
+    position_error = desired_world_pos - ref_pos
+    vel_pos_error = -(ref_pos_vel - np.dot(cjacp, qvel))
+    desired_force = position_error * kp[0:3] + vel_pos_error * kd[0:3]
+    vel_ori_error = -(ref_ori_vel - np.dot(cjacr, qvel))
+    desired_torque = ori_error * kp[3:6] + vel_ori_error * kd[3:6]
+    lambda_full, lambda_pos, lambda_ori, nullspace_matrix = opspace_matrices(
+        mass_matrix, j_full, j_pos, j_ori
+    )
+    if uncoupling:
+        wrench = np.concatenate((np.dot(lambda_pos, desired_force), np.dot(lambda_ori, desired_torque)))
+    else:
+        wrench = np.dot(lambda_full, np.concatenate((desired_force, desired_torque)))
+    torques = np.dot(j_full.T, wrench) + bias
+    torques += nullspace_torques(mass_matrix, nullspace_matrix, initial_joint, joint_pos, joint_vel)
+    return torques
+
+
+class ArmTorques:
+    """Per-substep torques of one single-arm robot under robosuite's OSC (fixed impedance, no
+    interpolator, input frame "base") plus its gripper command."""
+
+    def __init__(self, sim, robot):
+        self.sim = sim
+        self.robot = robot
+        cc = robot.composite_controller
+        (self.arm,) = robot.arms
+        self.osc = cc.part_controllers[self.arm]
+        if not isinstance(self.osc, OperationalSpaceController) or self.osc.input_ref_frame != "base":
+            raise ValueError("ArmTorques mirrors robosuite's OSC with input_ref_frame='base' only")
+        if self.osc.interpolator_pos is not None or self.osc.interpolator_ori is not None:
+            raise ValueError("ArmTorques does not implement OSC interpolators")
+        self.gripper_name = robot.get_gripper_name(self.arm)
+        model = sim.model
+        self.ref_site = model.site_name2id(self.osc.ref_name)
+        self.center_site = model.site_name2id(f"{self.osc.naming_prefix}{self.osc.part_name}_center")
+        self.qpos_index = np.asarray(self.osc.qpos_index, dtype=np.int64)
+        self.qvel_index = np.asarray(self.osc.qvel_index, dtype=np.int64)
+        self.arm_act = np.asarray(robot._ref_actuators_indexes_dict[self.arm])
+        self.arm_low = model.actuator_ctrlrange[self.arm_act, 0].copy()
+        self.arm_high = model.actuator_ctrlrange[self.arm_act, 1].copy()
+        self.grip_act = np.asarray(robot._ref_actuators_indexes_dict[self.gripper_name])
+        grip_range = model.actuator_ctrlrange[self.grip_act]
+        self.grip_low, self.grip_high = grip_range[:, 0].copy(), grip_range[:, 1].copy()
+        nv = model.nv
+        self._jacp = np.zeros((3, nv))
+        self._jacr = np.zeros((3, nv))
+        self._cjacp = np.zeros((3, nv))
+        self._cjacr = np.zeros((3, nv))
+        self.grip_ctrl = None
+
+    def policy_substep(self, action, ctrl) -> None:
+        """First substep of a control step: exactly robosuite's FixedBaseRobot.control(policy_step=True)
+        (minus its proprio buffers), which sets the goal and may use state cached before this substep."""
+        cc = self.robot.composite_controller
+        cc.update_state()
+        cc.set_goal(action)
+        applied = cc.run_controller(self.robot._enabled_parts)
+        ctrl[self.arm_act] = np.clip(applied[self.arm], self.arm_low, self.arm_high)
+        osc = self.osc
+        self._kp = np.asarray(osc.kp, dtype=np.float64)
+        self._kd = np.asarray(osc.kd, dtype=np.float64)
+        self._initial_joint = np.asarray(osc.initial_joint, dtype=np.float64)
+        # the gripper command depends on the goal only: reuse it for the other substeps
+        self.grip_ctrl = np.clip(applied[self.gripper_name], self.grip_low, self.grip_high)
+        ctrl[self.grip_act] = self.grip_ctrl
+
+    def apply(self, mass_matrix_full, ctrl) -> None:
+        """Any later substep: robosuite's OSC law on the fresh state, written into `ctrl` with the
+        gripper command."""
+        data = self.sim.data._data
+        model = self.sim.model._model
+        osc = self.osc
+        mujoco.mj_jacSite(model, data, self._jacp, self._jacr, self.ref_site)
+        mujoco.mj_jacSite(model, data, self._cjacp, self._cjacr, self.center_site)
+        torques = osc_law(
+            self._jacp,
+            self._jacr,
+            self._cjacp,
+            self._cjacr,
+            data.qvel,
+            data.qpos,
+            self.qvel_index,
+            self.qpos_index,
+            mass_matrix_full,
+            data.site_xpos[self.center_site],
+            data.site_xmat[self.center_site].reshape(3, 3),
+            data.site_xpos[self.ref_site],
+            data.site_xmat[self.ref_site].reshape(3, 3),
+            np.asarray(osc.goal_pos, dtype=np.float64),
+            np.asarray(osc.goal_ori, dtype=np.float64),
+            self._kp,
+            self._kd,
+            self._initial_joint,
+            data.qfrc_bias[self.qvel_index],
+            bool(osc.uncoupling),
+        )
+        ctrl[self.arm_act] = np.clip(torques, self.arm_low, self.arm_high)
+        ctrl[self.grip_act] = self.grip_ctrl
+
+
+def full_mass_matrix(sim, out: np.ndarray) -> np.ndarray:
+    """The dense nv x nv mass matrix of the current substep (shared by all arms)."""
+    mujoco.mj_fullM(sim.model._model, out, sim.data._data.qM)
+    return out

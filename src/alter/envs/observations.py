@@ -1,0 +1,140 @@
+"""Per-agent observations: what one robot's own sensors report, in that robot's own base frame.
+
+`state` is a fixed layout shared by all three tasks (STATE_FIELDS): what the agent's shoulder camera
+could see. An object or scene element that the task does not have is encoded as all zeros, including
+its `present` flag, wherever it is absent. Nothing here reads the other robot's joints or sensors.
+`proprio` is the agent's own end-effector pose and finger gap.
+"""
+
+import numpy as np
+
+from alter.envs import scene
+
+STATE_FIELDS = (
+    ("tray_present", 1),
+    ("tray_pos", 3),  # centre of the tray's base box
+    ("tray_quat", 4),  # w, x, y, z with w >= 0
+    ("sponge_present", 1),
+    ("sponge_pos", 3),
+    ("sponge_quat", 4),
+    ("dest_pad0_present", 1),
+    ("dest_pad0_target", 1),  # 1 on the pad the tray visits in this mode (it is drawn green)
+    ("dest_pad0_pos", 3),
+    ("dest_pad1_present", 1),
+    ("dest_pad1_target", 1),
+    ("dest_pad1_pos", 3),
+    ("return_pad_present", 1),
+    ("return_pad_pos", 3),
+    ("sponge_pad_present", 1),
+    ("sponge_pad_pos", 3),
+    ("dirt_present", 1),
+    ("dirt_pos", 3),  # dirt patch centre
+    ("dirt_mask", scene.N_TILES),  # 1 = still dirty, x-major tile order (scene.TILE_CENTRES)
+)
+PROPRIO_FIELDS = (
+    ("eef_pos", 3),  # grip site
+    ("eef_quat", 4),  # w, x, y, z with w >= 0
+    ("finger_gap", 1),  # distance between the two finger pads (m)
+)
+
+
+def _slices(fields):
+    out, start = {}, 0
+    for name, size in fields:
+        out[name] = slice(start, start + size)
+        start += size
+    return out, start
+
+
+STATE_SLICES, STATE_DIM = _slices(STATE_FIELDS)
+PROPRIO_SLICES, PROPRIO_DIM = _slices(PROPRIO_FIELDS)
+
+
+def mat_to_quat(mat) -> np.ndarray:
+    """Rotation matrix -> unit quaternion (w, x, y, z) with w >= 0."""
+    m = np.asarray(mat, dtype=float)
+    tr = m[0, 0] + m[1, 1] + m[2, 2]
+    if tr > 0:
+        s = 2.0 * np.sqrt(tr + 1.0)
+        q = np.array((0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s))
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
+        q = np.array(((m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s))
+    elif m[1, 1] > m[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
+        q = np.array(((m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s))
+    else:
+        s = 2.0 * np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
+        q = np.array(((m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s))
+    q /= np.linalg.norm(q)
+    return q if q[0] >= 0 else -q
+
+
+def quat_to_mat(q) -> np.ndarray:
+    w, x, y, z = np.asarray(q, dtype=float) / np.linalg.norm(q)
+    return np.array(
+        (
+            (1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
+            (2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
+            (2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)),
+        )
+    )
+
+
+class BaseFrame:
+    """A robot's base frame: world -> base transforms of points and orientations."""
+
+    def __init__(self, pos, rot):
+        self.pos = np.asarray(pos, dtype=float)
+        self.rot = np.asarray(rot, dtype=float)
+
+    def point(self, p) -> np.ndarray:
+        return self.rot.T @ (np.asarray(p, dtype=float) - self.pos)
+
+    def mat(self, m) -> np.ndarray:
+        return self.rot.T @ np.asarray(m, dtype=float)
+
+    def quat(self, q_wxyz) -> np.ndarray:
+        return mat_to_quat(self.mat(quat_to_mat(q_wxyz)))
+
+
+def agent_frame(env, agent: int) -> BaseFrame:
+    return BaseFrame(env.base_pos[agent], env.base_rot[agent])
+
+
+def agent_state(env, agent: int) -> np.ndarray:
+    """The `state` vector of one agent (float32, STATE_DIM), from object poses only."""
+    frame = agent_frame(env, agent)
+    out = np.zeros(STATE_DIM, dtype=np.float64)
+
+    def put(name, value):
+        out[STATE_SLICES[name]] = value
+
+    if env.HAS_TRAY:
+        put("tray_present", 1.0)
+        put("tray_pos", frame.point(env.tray_pos()))
+        put("tray_quat", frame.quat(env.tray_quat()))
+        for i, offset in enumerate(scene.DEST_PAD_OFFSETS):
+            put(f"dest_pad{i}_present", 1.0)
+            put(f"dest_pad{i}_target", float(i == env.target_pad))
+            put(f"dest_pad{i}_pos", frame.point(scene.table_point(offset)))
+        put("return_pad_present", 1.0)
+        put("return_pad_pos", frame.point(scene.table_point(scene.RETURN_PAD_OFFSET)))
+    if env.HAS_SPONGE:
+        put("sponge_present", 1.0)
+        put("sponge_pos", frame.point(env.sponge_pos()))
+        put("sponge_quat", frame.quat(env.sponge_quat()))
+        put("sponge_pad_present", 1.0)
+        put("sponge_pad_pos", frame.point(scene.table_point(scene.SPONGE_PAD_OFFSETS[env.sponge_side])))
+        put("dirt_present", 1.0)
+        put("dirt_pos", frame.point(scene.TABLE_TOP))
+        put("dirt_mask", (~env.wiped).astype(np.float64))
+    return out.astype(np.float32)
+
+
+def agent_proprio(env, agent: int) -> np.ndarray:
+    """The `proprio` vector of one agent (float32, PROPRIO_DIM)."""
+    frame = agent_frame(env, agent)
+    return np.concatenate(
+        [frame.point(env.eef_pos(agent)), mat_to_quat(frame.mat(env.eef_mat(agent))), [env.finger_gap(agent)]]
+    ).astype(np.float32)

@@ -1,0 +1,163 @@
+"""AlterEnv: the thin multi-agent wrapper the rest of the project uses (see alter.envs for the API)."""
+
+import mujoco
+import numpy as np
+
+from alter.envs import observations, scene
+from alter.envs.models import shoulder_camera_name
+from alter.envs.tasks import ENV_CLASSES
+from alter.errors import AlterError
+
+OBS_KEYS = ("state", "rgb")
+FRONT_CAMERA = "frontview"
+
+
+def apply_fast_render(model) -> None:
+    """Rendering fast path on a compiled model: no multisampling, no reflections, no shadows."""
+    model.vis.quality.offsamples = 0
+    model.mat_reflectance[:] = 0.0
+    model.light_castshadow[:] = 0
+
+
+def episode_streams(seed: int):
+    """Two independent generators per episode seed: one picks the mode, one draws the initial state,
+    so an episode's initial state does not depend on whether the caller chose its mode."""
+    mode_seq, state_seq = np.random.SeedSequence(seed).spawn(2)
+    return np.random.default_rng(mode_seq), np.random.default_rng(state_seq)
+
+
+class AlterEnv:
+    """One task with one robot per agent; every agent sees only its own sensors."""
+
+    def __init__(
+        self,
+        task: str,
+        robot: str = "Kinova3",
+        obs=("state",),
+        image_size: int = scene.IMAGE_SIZE,
+        seed: int | None = None,
+        max_steps: int | None = None,
+        control_freq: int = scene.CONTROL_FREQ,
+        fast_render: bool = True,
+    ):
+        if task not in ENV_CLASSES:
+            raise AlterError(f"unknown task {task!r}; use one of {sorted(ENV_CLASSES)}")
+        if robot not in scene.ROBOTS:
+            raise AlterError(f"unknown robot {robot!r}; use one of {list(scene.ROBOTS)}")
+        obs = tuple(obs)
+        unknown = set(obs) - set(OBS_KEYS)
+        if unknown or "state" not in obs:
+            raise AlterError(f"obs {obs!r}: must contain 'state' and only keys from {OBS_KEYS}")
+        self.task = task
+        self.robot = robot
+        self.obs_keys = obs
+        self.image_size = int(image_size)
+        self.control_freq = int(control_freq)
+        self.max_steps = int(max_steps) if max_steps is not None else scene.EPISODE_CAP
+        self.fast_render = fast_render
+        self.env = ENV_CLASSES[task](
+            robot=robot, control_freq=control_freq, horizon=self.max_steps, fast_render=fast_render
+        )
+        if fast_render:
+            apply_fast_render(self.env.sim.model._model)
+        self.n_agents = len(self.env.SLOTS)
+        self.modes = list(self.env.MODES)
+        self.slots = self.env.SLOTS
+        self.cameras = [shoulder_camera_name(i) for i in range(self.n_agents)]
+        self._seeds = np.random.default_rng(seed)
+        self._renderers: dict[int, mujoco.Renderer] = {}
+        self._scene_option = mujoco.MjvOption()
+        self._scene_option.geomgroup[:] = (0, 1, 1, 0, 0, 0)  # visual geoms only, as robosuite renders
+        self._scene_option.sitegroup[:] = 0
+        self.seed = None
+        self.mode = None
+        self.t = 0
+        self._success = False
+
+    # --- episode ---------------------------------------------------------------------------------
+    def reset(self, seed: int | None = None, mode: int | str | None = None) -> list[dict]:
+        """Start an episode. seed None draws one from the env's generator; mode None picks it from the seed."""
+        if seed is None:
+            seed = int(self._seeds.integers(2**31))
+        mode_rng, state_rng = episode_streams(int(seed))
+        if mode is None:
+            mode = int(mode_rng.integers(len(self.modes)))
+        elif isinstance(mode, str):
+            if mode not in self.modes:
+                raise AlterError(f"mode {mode!r} is not a mode of {self.task}; use one of {self.modes}")
+            mode = self.modes.index(mode)
+        elif not 0 <= int(mode) < len(self.modes):
+            raise AlterError(f"mode {mode} out of range for {self.task} ({len(self.modes)} modes)")
+        self.seed, self.mode, self.t, self._success = int(seed), int(mode), 0, False
+        self.env.mode = self.mode
+        self.env.rng = state_rng
+        self.env.reset()
+        self.env.update_wipe()
+        return self.observe()
+
+    def step(self, actions):
+        """Apply one 7-D action per agent (OSC delta pose in that robot's base frame + gripper)."""
+        if len(actions) != self.n_agents:
+            raise ValueError(f"{self.task} expects {self.n_agents} actions, got {len(actions)}")
+        flat = np.concatenate([np.asarray(a, dtype=float).reshape(7) for a in actions])
+        reward, success = self.env.step(np.clip(flat, -1.0, 1.0))
+        self.t += 1
+        self._success = bool(success)
+        done = self._success or self.t >= self.max_steps
+        info = {"success": self._success, "reward": reward, "coverage": self.env.coverage(), "t": self.t}
+        return self.observe(), done, info
+
+    def success(self) -> bool:
+        return self._success
+
+    @property
+    def mode_name(self) -> str:
+        return self.modes[self.mode]
+
+    # --- observations ------------------------------------------------------------------------------
+    def observe(self) -> list[dict]:
+        out = []
+        for agent in range(self.n_agents):
+            o = {
+                "state": observations.agent_state(self.env, agent),
+                "proprio": observations.agent_proprio(self.env, agent),
+            }
+            if "rgb" in self.obs_keys:
+                o["rgb"] = self.render(self.cameras[agent])
+            out.append(o)
+        return out
+
+    def render(self, camera: str, size: int | None = None) -> np.ndarray:
+        """RGB image (uint8, H x W x 3, right side up) from a named camera of the scene."""
+        size = int(size or self.image_size)
+        renderer = self._renderers.get(size)
+        if renderer is None:
+            model = self.env.sim.model._model
+            model.vis.global_.offwidth = max(model.vis.global_.offwidth, size)
+            model.vis.global_.offheight = max(model.vis.global_.offheight, size)
+            renderer = self._renderers[size] = mujoco.Renderer(model, size, size)
+        renderer.update_scene(self.env.sim.data._data, camera=camera, scene_option=self._scene_option)
+        return renderer.render()
+
+    # --- simulator state ---------------------------------------------------------------------------
+    def flat_state(self) -> np.ndarray:
+        """Flattened MuJoCo state (time, qpos, qvel), the robomimic `states` convention."""
+        return self.env.sim.get_state().flatten()
+
+    def replay_state(self, flat_state) -> None:
+        """Set a stored state and advance the dirt mask as the live episode did (call in order from t=0,
+        after reset with the episode's seed and mode)."""
+        self.env.set_flat_state(flat_state)
+        self.env.update_wipe()
+
+    def close(self) -> None:
+        for renderer in self._renderers.values():
+            renderer.close()
+        self._renderers.clear()
+        self.env.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()

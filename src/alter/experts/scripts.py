@@ -1,0 +1,301 @@
+"""Scripted experts for the three tasks, built from alter.experts.motion phases.
+
+They read privileged simulator state (object poses, the dirt mask) through the robosuite-level env.
+The two-arm expert coordinates the way the task demands: robot 1 picks the sponge and waits until
+the tray is off the dirt; robot 0 holds the tray on its waiting pad until the wipe is done and robot
+1 has lifted the sponge away, then returns the tray.
+"""
+
+import numpy as np
+
+from alter.envs import scene
+from alter.experts.motion import CLOSE, OPEN, ArmScript, Phase
+
+UP = np.array((0.0, 0.0, 1.0))
+BAR_ABOVE_BASE = scene.TRAY_BAR_Z - scene.TRAY_REST_Z  # bar centre above the tray's base centre
+CARRY_LIFT = 0.08  # tray base lifted this high above the table while carried
+HOVER = 0.07  # approach height above a grasp point
+GRASP_STEPS = 8  # steps the fingers get to close or open
+WIPE_HEIGHT = scene.SPONGE_REST_Z + 0.004  # sponge centre while wiping (the wipe needs < table + 4 cm)
+
+
+class TrayMover:
+    """Phases for the tray arm: pick at the bar, carry, place, release (goals are tray-base xy)."""
+
+    def __init__(self, env, arm: ArmScript):
+        self.env, self.arm = env, arm
+        self.offset = np.zeros(3)
+
+    def bar(self):
+        """Grip-site target that puts the finger pads on the middle of the handle bar."""
+        return self.env.tray_pos() + BAR_ABOVE_BASE * UP + self.arm.pad_offset()
+
+    def _record_offset(self):
+        self.offset = self.env.eef_pos(self.arm.agent) - self.env.tray_pos()
+
+    def pick(self, prefix="") -> list[Phase]:
+        return [
+            Phase(prefix + "above_tray", lambda: self.bar() + HOVER * UP, tol=0.01, still=True),
+            Phase(prefix + "descend_tray", lambda: self.bar(), tol=0.008, speed=0.6),
+            Phase(
+                prefix + "grasp_tray",
+                lambda: self.bar(),
+                grip=CLOSE,
+                tol=0.05,
+                settle=GRASP_STEPS,
+                on_end=self._record_offset,
+            ),
+            Phase(
+                prefix + "lift_tray",
+                lambda: self._tray_goal(self.env.tray_pos()[:2], CARRY_LIFT),
+                grip=CLOSE,
+                tol=0.02,
+            ),
+        ]
+
+    def _tray_goal(self, xy, lift):
+        """Grip-site target that moves the tray's base centre to (xy, rest height + lift)."""
+        goal = np.array((xy[0], xy[1], scene.TRAY_REST_Z + lift))
+        # feedback on where the tray really is (absorbs slip in the grasp)
+        return self.env.eef_pos(self.arm.agent) + goal - self.env.tray_pos()
+
+    def place(self, goal_xy, prefix="", release=True) -> list[Phase]:
+        phases = [
+            Phase(
+                prefix + "carry_tray",
+                lambda: self._tray_goal(goal_xy, CARRY_LIFT),
+                grip=CLOSE,
+                tol=0.012,
+                speed=0.9,
+                timeout=150,
+            ),
+            Phase(
+                prefix + "lower_tray",
+                lambda: self._tray_goal(goal_xy, 0.002),
+                grip=CLOSE,
+                tol=0.004,
+                speed=0.4,
+                timeout=60,
+            ),
+        ]
+        if release:
+            phases += self.release(prefix)
+        return phases
+
+    def release(self, prefix="") -> list[Phase]:
+        hold = {}
+
+        def here():
+            hold.setdefault("p", self.env.eef_pos(self.arm.agent))
+            return hold["p"]
+
+        return [
+            Phase(prefix + "release_tray", here, grip=OPEN, tol=0.05, settle=GRASP_STEPS),
+            Phase(prefix + "retreat", lambda: here() + 0.08 * UP, tol=0.03),
+        ]
+
+
+class SpongeMover:
+    """Phases for the sponge arm: pick, wipe the dirt in a serpentine, put on the pad, release."""
+
+    def __init__(self, env, arm: ArmScript):
+        self.env, self.arm = env, arm
+        self.offset = np.zeros(3)
+
+    def _record_offset(self):
+        self.offset = self.env.eef_pos(self.arm.agent) - self.env.sponge_pos()
+
+    def _sponge_goal(self, xyz):
+        return self.env.eef_pos(self.arm.agent) + np.asarray(xyz) - self.env.sponge_pos()
+
+    def pick(self) -> list[Phase]:
+        # finger pads on the sponge's upper half
+        grasp = lambda: self.env.sponge_pos() + 0.012 * UP + self.arm.pad_offset()  # noqa: E731
+        return [
+            Phase("above_sponge", lambda: grasp() + HOVER * UP, tol=0.01, still=True),
+            Phase("descend_sponge", grasp, tol=0.008, speed=0.6),
+            Phase(
+                "grasp_sponge", grasp, grip=CLOSE, tol=0.05, settle=GRASP_STEPS, on_end=self._record_offset
+            ),
+            Phase(
+                "lift_sponge",
+                lambda: self._sponge_goal(self._lifted(self.env.sponge_pos()[:2])),
+                grip=CLOSE,
+                tol=0.02,
+            ),
+        ]
+
+    @staticmethod
+    def _lifted(xy, lift=0.08):
+        return np.array((xy[0], xy[1], scene.SPONGE_REST_Z + lift))
+
+    def wait_point(self):
+        """Where the sponge waits for the dirt to clear: beside the patch, on robot 1's side."""
+        side_x = scene.SPONGE_SPAWN_OFFSETS[self.env.sponge_side][0]
+        return scene.table_point((0.5 * side_x, 0.16), scene.SPONGE_REST_Z + 0.10)
+
+    def wait(self, until) -> list[Phase]:
+        return [
+            Phase(
+                "wait_dirt",
+                lambda: self._sponge_goal(self.wait_point()),
+                grip=CLOSE,
+                until=until,
+                timeout=400,
+            )
+        ]
+
+    def wipe(self) -> list[Phase]:
+        """A serpentine over the patch: two passes along x at y = -/+ 2.5 cm covers all 40 tiles."""
+        side_x = scene.SPONGE_SPAWN_OFFSETS[self.env.sponge_side][0]
+        sx = np.sign(side_x)  # start from the spawn side, finish toward the pad side
+        x_reach = scene.DIRT_HALF[0] - scene.SPONGE_HALF[0] + 0.01
+        y_lane = 0.025
+        points = [
+            (sx * x_reach, y_lane),
+            (-sx * x_reach, y_lane),
+            (-sx * x_reach, -y_lane),
+            (sx * x_reach, -y_lane),
+        ]
+        phases = [
+            Phase(
+                "over_dirt",
+                lambda: self._sponge_goal(self._lifted(np.multiply(points[0], 1.0), 0.05)),
+                grip=CLOSE,
+                tol=0.02,
+            ),
+        ]
+        for i, (x, y) in enumerate(points):
+            p = scene.table_point((x, y), WIPE_HEIGHT)
+            phases.append(
+                Phase(
+                    f"wipe{i}", lambda p=p: self._sponge_goal(p), grip=CLOSE, tol=0.012, speed=0.8, timeout=60
+                )
+            )
+        return phases
+
+    def place(self) -> list[Phase]:
+        pad = scene.table_point(scene.SPONGE_PAD_OFFSETS[self.env.sponge_side])[:2]
+        return [
+            Phase(
+                "lift_off_dirt",
+                lambda: self._sponge_goal(self._lifted(self.env.sponge_pos()[:2], 0.06)),
+                grip=CLOSE,
+                tol=0.02,
+            ),
+            Phase(
+                "carry_sponge",
+                lambda: self._sponge_goal(self._lifted(pad, 0.06)),
+                grip=CLOSE,
+                tol=0.02,
+                timeout=150,
+            ),
+            Phase(
+                "lower_sponge",
+                lambda: self._sponge_goal(self._lifted(pad, 0.001)),
+                grip=CLOSE,
+                tol=0.006,
+                speed=0.5,
+                timeout=60,
+            ),
+            *self.release(),
+        ]
+
+    def release(self) -> list[Phase]:
+        hold = {}
+
+        def here():
+            hold.setdefault("p", self.env.eef_pos(self.arm.agent))
+            return hold["p"]
+
+        return [
+            Phase("release_sponge", here, grip=OPEN, tol=0.05, settle=GRASP_STEPS),
+            Phase("retreat", lambda: here() + 0.08 * UP, tol=0.03),
+        ]
+
+
+class Expert:
+    """Scripted expert for an AlterEnv: `reset()` after env.reset(), then `act()` each step."""
+
+    def __init__(self, env):
+        self.env = env  # AlterEnv
+
+    def reset(self) -> None:
+        raw = self.env.env
+        self.arms = [ArmScript(raw, i) for i in range(self.env.n_agents)]
+        self._plan(raw)
+
+    def _plan(self, raw) -> None:
+        raise NotImplementedError
+
+    @property
+    def done(self) -> bool:
+        return all(arm.done for arm in self.arms)
+
+    def act(self) -> list[np.ndarray]:
+        return [arm.act() for arm in self.arms]
+
+
+class PlaceReturnExpert(Expert):
+    def _plan(self, raw):
+        mover = TrayMover(raw, self.arms[0])
+        if raw.mode < 2:
+            goal = scene.table_point(scene.DEST_PAD_OFFSETS[raw.mode])[:2]
+        else:
+            goal = scene.table_point(scene.RETURN_PAD_OFFSET)[:2]
+        self.arms[0].extend(mover.pick() + mover.place(goal))
+
+
+class WipeReturnExpert(Expert):
+    def _plan(self, raw):
+        mover = SpongeMover(raw, self.arms[0])
+        self.arms[0].extend(mover.pick() + mover.wipe() + mover.place())
+
+
+class PlaceWipeExpert(Expert):
+    def _plan(self, raw):
+        tray = TrayMover(raw, self.arms[0])
+        sponge = SpongeMover(raw, self.arms[1])
+        wait_pad = scene.table_point(scene.DEST_PAD_OFFSETS[raw.target_pad])[:2]
+        home = scene.table_point(scene.RETURN_PAD_OFFSET)[:2]
+        self.wipe_finished = False
+
+        def wiped_and_clear():
+            # robot 1 has finished wiping and lifted the sponge off the dirt
+            return self.wipe_finished and raw.sponge_pos()[2] > scene.SPONGE_REST_Z + 0.03
+
+        def finish_wipe():
+            self.wipe_finished = True
+
+        hold = [
+            Phase(
+                "hold_tray",
+                lambda: tray._tray_goal(wait_pad, 0.004),
+                grip=CLOSE,
+                until=wiped_and_clear,
+                timeout=600,
+            )
+        ]
+        self.arms[0].extend(
+            tray.pick()
+            + tray.place(wait_pad, release=False)
+            + hold
+            + [Phase("lift_again", lambda: tray._tray_goal(wait_pad, CARRY_LIFT), grip=CLOSE, tol=0.02)]
+            + tray.place(home, prefix="return_")
+        )
+        wipe = sponge.wipe()
+        wipe[-1].on_end = finish_wipe
+        self.arms[1].extend(
+            sponge.pick()
+            + sponge.wait(lambda: scene.tray_clear_of_dirt(raw.tray_pos(), margin=0.01))
+            + wipe
+            + sponge.place()
+        )
+
+
+EXPERTS = {"place_return": PlaceReturnExpert, "wipe_return": WipeReturnExpert, "place_wipe": PlaceWipeExpert}
+
+
+def make_expert(env) -> Expert:
+    """The scripted expert for an AlterEnv's task."""
+    return EXPERTS[env.task](env)

@@ -1,0 +1,334 @@
+"""The simulated tasks: construction, success predicates, per-agent observations, seeding."""
+
+import numpy as np
+import pytest
+
+import alter.envs as envs
+from alter.envs import observations as O
+from alter.envs import scene
+from alter.errors import AlterError
+
+
+@pytest.fixture(scope="module")
+def place_wipe():
+    env = envs.make("place_wipe", seed=0)
+    yield env
+    env.close()
+
+
+@pytest.fixture(scope="module")
+def place_return():
+    env = envs.make("place_return", seed=0)
+    yield env
+    env.close()
+
+
+@pytest.fixture(scope="module")
+def wipe_return():
+    env = envs.make("wipe_return", seed=0)
+    yield env
+    env.close()
+
+
+# --- construction --------------------------------------------------------------------------------
+@pytest.mark.parametrize(
+    ("name", "n_agents", "n_modes"), [("place_return", 1, 4), ("wipe_return", 1, 2), ("place_wipe", 2, 4)]
+)
+def test_construction_and_observation_shapes(request, name, n_agents, n_modes):
+    env = request.getfixturevalue(name)
+    assert env.n_agents == n_agents and len(env.modes) == n_modes
+    assert env.max_steps == scene.EPISODE_CAP
+    obs = env.reset(seed=1, mode=0)
+    assert len(obs) == n_agents
+    for o in obs:
+        assert set(o) == {"state", "proprio"}
+        assert o["state"].shape == (O.STATE_DIM,) and o["state"].dtype == np.float32
+        assert o["proprio"].shape == (O.PROPRIO_DIM,) and o["proprio"].dtype == np.float32
+    obs, done, info = env.step([np.zeros(7)] * n_agents)
+    assert not done and info["t"] == 1 and set(info) >= {"success", "reward", "coverage"}
+
+
+def test_bad_arguments_raise():
+    with pytest.raises(AlterError, match="unknown task"):
+        envs.make("stack")
+    with pytest.raises(AlterError, match="unknown robot"):
+        envs.make("place_return", robot="Panda")
+    with pytest.raises(AlterError, match="obs"):
+        envs.make("place_return", obs=("depth",))
+
+
+def test_bases_cameras_and_geometry_follow_the_spec(place_wipe):
+    raw = place_wipe.env
+    m, d = raw.sim.model, raw.sim.data
+    for agent, (robot, slot) in enumerate(zip(raw.robots, raw.SLOTS, strict=True)):
+        body = m.body_name2id(robot.robot_model.root_body)
+        assert np.allclose(d.body_xpos[body], scene.BASE_POS[slot], atol=1e-9)
+        assert np.allclose(d.body_xmat[body].reshape(3, 3), raw.base_rot[agent], atol=1e-9)
+        cam = m.camera_name2id(place_wipe.cameras[agent])
+        expected = scene.BASE_POS[slot] + raw.base_rot[agent] @ np.array(scene.SHOULDER_OFFSET)
+        assert np.allclose(d.cam_xpos[cam], expected, atol=1e-9)
+        # the camera looks at the table centre (+2.5 cm): its -z axis points there
+        view = -d.cam_xmat[cam].reshape(3, 3)[:, 2]
+        to_target = scene.SHOULDER_TARGET - d.cam_xpos[cam]
+        assert np.allclose(view, to_target / np.linalg.norm(to_target), atol=1e-6)
+        assert m.cam_fovy[cam] == pytest.approx(scene.SHOULDER_FOVY)
+    assert scene.BASE_POS[0][1] == pytest.approx(-0.835) and scene.BASE_POS[1][1] == pytest.approx(0.835)
+    assert m.geom_size[m.geom_name2id("table_collision")] == pytest.approx(
+        np.array(scene.TABLE_FULL_SIZE) / 2
+    )
+    # tray mass: 500 kg/m^3 over the base box, two posts and the bar
+    tray_mass = m.body_subtreemass[raw.tray_body_id]
+    assert 0.2 < tray_mass < 0.25
+    assert m.body_subtreemass[raw.sponge_body_id] == pytest.approx(100 * 0.06 * 0.1 * 0.06, rel=1e-6)
+
+
+def test_initial_state_randomisation_within_spec(place_wipe, place_return):
+    for seed in range(6):
+        place_wipe.reset(seed=seed, mode=seed % 4)
+        raw = place_wipe.env
+        assert np.all(np.abs(raw.tray_pos()[:2]) <= scene.TRAY_SPAWN_JITTER + 1e-9)
+        spawn = np.array(scene.SPONGE_SPAWN_OFFSETS[raw.sponge_side])
+        assert np.all(np.abs(raw.sponge_pos()[:2] - spawn) <= scene.SPONGE_SPAWN_JITTER + 1e-9)
+        assert raw.coverage() == 0.0
+    place_return.reset(seed=3, mode="backward_pad1")
+    pad = np.array(scene.DEST_PAD_OFFSETS[1])
+    assert np.all(np.abs(place_return.env.tray_pos()[:2] - pad) <= scene.TRAY_SPAWN_JITTER + 1e-9)
+
+
+# --- success predicates on constructed states ---------------------------------------------------
+RETURN = scene.table_point(scene.RETURN_PAD_OFFSET, scene.TRAY_REST_Z)
+
+
+def _wiped(n):
+    mask = np.zeros(scene.N_TILES, dtype=bool)
+    mask[:n] = True
+    return mask
+
+
+def _sponge_on_pad(side, dx=0.0, dy=0.0):
+    return scene.table_point(scene.SPONGE_PAD_OFFSETS[side], scene.SPONGE_REST_Z) + np.array((dx, dy, 0.0))
+
+
+@pytest.mark.parametrize(("off", "ok"), [(0.014, True), (0.016, False)])
+def test_tray_return_tolerance_is_1_5_cm(off, ok):
+    for axis in (0, 1):
+        tray = RETURN.copy()
+        tray[axis] += off
+        assert scene.two_arm_success(tray, _sponge_on_pad(0), _wiped(40), 0) is ok
+        assert scene.place_success(tray, mode=2) is ok
+
+
+@pytest.mark.parametrize(("n", "ok"), [(23, False), (24, True)])
+def test_coverage_threshold_is_24_of_40_tiles(n, ok):
+    assert scene.two_arm_success(RETURN, _sponge_on_pad(1), _wiped(n), 1) is ok
+    assert scene.wipe_success(_sponge_on_pad(1), _wiped(n), 1) is ok
+
+
+@pytest.mark.parametrize(
+    ("dx", "dy", "ok"), [(0.079, 0.0, True), (0.081, 0.0, False), (0.0, 0.059, True), (0.0, 0.061, False)]
+)
+def test_sponge_tolerance_is_8_by_6_cm(dx, dy, ok):
+    for side in (0, 1):
+        assert scene.two_arm_success(RETURN, _sponge_on_pad(side, dx, dy), _wiped(40), side) is ok
+        assert scene.wipe_success(_sponge_on_pad(side, -dx, -dy), _wiped(40), side) is ok
+
+
+def test_objects_must_rest_on_the_table_and_the_right_pad():
+    lifted = RETURN + np.array((0.0, 0.0, 0.02))
+    assert not scene.two_arm_success(lifted, _sponge_on_pad(0), _wiped(40), 0)
+    assert not scene.two_arm_success(RETURN, _sponge_on_pad(0), _wiped(40), 1)  # the other side's pad
+    for mode, offset in enumerate(scene.DEST_PAD_OFFSETS):
+        on_pad = scene.table_point(offset, scene.TRAY_REST_Z) + np.array((0.059, -0.059, 0.0))
+        assert scene.place_success(on_pad, mode)
+        assert not scene.place_success(on_pad + np.array((0.002, 0.0, 0.0)), mode)
+        assert not scene.place_success(on_pad, 1 - mode)
+        assert not scene.place_success(on_pad, mode + 2)  # backward modes want the return pad
+
+
+def test_wipe_footprint():
+    centre = np.array((0.0, 0.0, scene.SPONGE_REST_Z))
+    # 3 columns (|dx| < 3.5 cm) x 6 rows (|dy| < 5.5 cm) under a sponge at the patch centre
+    assert np.count_nonzero(scene.tiles_under_sponge(centre)) == 18
+    high = centre + np.array((0.0, 0.0, scene.WIPE_MAX_HEIGHT - scene.SPONGE_HALF[2] + 0.001))
+    assert np.count_nonzero(scene.tiles_under_sponge(high)) == 0
+    assert np.count_nonzero(scene.tiles_under_sponge(centre + np.array((0.5, 0.0, 0.0)))) == 0
+    assert scene.TILE_CENTRES.shape == (40, 2)
+    assert np.allclose(scene.TILE_CENTRES.mean(axis=0), 0.0)
+
+
+def test_live_wipe_marks_tiles_and_hides_them(wipe_return):
+    wipe_return.reset(seed=0, mode=0)
+    raw = wipe_return.env
+    qpos = raw.sim.data.qpos
+    qpos[raw.sponge_qpos_addr : raw.sponge_qpos_addr + 3] = (0.0, 0.0, scene.SPONGE_REST_Z)
+    raw.sim.forward()
+    raw.update_wipe()
+    assert np.count_nonzero(raw.wiped) == 18
+    alpha = raw.sim.model.geom_rgba[raw.tile_geom_ids, 3]
+    assert np.all(alpha[raw.wiped] == 0.0) and np.all(alpha[~raw.wiped] == 1.0)
+    state = wipe_return.observe()[0]["state"]
+    assert state[O.STATE_SLICES["dirt_mask"]].sum() == 22
+    wipe_return.reset(seed=0, mode=0)
+    assert raw.coverage() == 0.0 and np.all(raw.sim.model.geom_rgba[raw.tile_geom_ids, 3] == 1.0)
+
+
+# --- observations ----------------------------------------------------------------------------------
+def test_state_is_in_the_agents_own_base_frame(place_wipe):
+    obs = place_wipe.reset(seed=2, mode=3)
+    raw = place_wipe.env
+    for agent in range(2):
+        s = obs[agent]["state"]
+        expected = raw.base_rot[agent].T @ (raw.tray_pos() - raw.base_pos[agent])
+        assert np.allclose(s[O.STATE_SLICES["tray_pos"]], expected, atol=1e-6)
+        # the table centre lies straight ahead of both robots, 0.835 m away, below the base
+        dirt = s[O.STATE_SLICES["dirt_pos"]]
+        assert np.allclose(dirt, (scene.BASE_DISTANCE, 0.0, scene.TABLE_TOP_Z - scene.BASE_Z), atol=1e-6)
+        assert s[O.STATE_SLICES["dest_pad1_target"]] == 1.0 and s[O.STATE_SLICES["dest_pad0_target"]] == 0.0
+    # mirrored robots see mirrored scenes: the tray's x (forward) distance sums to 2 x 0.835
+    t0 = obs[0]["state"][O.STATE_SLICES["tray_pos"]]
+    t1 = obs[1]["state"][O.STATE_SLICES["tray_pos"]]
+    assert t0[0] + t1[0] == pytest.approx(2 * scene.BASE_DISTANCE, abs=1e-6)
+
+
+def test_partner_joints_do_not_change_an_agents_state(place_wipe):
+    raw = place_wipe.env
+    for partner in (1, 0):
+        place_wipe.reset(seed=4, mode=1)
+        before = [o["state"].copy() for o in place_wipe.observe()]
+        proprio = [o["proprio"].copy() for o in place_wipe.observe()]
+        idx = raw.robots[partner]._ref_joint_pos_indexes
+        raw.sim.data.qpos[idx] += np.linspace(0.3, -0.3, len(idx))
+        raw.sim.forward()
+        me = 1 - partner
+        after = place_wipe.observe()
+        assert np.array_equal(after[me]["state"], before[me])
+        assert np.array_equal(after[me]["proprio"], proprio[me])
+        assert not np.array_equal(after[partner]["proprio"], proprio[partner])
+
+
+def test_absent_objects_are_encoded_identically(place_return, wipe_return, place_wipe):
+    s_place = place_return.reset(seed=0, mode=0)[0]["state"]
+    s_wipe = wipe_return.reset(seed=0, mode=0)[0]["state"]
+    s_two = [o["state"] for o in place_wipe.reset(seed=0, mode=0)]
+    sponge_fields = [
+        "sponge_present",
+        "sponge_pos",
+        "sponge_quat",
+        "sponge_pad_present",
+        "sponge_pad_pos",
+        "dirt_present",
+        "dirt_pos",
+        "dirt_mask",
+    ]
+    tray_fields = ["tray_present", "tray_pos", "tray_quat", "return_pad_present", "return_pad_pos"] + [
+        f"dest_pad{i}_{k}" for i in range(2) for k in ("present", "target", "pos")
+    ]
+    for name in sponge_fields:
+        assert not s_place[O.STATE_SLICES[name]].any()
+        assert s_two[0][O.STATE_SLICES[name]].any()
+    for name in tray_fields:
+        assert not s_wipe[O.STATE_SLICES[name]].any()
+    assert s_place.shape == s_wipe.shape == s_two[1].shape
+
+
+def test_actions_are_in_each_robots_base_frame(place_wipe):
+    place_wipe.reset(seed=0, mode=0)
+    raw = place_wipe.env
+    start = [raw.eef_pos(i) for i in range(2)]
+    forward = np.array((1.0, 0, 0, 0, 0, 0, -1.0))
+    for _ in range(5):
+        place_wipe.step([forward, forward])
+    moved = [raw.eef_pos(i) - start[i] for i in range(2)]
+    assert moved[0][1] > 0.03 and moved[1][1] < -0.03  # both moved toward the table centre
+    assert abs(moved[0][0]) < 0.01 and abs(moved[1][0]) < 0.01
+
+
+def test_rgb_observation(place_return):
+    env = envs.make("place_return", obs=("state", "rgb"), image_size=48)
+    try:
+        obs = env.reset(seed=0, mode=0)
+        img = obs[0]["rgb"]
+        assert img.shape == (48, 48, 3) and img.dtype == np.uint8 and img.std() > 5
+    finally:
+        env.close()
+
+
+# --- seeding -----------------------------------------------------------------------------------------
+def _random_rollout(env, seed, mode, steps=15):
+    actions = np.random.default_rng(123).uniform(-1, 1, size=(steps, env.n_agents, 7))
+    env.reset(seed=seed, mode=mode)
+    states = [env.flat_state()]
+    for a in actions:
+        env.step(list(a))
+        states.append(env.flat_state())
+    return np.array(states)
+
+
+def test_same_seed_same_trajectory(place_wipe):
+    a = _random_rollout(place_wipe, seed=7, mode=2)
+    _random_rollout(place_wipe, seed=8, mode=1)  # an episode in between must not matter
+    b = _random_rollout(place_wipe, seed=7, mode=2)
+    assert np.array_equal(a, b)
+    c = _random_rollout(place_wipe, seed=9, mode=2)
+    assert not np.array_equal(a[0], c[0])
+
+
+def test_fast_control_matches_robosuites_controller(place_wipe):
+    """alter.envs.control.ArmTorques reproduces FixedBaseRobot.control up to float rounding."""
+    raw = place_wipe.env
+    try:
+        raw.fast_control = False
+        reference = _random_rollout(place_wipe, seed=5, mode=3, steps=12)
+        raw.fast_control = True
+        fast = _random_rollout(place_wipe, seed=5, mode=3, steps=12)
+    finally:
+        raw.fast_control = True
+    assert np.abs(fast - reference).max() < 1e-9
+    assert np.abs(fast[-1] - fast[0]).max() > 0.1  # the arms did move
+
+
+def test_mode_from_seed_and_explicit_mode_agree(place_return):
+    place_return.reset(seed=11)
+    mode = place_return.mode
+    implicit = place_return.flat_state()
+    place_return.reset(seed=11, mode=mode)
+    assert np.array_equal(implicit, place_return.flat_state())
+    place_return.reset(seed=11, mode=place_return.modes[mode])
+    assert np.array_equal(implicit, place_return.flat_state())
+    with pytest.raises(AlterError):
+        place_return.reset(seed=0, mode="sideways")
+    with pytest.raises(AlterError):
+        place_return.reset(seed=0, mode=4)
+
+
+def test_episode_cap():
+    env = envs.make("wipe_return", max_steps=3)
+    try:
+        env.reset(seed=0)
+        dones = [env.step([np.zeros(7)])[1] for _ in range(3)]
+        assert dones == [False, False, True]
+    finally:
+        env.close()
+
+
+def test_sim_schema_defaults_match_the_code():
+    import inspect
+    from pathlib import Path
+
+    import jsonschema
+    import yaml
+
+    schema = yaml.safe_load(
+        (Path(__file__).resolve().parents[1] / "workflow/schemas/sim.schema.yaml").read_text()
+    )
+    jsonschema.Draft202012Validator.check_schema(schema)
+    sim = schema["$defs"]["sim"]["properties"]
+    defaults = inspect.signature(envs.make).parameters
+    assert sim["robot"]["default"] == defaults["robot"].default == scene.ROBOTS[0]
+    assert sim["control_freq"]["default"] == defaults["control_freq"].default == scene.CONTROL_FREQ
+    assert sim["image_size"]["default"] == defaults["image_size"].default == scene.IMAGE_SIZE
+    assert set(sim["max_steps"]["properties"]) == set(envs.TASKS)
+    assert set(schema["$defs"]["demos"]["properties"]["source_episodes"]["properties"]) == {
+        "place_return",
+        "wipe_return",
+    }

@@ -1,0 +1,78 @@
+"""Scripted experts: one short episode per task, every mode on the slow path."""
+
+import numpy as np
+import pytest
+
+import alter.envs as envs
+from alter.envs import scene
+from alter.experts import make_expert, run_episode
+from alter.experts.motion import rotation_error, snap_rotation
+
+# generous bounds around the measured lengths (docs/simulation.md): a slower expert is a regression
+MAX_LENGTH = {"place_return": 200, "wipe_return": 260, "place_wipe": 300}
+
+
+@pytest.mark.parametrize(("task", "mode"), [("place_return", 2), ("wipe_return", 1), ("place_wipe", 3)])
+def test_expert_episode_succeeds(task, mode):
+    env = envs.make(task)
+    try:
+        ep = run_episode(env, seed=100 + mode, mode=mode)
+        assert ep.success, f"{task} mode {mode} failed after {ep.length} steps"
+        assert ep.length <= MAX_LENGTH[task]
+        assert ep.dones[-1] and not any(ep.dones[:-1])
+        assert ep.rewards[-1] == 1.0 and sum(ep.rewards) == 1.0
+        actions = np.array(ep.actions)
+        assert actions.shape == (ep.length, 7 * env.n_agents)
+        assert np.all(np.abs(actions) <= 1.0)
+    finally:
+        env.close()
+
+
+def test_two_arm_expert_coordinates():
+    """Robot 1 touches the dirt only once the tray is off it; the tray returns only after the wipe."""
+    env = envs.make("place_wipe")
+    try:
+        env.reset(seed=3, mode=0)
+        expert = make_expert(env)
+        expert.reset()
+        raw = env.env
+        wiping_while_covered = 0
+        coverage_when_tray_returns = None
+        done = False
+        while not done:
+            _, done, _ = env.step(expert.act())
+            tray = raw.tray_pos()
+            if raw.sponge_pos()[
+                2
+            ] < scene.TABLE_TOP_Z + scene.WIPE_MAX_HEIGHT and not scene.tray_clear_of_dirt(tray):
+                wiping_while_covered += np.count_nonzero(scene.tiles_under_sponge(raw.sponge_pos()))
+            if coverage_when_tray_returns is None and expert.arms[0].phase_name == "return_carry_tray":
+                coverage_when_tray_returns = raw.coverage()
+        assert env.success()
+        assert wiping_while_covered == 0
+        assert coverage_when_tray_returns >= scene.COVERAGE_SUCCESS
+    finally:
+        env.close()
+
+
+def test_rotation_helpers():
+    assert np.array_equal(snap_rotation(np.diag([1.0, -1.0, -1.0]) + 0.05), np.diag([1.0, -1.0, -1.0]))
+    c, s = np.cos(0.3), np.sin(0.3)
+    rz = np.array(((c, -s, 0), (s, c, 0), (0, 0, 1)))
+    assert np.allclose(rotation_error(rz, np.eye(3)), (0, 0, 0.3))
+    assert np.allclose(rotation_error(np.eye(3), np.eye(3)), 0)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("task", envs.TASKS)
+def test_expert_succeeds_in_every_mode(task):
+    env = envs.make(task)
+    try:
+        results = [
+            run_episode(env, seed=1000 + i, mode=i % len(env.modes), record=False)
+            for i in range(2 * len(env.modes))
+        ]
+        failed = [(r.mode_name, r.seed) for r in results if not r.success]
+        assert not failed
+    finally:
+        env.close()

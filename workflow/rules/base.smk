@@ -1,0 +1,46 @@
+SOURCE_TASKS = ["place_return", "wipe_return"]
+
+
+rule pretrain_base:
+    """The base EDM diffusion policy, trained on the scripted single-arm demonstrations."""
+    input:
+        expand(f"data/demos/{SCALE}/source/{{task}}.hdf5", task=SOURCE_TASKS),
+    output:
+        model=f"{RESULTS}/models/base/model.safetensors",
+        config=f"{RESULTS}/models/base/config.json",
+    log:
+        f"{LOGS}/pretrain_base.log",
+    conda:
+        "../envs/alter.yaml"
+    threads: config["threads"]
+    params:
+        scale=SCALE,
+        seed=config["seed"],
+        out=lambda wildcards, output: os.path.dirname(output.model),
+    shell:
+        "alter pretrain --data {input} --scale {params.scale} --seed {params.seed}"
+        " --threads {threads} --out {params.out} > {log} 2>&1"
+
+
+rule eval_base:
+    """The base policy on a source panel (the reference for retention)."""
+    input:
+        rules.pretrain_base.output.model,
+    output:
+        f"{RESULTS}/eval/base/source_{{task}}.json",
+    log:
+        f"{LOGS}/eval_base_{{task}}.log",
+    wildcard_constraints:
+        task="place_return|wipe_return",
+    conda:
+        "../envs/alter.yaml"
+    threads: config["panels"]["workers"]
+    params:
+        policy=lambda wildcards, input: os.path.dirname(input[0]),
+        episodes=config["panels"]["source_episodes"],
+        seed=config["panels"]["source_seed"],
+        robot=config["sim"]["robot"],
+        workers=config["panels"]["workers"],
+    shell:
+        "alter evaluate --policy {params.policy} --task {wildcards.task} --episodes {params.episodes}"
+        " --seed {params.seed} --robot {params.robot} --workers {params.workers} --out {output} > {log} 2>&1"

@@ -1,0 +1,42 @@
+rule expert_demos:
+    """Scripted single-arm expert demonstrations of a source task (the base policy's training data)."""
+    output:
+        f"data/demos/{SCALE}/source/{{task}}.hdf5",
+    log:
+        f"{LOGS}/expert_demos_{{task}}.log",
+    wildcard_constraints:
+        task="place_return|wipe_return",
+    conda:
+        "../envs/alter.yaml"
+    params:
+        episodes=lambda wildcards: config["demos"]["source_episodes"][wildcards.task],
+        seed=config["demos"]["seed"],
+        obs=",".join(config["sim"]["obs"]),
+        image_size=config["sim"]["image_size"],
+        robot=config["sim"]["robot"],
+        max_steps=lambda wildcards: config["sim"]["max_steps"][wildcards.task],
+    shell:
+        "alter demos --task {wildcards.task} --episodes {params.episodes} --seed {params.seed}"
+        " --obs {params.obs} --image-size {params.image_size} --robot {params.robot}"
+        " --max-steps {params.max_steps} --out {output} > {log} 2>&1"
+
+
+rule collab_demos:
+    """Scripted two-arm demonstrations of TwoArmPlaceWipe; the budgets are its nested prefixes."""
+    output:
+        f"data/demos/{SCALE}/collab.hdf5",
+    log:
+        f"{LOGS}/collab_demos.log",
+    conda:
+        "../envs/alter.yaml"
+    params:
+        episodes=config["demos"]["collab_episodes"],
+        seed=config["demos"]["seed"],
+        obs=",".join(config["sim"]["obs"]),
+        image_size=config["sim"]["image_size"],
+        robot=config["sim"]["robot"],
+        max_steps=config["sim"]["max_steps"]["place_wipe"],
+    shell:
+        "alter demos --task place_wipe --episodes {params.episodes} --seed {params.seed}"
+        " --obs {params.obs} --image-size {params.image_size} --robot {params.robot}"
+        " --max-steps {params.max_steps} --out {output} > {log} 2>&1"
