@@ -3,6 +3,62 @@
 # every dependency, parameter and output. Outputs are `persist: true` because Snakemake decides what
 # to rerun: DVC must not delete them before a run. Parameters come from workflow/config/default.yaml.
 stages:
+  expert_demos:
+    cmd: snakemake --cores 2 data/demos/default/source/place_return.hdf5 data/demos/default/source/wipe_return.hdf5
+    deps:
+      - src/alter/envs
+      - src/alter/experts
+      - src/alter/data/store.py
+    params:
+      - workflow/config/default.yaml:
+          - sim
+          - demos
+    outs:
+      - data/demos/default/source:
+          persist: true
+  collab_demos:
+    cmd: snakemake --cores 2 data/demos/default/collab.hdf5
+    deps:
+      - src/alter/envs
+      - src/alter/experts
+      - src/alter/data/store.py
+    params:
+      - workflow/config/default.yaml:
+          - sim
+          - demos
+    outs:
+      - data/demos/default/collab.hdf5:
+          persist: true
+  pretrain_base:
+    cmd: snakemake --cores 2 results/default/models/base/model.safetensors
+    deps:
+      - data/demos/default/source
+      - src/alter/models
+      - src/alter/data/sampler.py
+      - src/alter/train.py
+      - src/alter/policy.py
+    params:
+      - workflow/config/default.yaml:
+          - seed
+          - model
+          - train
+    outs:
+      - results/default/models/base:
+          persist: true
+  eval_base:
+    cmd: snakemake --cores 2 results/default/eval/base/source_place_return.json results/default/eval/base/source_wipe_return.json
+    deps:
+      - results/default/models/base
+      - src/alter/rollout.py
+      - src/alter/envs
+    params:
+      - workflow/config/default.yaml:
+          - sim
+          - eval
+          - panels
+    outs:
+      - results/default/eval/base:
+          persist: true
   hardware_trials:
     cmd: snakemake --cores 2 results/default/eval/hardware/summary.json
     deps:
