@@ -24,14 +24,10 @@ class TrayMover:
 
     def __init__(self, env, arm: ArmScript):
         self.env, self.arm = env, arm
-        self.offset = np.zeros(3)
 
     def bar(self):
         """Grip-site target that puts the finger pads on the middle of the handle bar."""
         return self.env.tray_pos() + BAR_ABOVE_BASE * UP + self.arm.pad_offset()
-
-    def _record_offset(self):
-        self.offset = self.env.eef_pos(self.arm.agent) - self.env.tray_pos()
 
     def pick(self, prefix="") -> list[Phase]:
         return [
@@ -43,7 +39,6 @@ class TrayMover:
                 grip=CLOSE,
                 tol=0.05,
                 settle=GRASP_STEPS,
-                on_end=self._record_offset,
             ),
             Phase(
                 prefix + "lift_tray",
@@ -100,10 +95,6 @@ class SpongeMover:
 
     def __init__(self, env, arm: ArmScript):
         self.env, self.arm = env, arm
-        self.offset = np.zeros(3)
-
-    def _record_offset(self):
-        self.offset = self.env.eef_pos(self.arm.agent) - self.env.sponge_pos()
 
     def _sponge_goal(self, xyz):
         return self.env.eef_pos(self.arm.agent) + np.asarray(xyz) - self.env.sponge_pos()
@@ -114,9 +105,7 @@ class SpongeMover:
         return [
             Phase("above_sponge", lambda: grasp() + HOVER * UP, tol=0.01, still=True),
             Phase("descend_sponge", grasp, tol=0.008, speed=0.6),
-            Phase(
-                "grasp_sponge", grasp, grip=CLOSE, tol=0.05, settle=GRASP_STEPS, on_end=self._record_offset
-            ),
+            Phase("grasp_sponge", grasp, grip=CLOSE, tol=0.05, settle=GRASP_STEPS),
             Phase(
                 "lift_sponge",
                 lambda: self._sponge_goal(self._lifted(self.env.sponge_pos()[:2])),
