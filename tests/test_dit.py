@@ -8,16 +8,6 @@ from alter.models.config import ModelConfig, get_scale
 from alter.models.dit import DiT, parameter_breakdown
 from alter.models.encoders import ResNet18GroupNorm, random_resized_crop
 
-
-@pytest.fixture(autouse=True)
-def one_torch_thread():
-    """One intra-op thread: with a busy second core, two OpenMP threads run ~15x slower."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
 SMALL = ModelConfig(
     obs_keys=("rgb", "state", "proprio"),
     image_size=64,

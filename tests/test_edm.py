@@ -7,16 +7,6 @@ import torch
 
 from alter.models import edm
 
-
-@pytest.fixture(autouse=True)
-def one_torch_thread():
-    """One intra-op thread: with a busy second core, two OpenMP threads run ~15x slower."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
 SIGMAS = torch.logspace(-3, math.log10(50), 200, dtype=torch.float64)
 
 

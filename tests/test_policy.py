@@ -11,16 +11,6 @@ from alter.models.config import EvalConfig, ModelConfig
 from alter.policy import DiffusionPolicy
 from alter.rollout import evaluate_panel, make_panel, run_episode
 
-
-@pytest.fixture(autouse=True)
-def one_torch_thread():
-    """One intra-op thread: with a busy second core, two OpenMP threads run ~15x slower."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
 TINY = ModelConfig(
     obs_keys=("state", "proprio"),
     state_dim=4,

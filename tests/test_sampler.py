@@ -19,15 +19,6 @@ from alter.data.sampler import (
 from alter.errors import AlterError
 
 
-@pytest.fixture(autouse=True)
-def one_torch_thread():
-    """One intra-op thread: with a busy second core, two OpenMP threads run ~15x slower."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
 def write_demo_file(
     path: Path,
     task: str = "place_return",

@@ -16,16 +16,6 @@ from alter.models.config import EvalConfig, ModelConfig, Scale, TrainConfig, get
 from alter.policy import DiffusionPolicy, pretrain_base
 from alter.train import load_weights, train
 
-
-@pytest.fixture(autouse=True)
-def one_torch_thread():
-    """One intra-op thread: with a busy second core, two OpenMP threads run ~15x slower."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
 TINY = ModelConfig(
     obs_keys=("state", "proprio"), d_model=32, depth=1, heads=2, ff_dim=64, horizon=4, state_tokens=2
 )

@@ -1,1 +1,17 @@
 """Subcommands of the `alter` CLI, one module per area (see alter.cli.COMMAND_MODULES)."""
+
+import argparse
+
+
+def bench_group(subparsers: argparse._SubParsersAction) -> argparse._SubParsersAction:
+    """The sub-commands of `alter bench`, shared by every module that adds a benchmark."""
+    bench = subparsers.choices.get("bench")
+    if bench is None:
+        bench = subparsers.add_parser(
+            "bench", help="measure speeds on this machine (JSON under results/bench)"
+        )
+        return bench.add_subparsers(dest="bench_command", metavar="WHAT", required=True)
+    for action in bench._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            return action
+    raise RuntimeError("the bench command has no sub-commands")

@@ -7,6 +7,8 @@ import argparse
 import json
 import sys
 
+from alter.commands import bench_group
+
 
 def _scale_model(scale: str, state_dim: int | None = None, proprio_dim: int | None = None):
     """The scale's ModelConfig with observation sizes filled (flags, else the env's layout)."""
@@ -142,18 +144,6 @@ def bench_policy(args: argparse.Namespace) -> int:
     return 0
 
 
-def _bench_subparsers(subparsers: argparse._SubParsersAction) -> argparse._SubParsersAction:
-    """The `bench` group's sub-commands, created here or shared with another command module."""
-    bench = subparsers.choices.get("bench")
-    if bench is None:
-        bench = subparsers.add_parser("bench", help="measure speeds on this machine")
-        return bench.add_subparsers(dest="bench_command", metavar="WHAT", required=True)
-    for action in bench._actions:
-        if isinstance(action, argparse._SubParsersAction):
-            return action
-    return bench.add_subparsers(dest="bench_command", metavar="WHAT", required=True)
-
-
 def register(subparsers: argparse._SubParsersAction) -> None:
     from alter.config import SCALES
 
@@ -196,7 +186,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--max-steps", type=int, help="override the episode cap")
     parser.set_defaults(func=evaluate)
 
-    bench = _bench_subparsers(subparsers)
+    bench = bench_group(subparsers)
     parser = bench.add_parser("policy", help="training samples/s and inference ms of the diffusion policy")
     parser.add_argument("--out", default="results/bench/policy.json")
     parser.add_argument("--scales", nargs="+", default=["default", "paper"], choices=scales)

@@ -5,6 +5,8 @@ import argparse
 import json
 import sys
 
+from alter.commands import bench_group
+
 TASKS = ("place_return", "wipe_return", "place_wipe")
 MAX_ATTEMPTS = 10  # per episode slot before `alter demos` gives up on the expert
 
@@ -172,18 +174,6 @@ def bench_sim(args: argparse.Namespace) -> int:
     return 0
 
 
-def _bench_subparsers(subparsers: argparse._SubParsersAction) -> argparse._SubParsersAction:
-    """The `bench` group's sub-commands, created here or shared with another command module."""
-    bench = subparsers.choices.get("bench")
-    if bench is None:
-        bench = subparsers.add_parser("bench", help="measure speeds on this machine")
-        return bench.add_subparsers(dest="bench_command", metavar="WHAT", required=True)
-    for action in bench._actions:
-        if isinstance(action, argparse._SubParsersAction):
-            return action
-    return bench.add_subparsers(dest="bench_command", metavar="WHAT", required=True)
-
-
 def register(subparsers: argparse._SubParsersAction) -> None:
     robots = ("Kinova3", "XArm7")
     parser = subparsers.add_parser(
@@ -220,7 +210,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--every", type=int, default=1, help="keep every n-th step")
     parser.set_defaults(func=video)
 
-    bench = _bench_subparsers(subparsers)
+    bench = bench_group(subparsers)
     parser = bench.add_parser("sim", help="env steps/s, render ms/frame, reset ms, physics bound (JSON)")
     parser.add_argument("--out", default="results/bench/sim.json")
     parser.add_argument("--robot", default="Kinova3", choices=robots)

@@ -26,6 +26,7 @@ import numpy as np
 
 from alter.errors import AlterError
 from alter.io import atomic_path
+from alter.provenance import package_versions
 
 FORMAT = "alter-episodes"
 FORMAT_VERSION = 1
@@ -33,18 +34,6 @@ COMPRESSION = {"compression": "gzip", "compression_opts": 4}
 DEMO_RE = re.compile(r"^demo_(\d+)$")
 REQUIRED_FILE_ATTRS = ("format", "format_version", "task", "n_agents", "obs_keys")
 DEMO_DATASETS = ("actions", "rewards", "dones", "states")
-
-
-def package_versions() -> dict[str, str]:
-    import importlib.metadata as md
-
-    out = {}
-    for name in ("alter", "robosuite", "mujoco", "numpy", "h5py"):
-        try:
-            out[name] = md.version(name)
-        except md.PackageNotFoundError:
-            out[name] = "unknown"
-    return out
 
 
 def env_metadata(env) -> dict:
@@ -111,7 +100,7 @@ class EpisodeWriter:
             "format": FORMAT,
             "format_version": FORMAT_VERSION,
             **self.meta,
-            "versions": package_versions(),
+            "versions": {name: version or "unknown" for name, version in package_versions().items()},
         }
         for key, value in attrs.items():
             self._file.attrs[key] = _to_attr(value)

@@ -15,9 +15,9 @@ import mujoco
 import numpy as np
 from robosuite import macros
 
-from alter.data.store import package_versions
 from alter.envs import TASKS, make, scene
 from alter.experts import make_expert
+from alter.provenance import package_versions
 
 SUBSTEPS = round(1.0 / scene.CONTROL_FREQ / macros.SIMULATION_TIMESTEP)
 
