@@ -40,6 +40,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     # Headless rendering: EGL on Mesa's llvmpipe unless the caller chose (osmesa also works).
     os.environ.setdefault("MUJOCO_GL", "egl")
+    # OpenMP threads that spin while waiting make torch ~4x slower whenever another job shares the
+    # cores (measured: 92-109 ms vs 24-47 ms per training step); passive waiting costs nothing idle.
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
