@@ -27,3 +27,25 @@ def hardware_frame(summary_path: str | Path, reference_path: str | Path) -> pd.D
                 "paper": paper.text() if paper else None,
             })  # fmt: skip
     return pd.DataFrame(rows).sort_values(["task", "method"]).reset_index(drop=True)
+
+
+def episodes_frame(path: str | Path) -> pd.DataFrame:
+    """One row per stored episode: index, task, mode, seed, length, success (attributes only)."""
+    import h5py
+
+    from alter.data.store import list_demos, validate
+
+    validate(path, deep=False)
+    rows = []
+    with h5py.File(path, "r") as handle:
+        for name in list_demos(path):
+            attrs = handle["data"][name].attrs
+            rows.append({
+                "demo": name,
+                "task": str(attrs["task"]),
+                "mode": str(attrs["mode"]),
+                "seed": int(attrs["seed"]),
+                "length": int(attrs["length"]),
+                "success": bool(attrs["success"]),
+            })  # fmt: skip
+    return pd.DataFrame(rows)
