@@ -20,6 +20,7 @@ RESULTS = f"results/{SCALE}"
 LOGS = f"results/{SCALE}/logs"
 
 
+include: "workflow/rules/common.smk"
 include: "workflow/rules/demos.smk"
 include: "workflow/rules/base.smk"
 include: "workflow/rules/hardware.smk"

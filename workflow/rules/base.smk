@@ -1,6 +1,3 @@
-SOURCE_TASKS = ["place_return", "wipe_return"]
-
-
 rule pretrain_base:
     """The base EDM diffusion policy, trained on the scripted single-arm demonstrations."""
     input:
@@ -43,4 +40,5 @@ rule eval_base:
         workers=config["panels"]["workers"],
     shell:
         "alter evaluate --policy {params.policy} --task {wildcards.task} --episodes {params.episodes}"
-        " --seed {params.seed} --robot {params.robot} --workers {params.workers} --out {output} > {log} 2>&1"
+        " --seed {params.seed} --robot {params.robot} --workers {params.workers}"
+        " --max-steps {params.max_steps} --out {output} > {log} 2>&1"
