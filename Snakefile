@@ -23,6 +23,7 @@ LOGS = f"results/{SCALE}/logs"
 include: "workflow/rules/common.smk"
 include: "workflow/rules/demos.smk"
 include: "workflow/rules/base.smk"
+include: "workflow/rules/adapt.smk"
 include: "workflow/rules/hardware.smk"
 include: "workflow/rules/report.smk"
 
@@ -40,6 +41,10 @@ rule all:
     input:
         expand(f"{RESULTS}/eval/base/source_{{task}}.json", task=SOURCE_TASKS),
         rules.collab_demos.output,
+        expand(f"{RESULTS}/eval/{{run}}/coordination.json", run=RUNS),
+        expand(
+            f"{RESULTS}/eval/{{run}}/source_{{task}}.json", run=RUNS, task=SOURCE_TASKS
+        ),
         f"{RESULTS}/eval/hardware/summary.json",
         rules.tables.output,
         rules.figures.output,

@@ -19,6 +19,7 @@ COMMAND_MODULES = (
     "alter.commands.report",
     "alter.commands.sim",
     "alter.commands.policy",
+    "alter.commands.adapt",
 )
 
 

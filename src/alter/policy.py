@@ -10,14 +10,20 @@ buffers), so its checkpoint (safetensors + JSON config) is all an evaluation nee
 the observations once and reuses them for every denoiser call of the sampler; all rows of a batch
 go through one network call per sampler step.
 
+`AdaptedPolicy` is the same policy with ALTER's coordination head on top of a frozen base
+(D = D_base + Delta_phi, alter.models.residual); `load_policy` loads any checkpoint (base, ALTER, FS,
+FT-mixed, FT-multi) by the format and `kind` in its config.
+
 `base_denoising_loss` is the EDM loss of the base policy for alter.train.train;
 `pretrain_base` is what `alter pretrain` runs.
 """
 
+import json
 import os
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -30,14 +36,26 @@ from alter.models.config import EvalConfig, ModelConfig, TrainConfig
 from alter.models.dit import DiT, ObservationContext
 from alter.models.encoders import images_to_float, random_resized_crop
 
+if TYPE_CHECKING:
+    from alter.models.residual import HeadConfig, HeadContext
+
 CHECKPOINT_FORMAT = "alter.diffusion_policy/1"
+ADAPTED_FORMAT = "alter.adapted_policy/1"
+POLICY_KINDS = ("base", "ALTER", "FS", "FT-mixed", "FT-multi")
 
 
 class DiffusionPolicy(nn.Module):
-    """EDM denoiser D (DiT inside) + normalisers + the sampler settings of `act`."""
+    """EDM denoiser D (DiT inside) + normalisers + the sampler settings of `act`.
 
-    def __init__(self, model: ModelConfig, sampling: EvalConfig | None = None):
+    `kind` says what trained it: "base" (alter pretrain), "FS", "FT-mixed" or "FT-multi" (alter adapt);
+    it is stored in the checkpoint config (only when not "base").
+    """
+
+    def __init__(self, model: ModelConfig, sampling: EvalConfig | None = None, kind: str = "base"):
         super().__init__()
+        if kind not in POLICY_KINDS:
+            raise AlterError(f"policy kind {kind!r}: choose from {', '.join(POLICY_KINDS)}")
+        self.kind = kind
         self.model_config = model
         self.eval_config = sampling or EvalConfig()
         self.denoiser = edm.Denoiser(DiT(model), model.sigma_data)
@@ -132,8 +150,10 @@ class DiffusionPolicy(nn.Module):
     # --- checkpoints -----------------------------------------------------------------------------
 
     def checkpoint_config(self, extra: dict[str, Any] | None = None) -> dict[str, Any]:
+        kind = {"kind": self.kind} if self.kind != "base" else {}
         return {
             "format": CHECKPOINT_FORMAT,
+            **kind,
             "model": self.model_config.to_dict(),
             "eval": self.eval_config.to_dict(),
             **(extra or {}),
@@ -165,9 +185,227 @@ class DiffusionPolicy(nn.Module):
             raise AlterError(f"{file}: format {config.get('format')!r} is not {CHECKPOINT_FORMAT}")
         model = ModelConfig.from_dict(config["model"], source=f"{file} model")
         sampling = sampling or EvalConfig.from_dict(config.get("eval", {}), source=f"{file} eval")
-        policy = cls(model, sampling)
+        policy = DiffusionPolicy(model, sampling, kind=config.get("kind", "base"))
         policy.load_state_dict(state)
         return policy.to(device).eval()
+
+
+# --- the adapted policy: frozen base + coordination head ---------------------------------------
+
+
+@dataclass
+class AdaptedContext:
+    """The observation half of the adapted denoiser: the frozen base's context and the head's."""
+
+    base: ObservationContext
+    head: "HeadContext"
+
+
+class AdaptedPolicy(DiffusionPolicy):
+    """ALTER's policy: D_phi = D_base + Delta_phi with the base frozen (paper Sec. V-A).
+
+    `self.denoiser` and `self.normalisers` are the base's (its EMA weights, requires_grad False, always
+    in eval mode and run under no_grad); `self.head` is the coordination head (alter.models.residual).
+    `act`, the sampler and the receding horizon are DiffusionPolicy's, with D_phi as the denoiser.
+
+    Checkpoints (format alter.adapted_policy/1) hold the head's tensors and reference the base by
+    path and sha256 (`save(..., embed_base=False)`, what training writes every checkpoint), or hold
+    the base's tensors too (`embed_base=True`, what `alter select --export` writes): either loads
+    with `AdaptedPolicy.from_checkpoint` / `load_policy`.
+    """
+
+    def __init__(
+        self,
+        model: ModelConfig,
+        head: "HeadConfig",
+        sampling: EvalConfig | None = None,
+        base_reference: dict[str, Any] | None = None,
+    ):
+        from alter.models.residual import CoordinationHead
+
+        super().__init__(model, sampling, kind="ALTER")
+        self.head_config = head
+        self.head = CoordinationHead(model, head)
+        self.base_reference = dict(base_reference or {})
+        self.denoiser.requires_grad_(False)
+
+    @classmethod
+    def from_base(
+        cls, base_path: str | os.PathLike, head: "HeadConfig", sampling: EvalConfig | None = None
+    ) -> "AdaptedPolicy":
+        """A fresh head (Delta == 0) on the frozen base checkpoint DIR (its model.safetensors EMA weights)."""
+        from alter.provenance import file_sha256
+        from alter.train import FINAL_WEIGHTS, load_weights
+
+        file = _weights_file(base_path)
+        state, config = load_weights(file)
+        if config.get("format") != CHECKPOINT_FORMAT or config.get("kind", "base") != "base":
+            raise AlterError(f"{file}: not a base policy checkpoint (format {config.get('format')!r}, "
+                             f"kind {config.get('kind', 'base')!r}); pass the folder `alter pretrain` wrote")  # fmt: skip
+        model = ModelConfig.from_dict(config["model"], source=f"{file} model")
+        sampling = sampling or EvalConfig.from_dict(config.get("eval", {}), source=f"{file} eval")
+        reference = {
+            "path": str(Path(base_path) / FINAL_WEIGHTS if Path(base_path).is_dir() else base_path),
+            "resolved": str(file.resolve()),
+            "sha256": file_sha256(file),
+        }
+        policy = cls(model, head, sampling, reference)
+        missing, unexpected = policy.load_state_dict(state, strict=False)
+        if unexpected or any(not key.startswith("head.") for key in missing):
+            raise AlterError(
+                f"{file}: base weights do not fit the model config (unexpected {unexpected[:3]})"
+            )
+        return policy.eval()
+
+    # --- the frozen base and the adapted denoiser -------------------------------------------------
+
+    def train(self, mode: bool = True) -> "AdaptedPolicy":
+        """Train mode for the head only: the frozen base always runs in eval mode."""
+        super().train(mode)
+        self.denoiser.eval()
+        return self
+
+    def encode(self, obs: dict[str, Tensor], drop: Tensor | None = None) -> AdaptedContext:
+        if drop is not None:
+            raise AlterError(
+                "classifier-free guidance is not supported by adapted policies; set eval.guidance: 1"
+            )
+        with torch.no_grad():
+            base = self.network.encode(obs)
+        return AdaptedContext(base, self.head.encode(base, obs))
+
+    def base_prediction(self, x: Tensor, sigma: Tensor, context: AdaptedContext) -> Tensor:
+        """D_base(x, sigma, o) of the frozen base, under no_grad."""
+        with torch.no_grad():
+            return self.denoiser(x, sigma, context.base)
+
+    def adapted_denoise(self, x: Tensor, sigma: Tensor, context: AdaptedContext) -> Tensor:
+        """D_phi(x, sigma, o) = D_base(x, sigma, o) + Delta_phi(x, sigma, o)."""
+        d_base = self.base_prediction(x, sigma, context)
+        return d_base + self.head.residual(x, sigma, d_base, context.head)
+
+    def denoise_fn(self, context, uncond=None, guidance: float = 1.0):
+        if uncond is not None or guidance != 1.0:
+            raise AlterError(
+                "classifier-free guidance is not supported by adapted policies; set eval.guidance: 1"
+            )
+        return lambda x, sigma: self.adapted_denoise(x, sigma, context)
+
+    # --- checkpoints -------------------------------------------------------------------------------
+
+    def checkpoint_config(
+        self, extra: dict[str, Any] | None = None, embed_base: bool = False
+    ) -> dict[str, Any]:
+        base = {"embedded": True} if embed_base else self.base_reference
+        return {
+            "format": ADAPTED_FORMAT,
+            "kind": self.kind,
+            "model": self.model_config.to_dict(),
+            "head": self.head_config.to_dict(),
+            "eval": self.eval_config.to_dict(),
+            "base": base,
+            **(extra or {}),
+        }
+
+    def checkpoint_tensors(self, embed_base: bool = False) -> dict[str, Tensor]:
+        """The head's tensors (and, with embed_base, the frozen base's as well)."""
+        state = self.state_dict()
+        return state if embed_base else {k: v for k, v in state.items() if k.startswith("head.")}
+
+    def save(
+        self, path: str | os.PathLike, extra: dict[str, Any] | None = None, embed_base: bool = False
+    ) -> None:
+        """Write DIR/model.safetensors and DIR/config.json (the base referenced, or embedded)."""
+        from alter.io import write_json_atomic
+        from alter.train import FINAL_WEIGHTS, save_weights
+
+        config = self.checkpoint_config(extra, embed_base)
+        save_weights(self, Path(path) / FINAL_WEIGHTS, config, self.checkpoint_tensors(embed_base))
+        write_json_atomic(Path(path) / "config.json", config)
+
+    @classmethod
+    def from_checkpoint(
+        cls,
+        path: str | os.PathLike,
+        sampling: EvalConfig | None = None,
+        device: str | torch.device = "cpu",
+        base_path: str | os.PathLike | None = None,
+    ) -> "AdaptedPolicy":
+        """Load an adapted checkpoint (DIR or a .safetensors file); a referenced base is found by its
+        stored path (as given, then resolved) or `base_path`, and must have the stored sha256."""
+        from alter.models.residual import HeadConfig
+        from alter.train import load_weights
+
+        file = _weights_file(path)
+        state, config = load_weights(file)
+        if config.get("format") != ADAPTED_FORMAT:
+            raise AlterError(f"{file}: format {config.get('format')!r} is not {ADAPTED_FORMAT}")
+        model = ModelConfig.from_dict(config["model"], source=f"{file} model")
+        head = HeadConfig.from_dict(config["head"], source=f"{file} head")
+        sampling = sampling or EvalConfig.from_dict(config.get("eval", {}), source=f"{file} eval")
+        reference = config.get("base", {})
+        if not reference.get("embedded"):
+            base_state, _ = load_weights(_find_base(file, reference, base_path))
+            state = {**base_state, **state}
+        else:
+            reference = {}
+        policy = cls(model, head, sampling, reference)
+        policy.load_state_dict(state)
+        return policy.to(device).eval()
+
+
+def _weights_file(path: str | os.PathLike) -> Path:
+    from alter.train import FINAL_WEIGHTS
+
+    path = Path(path)
+    return path / FINAL_WEIGHTS if path.is_dir() else path
+
+
+def _find_base(file: Path, reference: dict[str, Any], override: str | os.PathLike | None) -> Path:
+    """The referenced base weights: `override`, else the stored path, else the stored resolved path;
+    its sha256 must be the stored one."""
+    from alter.provenance import file_sha256
+
+    candidates = [_weights_file(override)] if override else []
+    candidates += [Path(reference[k]) for k in ("path", "resolved") if reference.get(k)]
+    for candidate in candidates:
+        if candidate.is_file():
+            digest = file_sha256(candidate)
+            if digest != reference.get("sha256"):
+                raise AlterError(
+                    f"{file}: its base {candidate} has sha256 {digest[:12]}..., the head was trained on "
+                    f"{str(reference.get('sha256'))[:12]}...; retrain the head or point at the right base"
+                )
+            return candidate
+    raise AlterError(
+        f"{file}: cannot find its base policy (looked for {', '.join(map(str, candidates)) or 'nothing'}); "
+        "run from the folder it was trained in, or export a self-contained copy with `alter select --export`"
+    )
+
+
+def read_checkpoint_config(path: str | os.PathLike) -> dict[str, Any]:
+    """The JSON config stored in a checkpoint (DIR or .safetensors) without loading its tensors."""
+    from safetensors import safe_open
+
+    file = _weights_file(path)
+    try:
+        with safe_open(str(file), "pt") as handle:
+            metadata = handle.metadata() or {}
+    except (FileNotFoundError, OSError) as error:
+        raise AlterError(f"{file}: cannot read the checkpoint ({error})") from None
+    if "config" not in metadata:
+        raise AlterError(f"{file}: no config in the safetensors metadata; not written by alter.train")
+    return json.loads(metadata["config"])
+
+
+def load_policy(
+    path: str | os.PathLike, sampling: EvalConfig | None = None, device: str | torch.device = "cpu"
+) -> DiffusionPolicy:
+    """Any policy checkpoint: base / FS / FT-* (DiffusionPolicy) or ALTER (AdaptedPolicy), by its format."""
+    config = read_checkpoint_config(path)
+    if config.get("format") == ADAPTED_FORMAT:
+        return AdaptedPolicy.from_checkpoint(path, sampling, device)
+    return DiffusionPolicy.from_checkpoint(path, sampling, device)
 
 
 # --- training ---------------------------------------------------------------------------------
@@ -382,3 +620,24 @@ def benchmark(
         },
         "threads": torch.get_num_threads(),
     }
+
+
+def export_policy(
+    checkpoint: str | os.PathLike, out_dir: str | os.PathLike, extra: dict[str, Any] | None = None
+) -> DiffusionPolicy:
+    """A self-contained copy of any checkpoint as OUT/model.safetensors + OUT/config.json.
+
+    ALTER checkpoints get the frozen base's tensors embedded (the reference is kept as
+    `base_reference`), so the export loads without the base folder; the rest of the stored config
+    (training, data, step) is kept, with `extra` added.
+    """
+    config = read_checkpoint_config(checkpoint)
+    policy = load_policy(checkpoint)
+    reserved = ("format", "kind", "model", "eval", "head", "base")
+    keep = {k: v for k, v in config.items() if k not in reserved} | dict(extra or {})
+    if isinstance(policy, AdaptedPolicy):
+        keep["base_reference"] = config.get("base", {})
+        policy.save(out_dir, keep, embed_base=True)
+    else:
+        policy.save(out_dir, keep)
+    return policy

@@ -9,15 +9,24 @@ evenly; it is the same for every method. Episodes of a panel run in `workers` pr
 building its own env and loading the policy once. The panel's JSON is written atomically at the
 end only, so an interrupted evaluation leaves nothing that a rerun could double count.
 
+Policy-distilled replay (paper Sec. V-B, `distill_replay`, what `alter distill` runs): the same loop
+with the frozen base in a source task, recording every step's observations and executed actions
+(and rewards, dones, MuJoCo states) into an episode file in the layout of the expert demos, so the
+same sampler reads both. Slot k of the file runs mode k mod M with env seeds that depend only on
+(seed, k, attempt), so the first B episodes of a file are a file of B episodes (nested budgets);
+by default a slot retries with the next attempt's seed until the rollout succeeds.
+
 Env contract (alter.envs): env = make(task, robot=..., obs=(...), image_size=...);
 obs_list = env.reset(seed=S, mode=M); obs_list, done, info = env.step(list_of_actions);
-env.success(), env.n_agents, env.modes, env.max_steps, env.close().
+env.success(), env.n_agents, env.modes, env.max_steps, env.close(); recording also uses
+env.flat_state() and the attributes of alter.data.store.env_metadata.
 """
 
 import multiprocessing
 import os
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -42,6 +51,26 @@ def noise_seed(panel_seed: int, episode_seed: int) -> int:
     return int(np.random.SeedSequence([panel_seed, episode_seed, 1]).generate_state(1)[0])
 
 
+@dataclass
+class RecordedEpisode:
+    """What alter.data.store.EpisodeWriter stores of one rollout (the fields of an expert Episode)."""
+
+    task: str
+    mode: int
+    mode_name: str
+    seed: int
+    success: bool = False
+    obs: list[list[dict]] = field(default_factory=list)  # [t][agent] -> {key: array}, before actions[t]
+    actions: list[np.ndarray] = field(default_factory=list)  # [t] -> (7 * n_agents,) executed
+    rewards: list[float] = field(default_factory=list)
+    dones: list[bool] = field(default_factory=list)
+    states: list[np.ndarray] = field(default_factory=list)  # [t] -> MuJoCo state before actions[t]
+
+    @property
+    def length(self) -> int:
+        return len(self.actions)
+
+
 def run_episode(
     env: Any,
     policy: Any,
@@ -50,27 +79,50 @@ def run_episode(
     replan_every: int,
     max_steps: int,
     generator: torch.Generator,
+    record: bool = False,
 ) -> dict[str, Any]:
-    """One receding-horizon episode; every agent acts on its own observation only."""
+    """One receding-horizon episode; every agent acts on its own observation only.
+
+    With `record`, the result's "episode" is a RecordedEpisode of every step (observation and MuJoCo
+    state before the step, the executed actions of all agents, reward, done).
+    """
     start = time.perf_counter()
     observations = env.reset(seed=seed, mode=mode)
+    episode = None
+    if record:
+        modes = list(env.modes)
+        index = modes.index(mode) if mode in modes else int(mode)
+        episode = RecordedEpisode(getattr(env, "task", ""), index, modes[index], int(seed))
     steps, done, plans = 0, False, 0
     while not done and steps < max_steps:
         chunks = policy.act(observations, generator=generator)  # row i from observation i only
         plans += 1
         for k in range(min(replan_every, chunks.shape[1])):
-            observations, done, _info = env.step([chunks[agent, k] for agent in range(env.n_agents)])
+            actions = [chunks[agent, k] for agent in range(env.n_agents)]
+            if episode is not None:
+                episode.obs.append(observations)
+                episode.states.append(np.asarray(env.flat_state()))
+            observations, done, info = env.step(actions)
             steps += 1
+            if episode is not None:
+                episode.actions.append(np.concatenate(actions).astype(np.float32))
+                episode.rewards.append(float((info or {}).get("reward", 0.0)))
+                episode.dones.append(bool(done))
             if done or steps >= max_steps:
                 break
-    return {
+    success = bool(env.success())
+    result = {
         "seed": seed,
         "mode": mode,
-        "success": bool(env.success()),
+        "success": success,
         "length": steps,
         "plans": plans,
         "wall_s": time.perf_counter() - start,
     }
+    if episode is not None:
+        episode.success = success
+        result["episode"] = episode
+    return result
 
 
 # --- worker processes ------------------------------------------------------------------------
@@ -85,9 +137,9 @@ def _default_env_factory() -> EnvFactory:
 
 
 def _default_policy_loader() -> PolicyLoader:
-    from alter.policy import DiffusionPolicy
+    from alter.policy import load_policy
 
-    return DiffusionPolicy.from_checkpoint
+    return load_policy
 
 
 def _init_worker(
@@ -143,8 +195,8 @@ def evaluate_panel(
 ) -> dict[str, Any]:
     """Run the panel of (task, n_episodes, panel_seed) and return (and write, if `out`) its JSON.
 
-    `make_env` / `load_policy` default to alter.envs.make and DiffusionPolicy.from_checkpoint; both
-    must be picklable (module-level) when workers > 1.
+    `make_env` / `load_policy` default to alter.envs.make and alter.policy.load_policy (any policy
+    kind); both must be picklable (module-level) when workers > 1.
     """
     from tqdm import tqdm
 
@@ -228,3 +280,229 @@ def evaluate_panel(
     if out is not None:
         write_json_atomic(out, report)
     return report
+
+
+# --- policy-distilled replay ------------------------------------------------------------------
+
+DISTILL_MAX_ATTEMPTS = 20  # per episode slot, before distillation gives up
+
+
+def replay_seed(seed: int, index: int, attempt: int = 0) -> int:
+    """Env seed of attempt `attempt` at replay slot `index`: slot k never depends on how many follow."""
+    return int(np.random.SeedSequence([seed, index, attempt]).generate_state(1)[0])
+
+
+def _distill_slot(env: Any, policy: Any, job: dict[str, Any]) -> dict[str, Any]:
+    """Roll out slot job["index"] until a success (or once, keep_failed); the kept episode + outcomes."""
+    outcomes = []
+    for attempt in range(job["max_attempts"]):
+        env_seed = replay_seed(job["seed"], job["index"], attempt)
+        generator = torch.Generator().manual_seed(noise_seed(job["seed"], env_seed))
+        result = run_episode(
+            env, policy, env_seed, job["mode"], job["replan_every"], job["max_steps"], generator, record=True
+        )
+        outcomes.append(result["success"])
+        if result["success"] or job["keep_failed"]:
+            return {
+                "index": job["index"],
+                "mode": job["mode"],
+                "outcomes": outcomes,
+                "episode": result["episode"],
+            }
+    return {"index": job["index"], "mode": job["mode"], "outcomes": outcomes, "episode": None}
+
+
+def _run_distill_slot(job: dict[str, Any]) -> dict[str, Any]:
+    return _distill_slot(_WORKER["env"], _WORKER["policy"], job)
+
+
+def policy_env_kwargs(model: Any, robot: str, max_steps: int | None = None) -> dict[str, Any]:
+    """alter.envs.make arguments for a policy: `state` always, `rgb` (at its image size) when it sees images."""
+    kwargs: dict[str, Any] = {
+        "robot": robot,
+        "obs": ("state", "rgb") if "rgb" in model.obs_keys else ("state",),
+    }
+    if "rgb" in model.obs_keys:
+        kwargs["image_size"] = model.image_size
+    if max_steps is not None:
+        kwargs["max_steps"] = max_steps
+    return kwargs
+
+
+def distill_replay(
+    policy_path: str | os.PathLike,
+    task: str,
+    episodes: int,
+    seed: int,
+    out: str | os.PathLike,
+    keep_failed: bool = False,
+    workers: int = 1,
+    max_attempts: int = DISTILL_MAX_ATTEMPTS,
+    robot: str = "Kinova3",
+    max_steps: int | None = None,
+    threads_per_worker: int = 1,
+    make_env: EnvFactory | None = None,
+    load_policy: PolicyLoader | None = None,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Policy-distilled replay D_S: `episodes` rollouts of the frozen policy in `task` -> episode file.
+
+    Slot k runs mode k mod M. By default only successful rollouts are kept: a slot retries with the
+    seeds of attempts 1, 2, ... and the run fails (writing nothing) when a slot fails `max_attempts`
+    times. With keep_failed, every slot keeps its first rollout, success or not (flag in the demo
+    attrs). The file attrs and the returned summary hold the rollout success rate (all attempts).
+    """
+    from tqdm import tqdm
+
+    from alter.data.store import EpisodeWriter, env_metadata
+    from alter.errors import AlterError
+    from alter.provenance import file_sha256
+
+    if episodes < 1 or workers < 1 or max_attempts < 1:
+        raise AlterError(
+            f"episodes = {episodes}, workers = {workers}, max_attempts = {max_attempts}: all must be >= 1"
+        )
+    make_env = make_env or _default_env_factory()
+    load_policy_fn = load_policy or _default_policy_loader()
+    policy_path = str(policy_path)
+    policy = load_policy_fn(policy_path)
+    sampling = policy.eval_config
+    env_kwargs = policy_env_kwargs(policy.model_config, robot, max_steps)
+    env = make_env(task, **env_kwargs)
+    modes, env_cap = list(env.modes), int(env.max_steps)
+    cap = min(sampling.max_steps or env_cap, env_cap)
+    meta = env_metadata(env)
+    jobs = [
+        {"index": k, "mode": modes[k % len(modes)], "seed": seed, "max_attempts": max_attempts,
+         "keep_failed": keep_failed, "replan_every": sampling.replan_every, "max_steps": cap}
+        for k in range(episodes)
+    ]  # fmt: skip
+    weights = Path(policy_path)
+    weights = weights / "model.safetensors" if weights.is_dir() else weights
+    extra = {
+        "seed": seed,
+        "episodes": episodes,
+        "source": "policy-distilled replay (alter distill)",
+        "policy_path": policy_path,
+        "policy_sha256": file_sha256(weights) if weights.exists() else None,
+        "policy_kind": getattr(policy, "kind", "base"),
+        "keep_failed": bool(keep_failed),
+        "eval": sampling.to_dict() | {"max_steps": cap},
+    }
+    per_mode = {m: {"attempts": 0, "successes": 0, "kept": 0, "kept_failed": 0} for m in modes}
+    bar = tqdm(total=episodes, desc=f"distill {task}", disable=not progress, dynamic_ncols=True)
+
+    def record(result: dict[str, Any], writer: EpisodeWriter) -> None:
+        stats = per_mode[result["mode"]]
+        stats["attempts"] += len(result["outcomes"])
+        stats["successes"] += sum(result["outcomes"])
+        if result["episode"] is None:
+            tried = sum(s["attempts"] for s in per_mode.values())
+            won = sum(s["successes"] for s in per_mode.values())
+            raise AlterError(
+                f"{out}: the policy failed {max_attempts} rollouts in a row at replay slot {result['index']} "
+                f"(mode {result['mode']}; {won}/{tried} successes so far); raise --max-attempts, pass "
+                "--keep-failed, or train a better base policy"
+            )
+        writer.add(result["episode"])
+        stats["kept"] += 1
+        stats["kept_failed"] += int(not result["episode"].success)
+        bar.update(1)
+        bar.set_postfix(attempts=sum(s["attempts"] for s in per_mode.values()))
+
+    start = time.perf_counter()
+    with EpisodeWriter(out, meta, extra) as writer:
+        if workers <= 1:
+            torch.set_num_threads(threads_per_worker)
+            try:
+                for job in jobs:
+                    record(_distill_slot(env, policy, job), writer)
+            finally:
+                env.close()
+        else:
+            env.close()
+            context = multiprocessing.get_context("spawn")
+            init_args = (make_env, load_policy, task, env_kwargs, policy_path, sampling, threads_per_worker)
+            with context.Pool(min(workers, len(jobs)), initializer=_init_worker, initargs=init_args) as pool:
+                for result in pool.imap(_run_distill_slot, jobs):  # in slot order
+                    record(result, writer)
+        attempts = sum(s["attempts"] for s in per_mode.values())
+        successes = sum(s["successes"] for s in per_mode.values())
+        summary = {
+            "task": task,
+            "episodes": episodes,
+            "attempts": attempts,
+            "successes": successes,
+            "success_rate": successes / attempts,
+            "kept_failed": sum(s["kept_failed"] for s in per_mode.values()),
+            "per_mode": {
+                m: s | {"success_rate": s["successes"] / s["attempts"] if s["attempts"] else None}
+                for m, s in per_mode.items()
+            },
+            "wall_time_s": time.perf_counter() - start,
+        }
+        writer.extra.update(
+            {"attempts": attempts, "successes": successes, "success_rate": summary["success_rate"],
+             "rollout_stats": summary["per_mode"]}
+        )  # fmt: skip
+    bar.close()
+    return summary
+
+
+# --- checkpoint selection ---------------------------------------------------------------------
+
+
+def select_checkpoint(
+    run_dir: str | os.PathLike,
+    episodes: int,
+    panel_seed: int,
+    out: str | os.PathLike | None = None,
+    task: str = "place_wipe",
+    workers: int = 1,
+    sampling: EvalConfig | None = None,
+    robot: str = "Kinova3",
+    make_env: EnvFactory | None = None,
+    load_policy: PolicyLoader | None = None,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Evaluate every EMA checkpoint RUN/checkpoints/ema_*.safetensors on one panel of `task` and
+    choose the highest success rate (ties: the later step). Returns (and writes, if `out`) the JSON."""
+    from alter.errors import AlterError
+    from alter.io import write_json_atomic
+    from alter.provenance import package_versions
+
+    start = time.perf_counter()
+    checkpoints = sorted(Path(run_dir, "checkpoints").glob("ema_*.safetensors"))
+    if not checkpoints:
+        raise AlterError(
+            f"{run_dir}: no checkpoints/ema_*.safetensors; run `alter adapt --out {run_dir}` first"
+        )
+    results = []
+    for path in checkpoints:
+        step = int(path.stem.split("_")[-1])
+        report = evaluate_panel(
+            path, task, episodes, panel_seed, workers=workers, sampling=sampling, robot=robot,
+            make_env=make_env, load_policy=load_policy, progress=progress,
+        )  # fmt: skip
+        results.append(
+            {"step": step, "path": str(path), "sha256": report["policy_sha256"], "successes": report["successes"],
+             "success_rate": report["success_rate"],
+             "per_episode": [{k: e[k] for k in ("index", "seed", "mode", "success", "length")}
+                             for e in report["per_episode"]]}
+        )  # fmt: skip
+    chosen = max(results, key=lambda r: (r["success_rate"], r["step"]))
+    selection = {
+        "run": str(run_dir),
+        "task": task,
+        "episodes": episodes,
+        "panel_seed": panel_seed,
+        "eval": report["eval"],
+        "checkpoints": results,
+        "chosen": {k: chosen[k] for k in ("step", "path", "sha256", "successes", "success_rate")},
+        "rule": "highest success rate on the selection panel; ties go to the later step",
+        "versions": package_versions(),
+        "wall_time_s": time.perf_counter() - start,
+    }
+    if out is not None:
+        write_json_atomic(out, selection)
+    return selection

@@ -8,6 +8,8 @@
   (e.g. `sampler.sample(n, seed=[seed, step])`), so the batch of step k + 1 is drawn in a background
   thread while step k trains, and a resumed run sees exactly the batches it would have seen.
 - `trainable`: the parameters AdamW updates (default: all with requires_grad); the rest stay frozen.
+- `checkpoint_tensors(ema) -> dict`: what the EMA checkpoints and model.safetensors hold (default:
+  the whole state_dict; the coordination head writes only its own tensors and references the base).
 
 AdamW (constant lr, weight decay), gradient clipping by global norm, an EMA of the weights.
 Every `checkpoint_every` steps and at the end, in `out_dir`:
@@ -55,9 +57,15 @@ FINAL_WEIGHTS = "model.safetensors"
 # --- checkpoints: safetensors + JSON config ----------------------------------------------------
 
 
-def save_weights(module: nn.Module, path: str | os.PathLike, config: dict[str, Any]) -> None:
-    """state_dict -> safetensors with `config` (JSON) in the metadata; atomic."""
-    tensors = {k: v.detach().cpu().contiguous() for k, v in module.state_dict().items()}
+def save_weights(
+    module: nn.Module,
+    path: str | os.PathLike,
+    config: dict[str, Any],
+    tensors: dict[str, Tensor] | None = None,
+) -> None:
+    """state_dict (or the `tensors` given) -> safetensors with `config` (JSON) in the metadata; atomic."""
+    tensors = module.state_dict() if tensors is None else tensors
+    tensors = {k: v.detach().cpu().contiguous() for k, v in tensors.items()}
     with atomic_path(path) as tmp:
         save_file(tensors, str(tmp), metadata={"config": json.dumps(config, sort_keys=True)})
 
@@ -162,6 +170,7 @@ def train(
     device: str | torch.device = "cpu",
     progress: bool = True,
     description: str = "train",
+    checkpoint_tensors: Callable[[nn.Module], dict[str, Tensor]] | None = None,
 ) -> TrainResult:
     """Train `model` in place for config.steps steps (resuming from out_dir if a run was killed)."""
     if threads:
@@ -252,13 +261,23 @@ def train(
                 bar.set_postfix(loss=f"{loss_value:.4f}")
                 window_loss, window_norm, window_n, window_start = 0.0, 0.0, 0, now
             if step % config.checkpoint_every == 0 or step == config.steps:
-                save_weights(ema, out / "checkpoints" / checkpoint_name(step), {**config_json, "step": step})
+                save_weights(
+                    ema,
+                    out / "checkpoints" / checkpoint_name(step),
+                    {**config_json, "step": step},
+                    checkpoint_tensors(ema) if checkpoint_tensors else None,
+                )
                 _save_state(state_path, step, model, ema, optimizer, run_hash)
                 _write_loss_rows(out / "loss.csv", rows)
     bar.close()
     elapsed = time.perf_counter() - start
     samples_per_s = total_samples / elapsed if elapsed > 0 and total_samples else 0.0
-    save_weights(ema, out / FINAL_WEIGHTS, {**config_json, "step": step})
+    save_weights(
+        ema,
+        out / FINAL_WEIGHTS,
+        {**config_json, "step": step},
+        checkpoint_tensors(ema) if checkpoint_tensors else None,
+    )
     write_json_atomic(
         summary_path,
         {

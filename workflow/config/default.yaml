@@ -14,11 +14,6 @@ demos:  # 60 expert demos per source task for the base; 60 two-arm demos (budget
   collab_episodes: 60
   seed: 0
 
-panels:
-  source_episodes: 50
-  source_seed: 101
-  workers: 2
-
 model:  # low-dimensional `state` view + proprioception, a small DiT trunk (1.12M parameters)
   obs_keys: [state, proprio]
   state_tokens: 4
@@ -42,3 +37,26 @@ eval:
   sampler: heun
   steps: 10
   replan_every: 15
+
+adapt:  # ~1 minute per run on one core (docs/method.md); budgets are nested prefixes of the demos
+  retention_weight: 1.0
+  steps: 200
+  collab_batch: 64
+  replay_batch: 64
+  checkpoint_every: 100
+  log_every: 20
+  size: L
+  sizes: [XS, S, M, L]
+  ablation_budget: 20
+  budgets: [20, 40, 60]
+  methods: [ALTER, FS, FT-mixed, FT-multi]
+  replay: {episodes_per_task: 30, seed: 401, max_attempts: 20, keep_failed: false}
+
+panels:  # small panels: their 95 % intervals are wide (tables show them)
+  selection_episodes: 4
+  selection_seed: 201
+  coordination_episodes: 16
+  coordination_seed: 301
+  source_episodes: 8
+  source_seed: 101
+  workers: 2

@@ -15,11 +15,6 @@ demos:  # 400 expert demos for the base (the paper used 400 of 600); 60 two-arm 
   collab_episodes: 60
   seed: 0
 
-panels:  # 100 + 100 source episodes per policy
-  source_episodes: 100
-  source_seed: 101
-  workers: 8
-
 model:  # one 128 x 128 shoulder camera + proprioception: 17,446,215 parameters with a 13-D proprio
   obs_keys: [rgb, proprio]
   image_size: 128
@@ -47,3 +42,26 @@ eval:  # Karras Algorithm 1, 50 steps; replan every 15 env steps; 1,800-step cap
   steps: 50
   replan_every: 15
   max_steps: 1800
+
+adapt:  # 900k steps, EMA checkpoints every 100k, 256 two-arm + 256 replay samples per step
+  retention_weight: 1.0
+  steps: 900000
+  collab_batch: 256
+  replay_batch: 256
+  checkpoint_every: 100000
+  log_every: 1000
+  size: L
+  sizes: [XS, S, M, L]
+  ablation_budget: 20
+  budgets: [20, 40, 60]
+  methods: [ALTER, FS, FT-mixed, FT-multi]
+  replay: {episodes_per_task: 30, seed: 401, max_attempts: 20, keep_failed: false}
+
+panels:  # selection on 40 episodes, then 200 coordination and 100 + 100 source episodes
+  selection_episodes: 40
+  selection_seed: 201
+  coordination_episodes: 200
+  coordination_seed: 301
+  source_episodes: 100
+  source_seed: 101
+  workers: 8

@@ -15,11 +15,6 @@ demos:
   collab_episodes: 4
   seed: 0
 
-panels:
-  source_episodes: 2
-  source_seed: 101
-  workers: 2
-
 model:  # base denoiser: 32 x 32 images (1 image token) + state + proprio, a tiny trunk
   obs_keys: [rgb, state, proprio]
   image_size: 32
@@ -42,3 +37,26 @@ eval:
   steps: 3
   replan_every: 15
   max_steps: 60  # a few replans: the smoke policy is not trained to succeed
+
+adapt:  # 4 steps per run; the smoke base never succeeds, so its failed rollouts are kept as replay
+  retention_weight: 1.0
+  steps: 4
+  collab_batch: 8
+  replay_batch: 8
+  checkpoint_every: 2
+  log_every: 1
+  size: L
+  sizes: [XS, L]  # one ablation size keeps CI short; default and paper run all four
+  ablation_budget: 2
+  budgets: [2]
+  methods: [ALTER, FS, FT-mixed, FT-multi]
+  replay: {episodes_per_task: 2, seed: 401, max_attempts: 1, keep_failed: true}
+
+panels:
+  selection_episodes: 2
+  selection_seed: 201
+  coordination_episodes: 2
+  coordination_seed: 301
+  source_episodes: 2
+  source_seed: 101
+  workers: 1  # a second worker process costs more start-up than two tiny episodes

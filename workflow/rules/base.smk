@@ -38,6 +38,7 @@ rule eval_base:
         seed=config["panels"]["source_seed"],
         robot=config["sim"]["robot"],
         workers=config["panels"]["workers"],
+        max_steps=lambda wildcards: episode_cap(wildcards.task),
     shell:
         "alter evaluate --policy {params.policy} --task {wildcards.task} --episodes {params.episodes}"
         " --seed {params.seed} --robot {params.robot} --workers {params.workers}"

@@ -35,18 +35,9 @@ properties:
   demos:
     $ref: sim.schema.yaml#/$defs/demos
     default: {}
-  panels:
-    description: >
-      Evaluation panels: fixed lists of (seed, mode) drawn from a panel seed, identical for every
-      method. The seeds keep panels disjoint from each other (and from the demonstrations' seeds).
-    type: object
-    additionalProperties: false
+  adapt:
+    $ref: adapt.schema.yaml#/$defs/adapt
     default: {}
-    properties:
-      source_episodes:
-        description: Episodes per source task (place_return, wipe_return) for the base and every adapted policy.
-        type: integer
-        minimum: 1
-        default: 50
-      source_seed: {description: Panel seed of the source panels., type: integer, minimum: 0, default: 101}
-      workers: {description: Parallel episode processes per evaluation job., type: integer, minimum: 1, default: 2}
+  panels:
+    $ref: adapt.schema.yaml#/$defs/panels
+    default: {}

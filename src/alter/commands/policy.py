@@ -1,4 +1,7 @@
-"""`alter params`, `alter pretrain`, `alter evaluate`, `alter bench policy`: the base diffusion policy.
+"""`alter params`, `alter pretrain`, `alter evaluate`, `alter bench policy`: the diffusion policies.
+
+`alter evaluate --policy DIR` takes any checkpoint (base, ALTER, FS, FT-mixed, FT-multi);
+`alter params` adds the coordination-head sizes and their parameter-matched FS networks.
 
 Model/train/eval settings per scale come from workflow/config/SCALE.yaml (alter.models.config.get_scale).
 """
@@ -32,6 +35,7 @@ def _scale_model(scale: str, state_dim: int | None = None, proprio_dim: int | No
 
 def params(args: argparse.Namespace) -> int:
     from alter.models.dit import DiT, parameter_breakdown
+    from alter.models.sizing import sizes_report
 
     model = _scale_model(args.scale, args.state_dim, args.proprio_dim)
     counts = parameter_breakdown(DiT(model))
@@ -40,6 +44,7 @@ def params(args: argparse.Namespace) -> int:
         "base_total": counts["total"],
         "breakdown": counts,
         "model": model.to_dict(),
+        **sizes_report(model),  # heads: {size: trainable, total, config}; fs_matched: {size: params, ...}
     }
     json.dump(report, sys.stdout, indent=2, sort_keys=True)
     print()
@@ -79,10 +84,10 @@ def pretrain(args: argparse.Namespace) -> int:
 
 
 def evaluate(args: argparse.Namespace) -> int:
-    from alter.policy import DiffusionPolicy
+    from alter.policy import load_policy
     from alter.rollout import evaluate_panel
 
-    sampling = DiffusionPolicy.from_checkpoint(args.policy).eval_config
+    sampling = load_policy(args.policy).eval_config  # any kind: base, ALTER, FS, FT-mixed, FT-multi
     changes = {
         "sampler": args.sampler,
         "steps": args.sampler_steps,
@@ -148,7 +153,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     from alter.config import SCALES
 
     scales = list(SCALES)
-    parser = subparsers.add_parser("params", help="parameter count of the base denoiser at a scale (JSON)")
+    parser = subparsers.add_parser(
+        "params", help="parameter counts: base, coordination heads, matched FS (JSON)"
+    )
     parser.add_argument("--scale", default="paper", choices=scales)
     parser.add_argument(
         "--state-dim", type=int, help="length of `state` (default: the scale's, else the env's)"

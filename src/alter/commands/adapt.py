@@ -1,0 +1,193 @@
+"""`alter adapt`, `alter distill`, `alter select`, `alter bench adapt`: ALTER and its baselines.
+
+    alter distill --policy BASE --task place_return --episodes 30 --seed 4000 --out replay_place.hdf5
+    alter adapt --method ALTER --base BASE --collab collab.hdf5 --budget 20 --replay replay_*.hdf5 --out RUN
+    alter select --run RUN --episodes 40 --seed 1000 --out RUN/selection.json --export RUN/selected
+
+Adaptation settings per scale come from the `adapt` section of workflow/config/SCALE.yaml
+(workflow/schemas/adapt.schema.yaml; alter.methods.AdaptConfig).
+"""
+
+import argparse
+import json
+import sys
+
+METHOD_NAMES = ("ALTER", "FS", "FT-mixed", "FT-multi")
+SIZE_NAMES = ("XS", "S", "M", "L")
+
+
+def adapt(args: argparse.Namespace) -> int:
+    from alter.errors import AlterError
+    from alter.logs import LOG
+    from alter.methods import adapt as run_adapt
+    from alter.methods import get_method
+
+    if args.steps is not None and args.steps < 1:
+        raise AlterError(f"--steps {args.steps}: must be at least 1")
+    method = get_method(args.method)
+    replay = args.replay or []
+    if replay and not method.uses_replay:
+        LOG.info("%s trains on the two-arm demos only: ignoring --replay %s", method.name, " ".join(replay))
+        replay = []
+    result = run_adapt(
+        method.name,
+        args.base,
+        args.collab,
+        args.budget,
+        replay,
+        args.out,
+        scale=args.scale,
+        size=args.size,
+        steps=args.steps,
+        seed=args.seed,
+        threads=args.threads,
+        device=args.device,
+    )
+    print(f"adapted {method.name} -> {args.out}: {result.step} steps, final loss {result.final_loss:.4f}, "
+          f"{result.samples_per_s:.0f} samples/s")  # fmt: skip
+    return 0
+
+
+def distill(args: argparse.Namespace) -> int:
+    from alter.logs import stage
+    from alter.rollout import distill_replay
+
+    with stage(f"distill {args.task}: {args.episodes} rollouts of {args.policy} -> {args.out}"):
+        summary = distill_replay(
+            args.policy,
+            args.task,
+            args.episodes,
+            args.seed,
+            args.out,
+            keep_failed=args.keep_failed,
+            workers=args.workers,
+            max_attempts=args.max_attempts,
+            robot=args.robot,
+            max_steps=args.max_steps,
+        )
+    print(f"wrote {args.episodes} {'' if args.keep_failed else 'successful '}{args.task} rollouts to {args.out}; "
+          f"rollout success rate {summary['successes']}/{summary['attempts']} = {summary['success_rate']:.1%}")  # fmt: skip
+    json.dump(summary["per_mode"], sys.stdout, indent=2, sort_keys=True)
+    print()
+    return 0
+
+
+def select(args: argparse.Namespace) -> int:
+    from alter.policy import export_policy, load_policy
+    from alter.rollout import select_checkpoint
+
+    sampling = None
+    if args.max_steps is not None or args.sampler_steps is not None:
+        from pathlib import Path
+
+        first = sorted(Path(args.run, "checkpoints").glob("ema_*.safetensors"))
+        if first:
+            sampling = load_policy(first[0]).eval_config
+            changes = {"max_steps": args.max_steps, "steps": args.sampler_steps}
+            sampling = sampling.replace(**{k: v for k, v in changes.items() if v is not None})
+    selection = select_checkpoint(
+        args.run,
+        args.episodes,
+        args.seed,
+        out=None,
+        task=args.task,
+        workers=args.workers,
+        sampling=sampling,
+        robot=args.robot,
+    )
+    chosen = selection["chosen"]
+    if args.export:
+        export_policy(chosen["path"], args.export, {"selected": {k: v for k, v in selection.items()
+                                                                 if k != "checkpoints"}})  # fmt: skip
+        selection["export"] = str(args.export)
+    from alter.io import write_json_atomic
+
+    write_json_atomic(args.out, selection)
+    for entry in selection["checkpoints"]:
+        print(f"step {entry['step']:>7d}: {entry['successes']}/{args.episodes}")
+    print(f"chose step {chosen['step']} ({chosen['success_rate']:.1%}) -> {args.out}"
+          + (f"; exported to {args.export}" if args.export else ""))  # fmt: skip
+    return 0
+
+
+def bench_adapt(args: argparse.Namespace) -> int:
+    from alter.io import write_json_atomic
+    from alter.methods import benchmark_methods
+
+    report = benchmark_methods(args.scale, args.methods, args.size, args.steps, threads=args.threads)
+    for name, entry in report["methods"].items():
+        print(f"{name}: {entry['trainable']:,} trainable / {entry['total']:,} parameters, "
+              f"{entry['samples_per_s']:.0f} samples/s at batch {entry['batch']} ({entry['s_per_step']:.3f} s/step)")  # fmt: skip
+    write_json_atomic(args.out, report)
+    print(f"wrote {args.out}")
+    return 0
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    from alter.commands import bench_group
+    from alter.config import SCALES
+
+    robots = ("Kinova3", "XArm7")
+    parser = subparsers.add_parser("adapt", help="train ALTER's coordination head or a baseline on a budget")
+    parser.add_argument("--method", required=True, choices=METHOD_NAMES)
+    parser.add_argument(
+        "--base", required=True, metavar="DIR", help="the pretrained base policy (alter pretrain)"
+    )
+    parser.add_argument(
+        "--collab", required=True, metavar="FILE.hdf5", help="two-arm demos; the first B are used"
+    )
+    parser.add_argument(
+        "--budget", type=int, required=True, metavar="B", help="two-arm demos (= replay episodes)"
+    )
+    parser.add_argument("--replay", nargs="+", metavar="FILE.hdf5",
+                        help="policy-distilled replay files; B episodes in all, split evenly (ignored by FT-multi)")  # fmt: skip
+    parser.add_argument(
+        "--size", choices=SIZE_NAMES, help="head size (ALTER; FS is matched to it); default adapt.size"
+    )
+    parser.add_argument("--scale", default="default", choices=list(SCALES))
+    parser.add_argument("--out", required=True, metavar="DIR")
+    parser.add_argument("--steps", type=int, help="override adapt.steps")
+    parser.add_argument("--threads", type=int, default=2, help="torch threads (Snakemake passes {threads})")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--device", default="cpu", help="cpu or cuda")
+    parser.set_defaults(func=adapt)
+
+    parser = subparsers.add_parser(
+        "distill", help="policy-distilled replay: rollouts of the frozen base -> HDF5"
+    )
+    parser.add_argument("--policy", required=True, metavar="DIR")
+    parser.add_argument("--task", required=True, choices=("place_return", "wipe_return"))
+    parser.add_argument("--episodes", type=int, required=True, metavar="M", help="episodes to keep")
+    parser.add_argument("--seed", type=int, required=True, help="slot k's env seeds derive from it and k")
+    parser.add_argument("--out", required=True, metavar="FILE.hdf5", help="written atomically")
+    parser.add_argument("--keep-failed", action="store_true", help="keep every slot's first rollout")
+    parser.add_argument("--workers", type=int, default=1, help="parallel rollout processes")
+    parser.add_argument("--max-attempts", type=int, default=20, help="rollouts per slot before giving up")
+    parser.add_argument("--robot", default="Kinova3", choices=robots)
+    parser.add_argument("--max-steps", type=int, help="episode cap (default: the env's)")
+    parser.set_defaults(func=distill)
+
+    parser = subparsers.add_parser(
+        "select", help="evaluate every EMA checkpoint of a run, pick the best (JSON)"
+    )
+    parser.add_argument("--run", required=True, metavar="DIR", help="an `alter adapt` output folder")
+    parser.add_argument("--episodes", type=int, required=True, metavar="N")
+    parser.add_argument("--seed", type=int, required=True, help="selection panel seed")
+    parser.add_argument("--out", required=True, metavar="FILE.json")
+    parser.add_argument("--export", metavar="DIR", help="write the chosen policy here (self-contained)")
+    parser.add_argument("--task", default="place_wipe")
+    parser.add_argument("--workers", type=int, default=1)
+    parser.add_argument("--robot", default="Kinova3", choices=robots)
+    parser.add_argument("--max-steps", type=int, help="override the episode cap")
+    parser.add_argument("--sampler-steps", type=int, help="override eval.steps")
+    parser.set_defaults(func=select)
+
+    bench = bench_group(subparsers)
+    parser = bench.add_parser("adapt", help="training samples/s of each adaptation method (JSON)")
+    parser.add_argument("--scale", default="default", choices=list(SCALES))
+    parser.add_argument("--methods", nargs="+", default=list(METHOD_NAMES), choices=METHOD_NAMES)
+    parser.add_argument("--size", default="L", choices=SIZE_NAMES)
+    parser.add_argument("--steps", type=int, default=20, help="timed steps per method")
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--out", default="results/bench/adapt.json")
+    parser.set_defaults(func=bench_adapt)

@@ -1,0 +1,510 @@
+"""ALTER and its three baselines (paper Sec. V-B, V-C, VI-B) as data for the one training loop.
+
+A method is (where its weights start, which of them train, which data streams feed a batch,
+which loss); alter.train.train does the rest, the same for all four:
+
+    method     starts from                       trains          batch (paper scale)          loss
+    ALTER      frozen base + zero coordination   the head only   256 collab + 256 replay      L_coord + lambda_ret L_replay
+               head (Delta == 0)
+    FS         a fresh DiT, widths matched to    everything      256 collab + 256 replay      denoising, one mean over the batch
+               base + head (alter.models.sizing)
+    FT-mixed   the base's EMA weights            everything      256 collab + 256 replay      denoising, one mean over the batch
+    FT-multi   the base's EMA weights            everything      256 collab                   denoising
+
+- L_coord (`coordination_loss`) = E[lambda(sigma) ||D_phi(x + sigma n, sigma, o) - x||^2] on the
+  two-arm demos: every sample is ONE agent's observation and that agent's own action chunk (the
+  sampler pools the agents' streams; no sample holds the partner's observation).
+- L_replay (`replay_loss`) = E[lambda(sigma) ||Delta_phi(x + sigma n, sigma, o)||^2] on the replay,
+  which is E[||F_phi||^2] exactly because lambda c_out^2 = 1.
+- Both use the noise levels of base pretraining (ln sigma ~ N(p_mean, p_std^2)); "||.||^2" is a
+  mean over the chunk's H x 7 entries, as in alter.models.edm.denoising_loss.
+
+Data budgets (nested): the collab stream is the first B episodes of the two-arm file (file order,
+demo_0 ... demo_{B-1}; `alter demos` writes modes round robin, so B = 20 holds 5 per mode). The
+replay holds B single-arm episodes in all, as the paper pairs B two-arm demos with B distilled
+rollouts: with F replay files, file i gives its first B // F episodes (+1 for the first B mod F
+files), e.g. 10 place-return + 10 wipe-return rollouts at B = 20. FT-multi reads no replay.
+"""
+
+import os
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from alter.data.sampler import ChunkSampler, MixedSampler, Stream, read_streams
+from alter.errors import AlterError
+from alter.models import edm
+from alter.models.config import TrainConfig, _Config
+
+COLLAB, REPLAY = 0, 1  # batch["source"]: which stream a row came from
+
+
+@dataclass(frozen=True)
+class Method:
+    """What distinguishes one adaptation method from another (nothing else does)."""
+
+    name: str
+    start: str  # "base+head": frozen base + fresh head; "base": the base's weights; "fresh": a new DiT
+    trains: str  # "head" or "all"
+    streams: tuple[str, ...]  # ("collab", "replay") or ("collab",)
+    loss: str  # "alter": L_coord + lambda_ret L_replay; "denoising": the plain EDM loss on every row
+
+    @property
+    def uses_replay(self) -> bool:
+        return "replay" in self.streams
+
+
+METHODS = {
+    "ALTER": Method("ALTER", "base+head", "head", ("collab", "replay"), "alter"),
+    "FS": Method("FS", "fresh", "all", ("collab", "replay"), "denoising"),
+    "FT-mixed": Method("FT-mixed", "base", "all", ("collab", "replay"), "denoising"),
+    "FT-multi": Method("FT-multi", "base", "all", ("collab",), "denoising"),
+}
+
+
+def get_method(name: str) -> Method:
+    if name not in METHODS:
+        raise AlterError(f"method {name!r}: choose from {', '.join(METHODS)}")
+    return METHODS[name]
+
+
+@dataclass(frozen=True)
+class AdaptConfig(_Config):
+    """The training keys of the `adapt` section (workflow/schemas/adapt.schema.yaml; defaults = `default`)."""
+
+    retention_weight: float = 1.0  # lambda_ret
+    steps: int = 200
+    collab_batch: int = 64  # two-arm rows per step
+    replay_batch: int = 64  # replay rows per step (methods with replay)
+    checkpoint_every: int = 100
+    log_every: int = 20
+    size: str = "L"  # head size of the main comparison (FS is matched to base + this head)
+
+    def __post_init__(self) -> None:
+        if self.checkpoint_every % self.log_every:
+            raise AlterError(
+                f"adapt.checkpoint_every = {self.checkpoint_every} is not a multiple of "
+                f"adapt.log_every = {self.log_every}"
+            )
+
+    def train_config(self, base: TrainConfig, method: Method, steps: int | None = None) -> TrainConfig:
+        """The scale's TrainConfig (lr, weight decay, clipping, EMA, noise levels) with this run's length."""
+        steps = steps or self.steps
+        every = min(self.checkpoint_every, steps)
+        log_every = min(self.log_every, every)
+        every -= every % log_every
+        batch = self.collab_batch + (self.replay_batch if method.uses_replay else 0)
+        return base.replace(
+            steps=steps, batch_size=batch, checkpoint_every=every, log_every=log_every, cond_dropout=0.0
+        )
+
+
+ADAPT_TRAIN_KEYS = tuple(AdaptConfig.__dataclass_fields__)
+
+
+def adapt_section(config: dict[str, Any]) -> dict[str, Any]:
+    """The `adapt` section of a loaded scale config, validated and filled from adapt.schema.yaml."""
+    return _schema_section(config.get("adapt", {}), "adapt")
+
+
+def panels_section(config: dict[str, Any]) -> dict[str, Any]:
+    """The `panels` section of a loaded scale config, validated and filled from adapt.schema.yaml."""
+    return _schema_section(config.get("panels", {}), "panels")
+
+
+def _schema_section(values: dict[str, Any], name: str) -> dict[str, Any]:
+    """Validate a copy of `values` against adapt.schema.yaml#/$defs/NAME, filling its defaults."""
+    import copy
+
+    from alter.config import SCHEMA_DIR, _describe, _read_yaml, _validator_with_defaults
+
+    fragment = _read_yaml(SCHEMA_DIR / "adapt.schema.yaml")["$defs"][name]
+    values = copy.deepcopy(values)
+    errors = sorted(
+        _validator_with_defaults()(fragment).iter_errors(values), key=lambda e: list(e.absolute_path)
+    )
+    if errors:
+        raise AlterError(f"{name}: {_describe(errors[0])}")
+    return values
+
+
+def adapt_config(scale: str) -> AdaptConfig:
+    """The AdaptConfig of a scale (its `adapt` section; schema defaults where the scale has none)."""
+    from alter.config import load_config
+
+    section = adapt_section(load_config(scale))
+    return AdaptConfig.from_dict({k: v for k, v in section.items() if k in ADAPT_TRAIN_KEYS}, "adapt")
+
+
+# --- data: nested budgets ----------------------------------------------------------------------
+
+
+def _demo_index(stream: Stream) -> int:
+    return int(stream.episode.rsplit("demo_", 1)[-1])
+
+
+def first_episodes(path: str | os.PathLike, obs_keys: Sequence[str], episodes: int) -> list[Stream]:
+    """The agent streams of the first `episodes` episodes of a file (file order demo_0, demo_1, ...)."""
+    streams = read_streams([path], obs_keys)
+    names = sorted({s.episode for s in streams}, key=lambda e: int(e.rsplit("demo_", 1)[-1]))
+    if len(names) < episodes:
+        raise AlterError(
+            f"{path}: holds {len(names)} episodes, the budget needs {episodes}; collect more "
+            "(alter demos / alter distill --episodes)"
+        )
+    keep = set(names[:episodes])
+    return [s for s in streams if s.episode in keep]
+
+
+def replay_shares(budget: int, n_files: int) -> list[int]:
+    """Episodes per replay file: B in all, B // F each and one more for the first B mod F files."""
+    return [budget // n_files + (1 if i < budget % n_files else 0) for i in range(n_files)]
+
+
+@dataclass
+class AdaptationData:
+    collab: list[Stream]
+    replay: list[Stream]
+    collab_file: str
+    replay_files: list[str]
+    replay_episodes: list[int]  # per replay file
+
+    def describe(self) -> dict[str, Any]:
+        from alter.provenance import file_sha256
+
+        return {
+            "collab": {"file": self.collab_file, "sha256": file_sha256(self.collab_file),
+                       "episodes": len({s.episode for s in self.collab}), "streams": len(self.collab)},
+            "replay": [
+                {"file": f, "sha256": file_sha256(f), "episodes": n}
+                for f, n in zip(self.replay_files, self.replay_episodes, strict=True)
+            ],
+        }  # fmt: skip
+
+
+def adaptation_data(
+    method: Method,
+    collab: str | os.PathLike,
+    budget: int,
+    replay: Sequence[str | os.PathLike],
+    obs_keys: Sequence[str],
+) -> AdaptationData:
+    """The budget's two-arm streams and (for methods with replay) its replay streams."""
+    if budget < 1:
+        raise AlterError(f"--budget {budget}: must be at least 1")
+    collab_streams = first_episodes(collab, obs_keys, budget)
+    if max(s.agent for s in collab_streams) < 1:
+        raise AlterError(f"{collab}: single-agent episodes; --collab takes the two-arm demos")
+    replay_files = [str(f) for f in replay] if method.uses_replay else []
+    if method.uses_replay and not replay_files:
+        raise AlterError(f"{method.name} trains on policy-distilled replay: pass --replay FILE.hdf5 ...")
+    shares = replay_shares(budget, len(replay_files)) if replay_files else []
+    replay_streams: list[Stream] = []
+    for path, share in zip(replay_files, shares, strict=True):
+        if share == 0:
+            continue
+        streams = first_episodes(path, obs_keys, share)
+        if any(s.agent > 0 for s in streams):
+            raise AlterError(f"{path}: multi-agent episodes; --replay takes single-arm replay files")
+        replay_streams += streams
+    return AdaptationData(collab_streams, replay_streams, str(collab), replay_files, shares)
+
+
+def batch_sampler(
+    method: Method, data: AdaptationData, horizon: int, config: AdaptConfig, seed: int
+) -> Callable[[int], dict[str, np.ndarray]]:
+    """sample_batch(step) for alter.train.train: collab rows first (source 0), then replay rows (source 1)."""
+    collab = ChunkSampler(data.collab, horizon)
+    if method.uses_replay:
+        mixed = MixedSampler(
+            [(collab, config.collab_batch), (ChunkSampler(data.replay, horizon), config.replay_batch)]
+        )
+
+        def sample_batch(step: int) -> dict[str, np.ndarray]:
+            batch = mixed.sample([seed, 2, step])
+            return {k: v for k, v in batch.items() if k not in ("stream", "t")}
+
+    else:
+
+        def sample_batch(step: int) -> dict[str, np.ndarray]:
+            batch = collab.sample(config.collab_batch, [seed, 2, step])
+            batch = {k: v for k, v in batch.items() if k not in ("stream", "t")}
+            batch["source"] = np.full(config.collab_batch, COLLAB)
+            return batch
+
+    return sample_batch
+
+
+# --- losses ------------------------------------------------------------------------------------
+
+
+def coordination_loss(denoised: Tensor, x: Tensor, sigma: Tensor) -> Tensor:
+    """L_coord = E[lambda(sigma) ||D_phi(x + sigma n, sigma, o) - x||^2] (D_phi = D_base + Delta_phi)."""
+    s = edm._per_sample(sigma, x)
+    return (edm.loss_weight(s) * (denoised - x) ** 2).mean()
+
+
+def replay_loss(raw: Tensor) -> Tensor:
+    """L_replay = E[lambda(sigma) ||Delta_phi||^2] = E[||F_phi||^2], since Delta = c_out F and lambda c_out^2 = 1."""
+    return (raw**2).mean()
+
+
+def alter_loss_terms(
+    policy, batch: dict[str, Tensor], config: TrainConfig, retention_weight: float, generator: torch.Generator
+) -> dict[str, Tensor]:
+    """{"coordination", "replay", "total"} of one batch: one base pass (no_grad) and one head pass for all rows."""
+    from alter.policy import training_inputs
+
+    obs, x = training_inputs(policy, batch, config, generator)
+    rows = x.shape[0]
+    is_replay = (batch["source"] == REPLAY).to(x.device)
+    sigma = edm.sample_training_sigma(rows, generator, config.p_mean, config.p_std).to(x.device)
+    noise = torch.randn(x.shape, generator=generator).to(x.device)
+    noised = x + edm._per_sample(sigma, x) * noise
+    context = policy.encode(obs)
+    d_base = policy.base_prediction(noised, sigma, context)
+    raw = policy.head.raw(noised, sigma, d_base, context.head)
+    denoised = d_base + edm.c_out(edm._per_sample(sigma, x), policy.model_config.sigma_data) * raw
+    collab = ~is_replay
+    coordination = (
+        coordination_loss(denoised[collab], x[collab], sigma[collab]) if collab.any() else x.new_zeros(())
+    )
+    replay = replay_loss(raw[is_replay]) if is_replay.any() else x.new_zeros(())
+    return {"coordination": coordination, "replay": replay, "total": coordination + retention_weight * replay}
+
+
+def alter_loss(config: TrainConfig, retention_weight: float):
+    """loss_fn for alter.train.train: L = L_coord + lambda_ret L_replay (paper Sec. V-B)."""
+
+    def loss_fn(policy, batch: dict[str, Tensor], generator: torch.Generator) -> Tensor:
+        return alter_loss_terms(policy, batch, config, retention_weight, generator)["total"]
+
+    return loss_fn
+
+
+def method_loss(method: Method, config: TrainConfig, retention_weight: float):
+    """ALTER's objective, or the plain EDM denoising loss (one mean over every row of the batch)."""
+    from alter.policy import base_denoising_loss
+
+    return alter_loss(config, retention_weight) if method.loss == "alter" else base_denoising_loss(config)
+
+
+# --- models ------------------------------------------------------------------------------------
+
+
+@dataclass
+class MethodModel:
+    policy: Any  # AdaptedPolicy (ALTER) or DiffusionPolicy (FS, FT-*)
+    trainable: list[torch.nn.Parameter]
+    checkpoint_tensors: Callable | None  # what the checkpoints hold (ALTER: the head only)
+    info: dict[str, Any]  # goes into the checkpoint config
+
+
+def build_model(
+    method: Method, base_dir: str | os.PathLike, size: str, data: AdaptationData, seed: int
+) -> MethodModel:
+    """The starting weights and the trainable set of a method."""
+    from alter.data.sampler import observation_dims
+    from alter.models.sizing import base_parameters, head_config, head_parameters, match_from_scratch
+    from alter.policy import AdaptedPolicy, DiffusionPolicy, build_policy
+
+    torch.manual_seed(seed)
+    base = DiffusionPolicy.from_checkpoint(base_dir)
+    if base.kind != "base":
+        raise AlterError(f"{base_dir}: a {base.kind} policy; --base takes the pretrained base policy")
+    model = base.model_config
+    head = head_config(model, size)
+    if method.start == "base+head":
+        policy = AdaptedPolicy.from_base(base_dir, head)
+        trainable = list(policy.head.parameters())
+        info = {"head_size": size, "trainable_parameters": sum(p.numel() for p in trainable)}
+        return MethodModel(policy, trainable, lambda ema: ema.checkpoint_tensors(), info)
+    if method.start == "base":
+        base.kind = method.name
+        info = {"initialised_from": {"path": str(base_dir), "sha256": _sha(base_dir)}}
+        return MethodModel(base, list(base.parameters()), None, info)
+    target = base_parameters(model) + head_parameters(model, head)
+    match = match_from_scratch(model, target)
+    dims = observation_dims(data.collab)
+    policy = build_policy(
+        match.model, base.eval_config, ChunkSampler(data.collab + data.replay, model.horizon), dims
+    )
+    policy.kind = method.name
+    info = {"fs_match": match.to_dict() | {"head_size": size}}
+    return MethodModel(policy, list(policy.parameters()), None, info)
+
+
+def _sha(base_dir: str | os.PathLike) -> str:
+    from alter.provenance import file_sha256
+    from alter.train import FINAL_WEIGHTS
+
+    path = Path(base_dir)
+    return file_sha256(path / FINAL_WEIGHTS if path.is_dir() else path)
+
+
+# --- the whole run: what `alter adapt` does ----------------------------------------------------
+
+
+def adapt(
+    method_name: str,
+    base_dir: str | os.PathLike,
+    collab: str | os.PathLike,
+    budget: int,
+    replay: Sequence[str | os.PathLike],
+    out_dir: str | os.PathLike,
+    scale: str,
+    size: str | None = None,
+    steps: int | None = None,
+    seed: int = 0,
+    threads: int | None = None,
+    device: str = "cpu",
+    progress: bool = True,
+    config: AdaptConfig | None = None,
+):
+    """Train one method on one budget; EMA checkpoints every adapt.checkpoint_every steps (for
+    `alter select`). Returns alter.train's TrainResult."""
+    from alter.logs import stage
+    from alter.models.config import get_scale
+    from alter.train import train
+
+    if threads:
+        torch.set_num_threads(threads)
+    method = get_method(method_name)
+    config = config or adapt_config(scale)
+    size = size or config.size
+    train_config = config.train_config(get_scale(scale).train, method, steps)
+    base_model = _base_model(base_dir)
+    with stage(
+        f"read {budget} two-arm demos" + (f" + {budget} replay episodes" if method.uses_replay else "")
+    ):
+        data = adaptation_data(method, collab, budget, replay, base_model.obs_keys)
+    built = build_model(method, base_dir, size, data, seed)
+    sample_batch = batch_sampler(method, data, base_model.horizon, config, seed)
+    extra = {
+        "kind": method.name,
+        "scale": scale,
+        "adapt": {
+            "method": method.name,
+            "budget": budget,
+            "size": size if method.start != "base" else None,  # FT-* have no head to size
+            "retention_weight": config.retention_weight if method.loss == "alter" else None,
+            "collab_batch": config.collab_batch,
+            "replay_batch": config.replay_batch if method.uses_replay else 0,
+            **built.info,
+        },
+        "data": data.describe(),
+    }
+    checkpoint_config = built.policy.checkpoint_config(extra)
+    loss_fn = method_loss(method, train_config, config.retention_weight)
+    with stage(f"adapt {method.name} (budget {budget}, {train_config.steps} steps) -> {out_dir}"):
+        return train(
+            built.policy,
+            loss_fn,
+            sample_batch,
+            train_config,
+            out_dir,
+            trainable=built.trainable,
+            checkpoint_config=checkpoint_config,
+            seed=seed,
+            threads=threads,
+            device=device,
+            progress=progress,
+            description=f"adapt {method.name}",
+            checkpoint_tensors=built.checkpoint_tensors,
+        )
+
+
+def _base_model(base_dir: str | os.PathLike):
+    from alter.models.config import ModelConfig
+    from alter.policy import read_checkpoint_config
+
+    return ModelConfig.from_dict(read_checkpoint_config(base_dir)["model"], f"{base_dir} model")
+
+
+# --- benchmark ---------------------------------------------------------------------------------
+
+
+def synthetic_data(model, episodes: int = 8, length: int = 100, seed: int = 0) -> AdaptationData:
+    """In-memory two-arm and single-arm streams with the model's observation shapes (benchmarks, tests)."""
+    import dataclasses
+
+    from alter.policy import synthetic_streams
+
+    pairs = zip(
+        synthetic_streams(model, episodes, length, seed),
+        synthetic_streams(model, episodes, length, seed + 1),
+        strict=True,
+    )
+    collab = []
+    for index, (first, second) in enumerate(pairs):
+        name = f"collab:demo_{index}"
+        collab += [dataclasses.replace(first, task="place_wipe", episode=name, agent=0),
+                   dataclasses.replace(second, task="place_wipe", episode=name, agent=1)]  # fmt: skip
+    replay = [dataclasses.replace(s, task="replay", episode=f"replay:demo_{i}")
+              for i, s in enumerate(synthetic_streams(model, episodes, length, seed + 2))]  # fmt: skip
+    return AdaptationData(collab, replay, "synthetic", ["synthetic"], [episodes])
+
+
+def benchmark_methods(
+    scale: str,
+    methods: Sequence[str] = tuple(METHODS),
+    size: str = "L",
+    steps: int = 20,
+    threads: int | None = None,
+    config: AdaptConfig | None = None,
+) -> dict[str, Any]:
+    """Training samples/s of each method at a scale (the real loop: loss, AdamW, EMA, prefetch), on
+    synthetic data with the env's observation sizes and a random base of the scale's config."""
+    import tempfile
+    import time
+
+    from alter.commands.policy import _scale_model
+    from alter.models.config import get_scale
+    from alter.policy import build_policy
+    from alter.provenance import package_versions
+    from alter.train import train
+
+    if threads:
+        torch.set_num_threads(threads)
+    config = config or adapt_config(scale)
+    scale_config = get_scale(scale)
+    model = _scale_model(scale)
+    data = synthetic_data(model)
+    report: dict[str, Any] = {"scale": scale, "size": size, "threads": torch.get_num_threads(),
+                              "adapt": config.to_dict(), "versions": package_versions(), "methods": {}}  # fmt: skip
+    with tempfile.TemporaryDirectory() as scratch:
+        torch.manual_seed(0)
+        base = build_policy(model, scale_config.eval, ChunkSampler(data.replay, model.horizon))
+        base.save(Path(scratch) / "base")
+        for name in methods:
+            method = get_method(name)
+            built = build_model(method, Path(scratch) / "base", size, data, seed=0)
+            train_config = config.train_config(scale_config.train, method, steps + 3).replace(
+                checkpoint_every=10**9, log_every=1
+            )
+            sampler = batch_sampler(method, data, model.horizon, config, seed=0)
+            starts: dict[int, float] = {}
+
+            def sample_batch(step: int, sampler=sampler, starts=starts) -> dict[str, np.ndarray]:
+                starts[step - 1] = time.perf_counter()  # batch k + 1 is drawn when step k starts
+                return sampler(step)
+
+            train(built.policy, method_loss(method, train_config, config.retention_weight), sample_batch,
+                  train_config, Path(scratch) / name, trainable=built.trainable, progress=False,
+                  threads=threads, checkpoint_tensors=built.checkpoint_tensors)  # fmt: skip
+            seconds = (starts[steps + 1] - starts[1]) / steps
+            trainable = sum(p.numel() for p in built.trainable)
+            report["methods"][name] = {
+                "batch": train_config.batch_size,
+                "s_per_step": seconds,
+                "samples_per_s": train_config.batch_size / seconds,
+                "trainable": trainable,
+                "total": sum(p.numel() for p in built.policy.parameters()),
+                "steps_timed": steps,
+            }
+    return report

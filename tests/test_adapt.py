@@ -1,0 +1,215 @@
+"""`alter distill`, `alter adapt`, `alter select`: replay files in the demo layout, the frozen base stays
+bit-identical, every method's run loads with `load_policy`, selection picks the best (ties: later)."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+from test_methods import TINY, files  # noqa: F401  (fixture)
+from test_policy import FakeEnv, saved_policy
+
+import alter.rollout as rollout
+from alter.cli import main
+from alter.data.sampler import read_streams
+from alter.data.store import list_demos, read_demo, validate
+from alter.errors import AlterError
+from alter.methods import AdaptConfig, adapt
+from alter.policy import AdaptedPolicy, DiffusionPolicy, load_policy
+from alter.train import load_weights
+
+
+@pytest.fixture(autouse=True)
+def one_torch_thread():
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+class RecordingEnv(FakeEnv):
+    """FakeEnv plus what the episode store records (flat state, metadata); success iff the seed is even."""
+
+    def __init__(self, task, never_succeeds=False, **kwargs):
+        super().__init__(task, **kwargs)
+        self.task, self.robot, self.obs_keys = task, "Kinova3", ("state",)
+        self.image_size, self.control_freq = 84, 20
+        self.never_succeeds = never_succeeds
+
+    def flat_state(self):
+        return np.array([self.t, self.seed % 1000], np.float64)
+
+    def success(self):
+        return not self.never_succeeds and super().success()
+
+
+def make_recording_env(task, **kwargs):
+    return RecordingEnv(task, **kwargs)
+
+
+class WideEnv(RecordingEnv):
+    """RecordingEnv with the observation sizes of test_methods.TINY (state 5, proprio 3)."""
+
+    @staticmethod
+    def _widen(observations):
+        return [{"state": np.append(o["state"], 0.0).astype(np.float32),
+                 "proprio": np.append(o["proprio"], 0.0).astype(np.float32)} for o in observations]  # fmt: skip
+
+    def reset(self, seed=None, mode=None):
+        return self._widen(super().reset(seed, mode))
+
+    def step(self, actions):
+        observations, done, info = super().step(actions)
+        return self._widen(observations), done, info
+
+
+def make_wide_env(task, **kwargs):
+    return WideEnv(task, **kwargs)
+
+
+def make_hopeless_env(task, **kwargs):
+    return RecordingEnv(task, never_succeeds=True, **kwargs)
+
+
+def distill(tmp_path, name, episodes=4, **kwargs):
+    return rollout.distill_replay(
+        saved_policy(tmp_path), "solo", episodes, 7, tmp_path / name, make_env=make_recording_env,
+        progress=False, **kwargs,
+    )  # fmt: skip
+
+
+def test_distill_keeps_successful_rollouts_in_the_demo_layout(tmp_path):
+    summary = distill(tmp_path, "replay.hdf5")
+    meta = validate(tmp_path / "replay.hdf5")  # the store's own deep check
+    assert meta["n_demos"] == 4 and meta["n_agents"] == 1 and meta["source"].startswith("policy-distilled")
+    demos = [read_demo(tmp_path / "replay.hdf5", k) for k in range(4)]
+    assert all(d["attrs"]["success"] and d["attrs"]["seed"] % 2 == 0 for d in demos)
+    assert [d["attrs"]["mode"] for d in demos] == ["left", "right", "up", "left"]  # modes round robin
+    assert all(d["attrs"]["length"] == 23 and d["actions"].shape == (23, 7) for d in demos)
+    # obs[t] is what the policy saw before actions[t]: FakeEnv writes t into state[2]
+    assert np.array_equal(demos[0]["obs"]["agent0_state"][:, 2], np.arange(23))
+    assert summary["successes"] == 4 and summary["attempts"] >= 4
+    assert (
+        meta["success_rate"]
+        == pytest.approx(4 / summary["attempts"])
+        == pytest.approx(summary["success_rate"])
+    )
+    streams = read_streams([tmp_path / "replay.hdf5"], ["state", "proprio"])  # the training sampler reads it
+    assert len(streams) == 4 and streams[0].actions.shape == (23, 7)
+
+
+def test_distill_is_nested_keep_failed_and_parallel_agree(tmp_path):
+    distill(tmp_path, "four.hdf5", 4)
+    distill(tmp_path, "two.hdf5", 2)
+    distill(tmp_path, "parallel.hdf5", 4, workers=2)
+    for name in ("two.hdf5", "parallel.hdf5"):
+        for k in range(len(list_demos(tmp_path / name))):
+            a, b = read_demo(tmp_path / "four.hdf5", k), read_demo(tmp_path / name, k)
+            assert a["attrs"]["seed"] == b["attrs"]["seed"] and np.array_equal(a["actions"], b["actions"])
+    summary = distill(tmp_path, "all.hdf5", 5, keep_failed=True)
+    assert summary["attempts"] == 5 and len(list_demos(tmp_path / "all.hdf5")) == 5
+    kept = [read_demo(tmp_path / "all.hdf5", k)["attrs"] for k in range(5)]
+    assert summary["successes"] == sum(a["success"] for a in kept) == sum(a["seed"] % 2 == 0 for a in kept)
+
+
+def test_distill_gives_up_clearly_and_writes_nothing(tmp_path):
+    with pytest.raises(AlterError, match=r"failed 3 rollouts in a row at replay slot 0 .*--keep-failed"):
+        rollout.distill_replay(
+            saved_policy(tmp_path), "solo", 2, 7, tmp_path / "none.hdf5", max_attempts=3,
+            make_env=make_hopeless_env, progress=False,
+        )  # fmt: skip
+    assert not (tmp_path / "none.hdf5").exists() and not list(tmp_path.glob(".none.hdf5*"))
+
+
+def base_tensors(files):  # noqa: F811
+    return load_weights(files["base"] / "model.safetensors")[0]
+
+
+def test_adapt_runs_every_method_and_leaves_the_base_bit_identical(files, tmp_path):  # noqa: F811
+    from alter.config import load_config
+
+    replay_batch = load_config("smoke")["adapt"]["replay_batch"]
+    before = base_tensors(files)
+    replay = [str(f) for f in files["replay"]]
+    for method in ("ALTER", "FS", "FT-mixed", "FT-multi"):
+        argv = ["adapt", "--method", method, "--base", str(files["base"]), "--collab", str(files["collab"]),
+                "--budget", "4", "--replay", *replay, "--size", "XS", "--scale", "smoke",
+                "--out", str(tmp_path / method), "--steps", "3", "--threads", "1"]  # fmt: skip
+        assert main(argv) == 0
+        policy = load_policy(tmp_path / method)
+        config = json.loads((tmp_path / method / "config.json").read_text())
+        assert policy.kind == config["kind"] == method
+        assert config["adapt"]["budget"] == 4 and config["train"]["steps"] == 3
+        uses_replay = method != "FT-multi"
+        assert [r["episodes"] for r in config["data"]["replay"]] == ([2, 2] if uses_replay else [])
+        assert config["adapt"]["replay_batch"] == (replay_batch if uses_replay else 0)
+        assert np.isfinite(
+            policy.act([{"state": np.zeros(5, np.float32), "proprio": np.zeros(3, np.float32)}], 0)
+        ).all()
+    trained = torch.load(tmp_path / "ALTER" / "train_state.pt", weights_only=True)  # the trained model itself
+    for weights in (trained["model"], trained["ema"]):
+        assert all(torch.equal(weights[k], v) for k, v in before.items())  # frozen base: bit-identical
+        assert weights["head.final.linear.weight"].abs().sum() > 0  # while the head has moved off zero
+    adapted = AdaptedPolicy.from_checkpoint(tmp_path / "ALTER")
+    state = adapted.state_dict()
+    assert all(torch.equal(state[k], v) for k, v in before.items())
+    stored = load_weights(tmp_path / "ALTER" / "model.safetensors")[0]
+    assert stored and all(k.startswith("head.") for k in stored)  # the checkpoint holds the head only
+    assert any(
+        v.abs().sum() > 0 for k, v in stored.items() if k.startswith("head.final.linear")
+    )  # Delta moved
+    assert all(torch.equal(v, base_tensors(files)[k]) for k, v in before.items())  # the file itself untouched
+    ft = DiffusionPolicy.from_checkpoint(tmp_path / "FT-mixed").state_dict()
+    assert any(not torch.equal(ft[k], v) for k, v in before.items() if k.startswith("denoiser"))
+    fs = json.loads((tmp_path / "FS" / "config.json").read_text())
+    assert fs["adapt"]["fs_match"]["head_size"] == "XS" and fs["model"]["d_model"] >= TINY.d_model
+
+
+def test_select_picks_the_best_checkpoint_ties_to_the_later_and_exports(files, tmp_path, monkeypatch):  # noqa: F811
+    run = tmp_path / "run"
+    config = AdaptConfig(steps=6, collab_batch=8, replay_batch=8, checkpoint_every=2, log_every=1, size="XS")
+    adapt("ALTER", files["base"], files["collab"], 4, files["replay"], run, scale="smoke", config=config,
+          progress=False)  # fmt: skip
+    assert sorted(p.name for p in (run / "checkpoints").iterdir()) == [
+        "ema_0000002.safetensors", "ema_0000004.safetensors", "ema_0000006.safetensors"
+    ]  # fmt: skip
+    selection = rollout.select_checkpoint(run, 3, 1000, task="duo", make_env=make_wide_env, progress=False)
+    rates = {c["step"]: c["success_rate"] for c in selection["checkpoints"]}
+    assert len(set(rates.values())) == 1 and selection["chosen"]["step"] == 6  # env decides: a tie -> later
+
+    real = rollout.evaluate_panel
+    scores = {"ema_0000002": 2, "ema_0000004": 3, "ema_0000006": 1}
+
+    def scored(path, task, n, seed, **kwargs):
+        report = real(path, task, n, seed, **kwargs)
+        report["successes"] = scores[str(path).rsplit("/", 1)[-1].split(".")[0]]
+        report["success_rate"] = report["successes"] / n
+        return report
+
+    monkeypatch.setattr(rollout, "evaluate_panel", scored)
+    selection = rollout.select_checkpoint(run, 3, 1000, task="duo", make_env=make_wide_env, progress=False)
+    assert selection["chosen"]["step"] == 4
+    from alter.policy import export_policy
+
+    export_policy(selection["chosen"]["path"], tmp_path / "selected")
+    obs = [{"state": np.ones(5, np.float32), "proprio": np.zeros(3, np.float32)}]
+    expected = load_policy(run / "checkpoints" / "ema_0000004.safetensors").act(obs, 3)
+    (files["base"] / "model.safetensors").unlink()  # the export is self-contained
+    exported = load_policy(tmp_path / "selected")
+    assert isinstance(exported, AdaptedPolicy) and np.array_equal(exported.act(obs, 3), expected)
+
+
+def test_distill_in_the_real_env_writes_a_valid_store_file(tmp_path):
+    from alter.envs import PROPRIO_DIM, STATE_DIM
+    from alter.models.config import EvalConfig
+
+    model = TINY.replace(state_dim=STATE_DIM, proprio_dim=PROPRIO_DIM, horizon=20)
+    torch.manual_seed(0)
+    DiffusionPolicy(model, EvalConfig(steps=2)).save(tmp_path / "base")
+    assert main(["distill", "--policy", str(tmp_path / "base"), "--task", "place_return", "--episodes", "2",
+                 "--seed", "4000", "--out", str(tmp_path / "replay.hdf5"), "--keep-failed",
+                 "--max-steps", "20"]) == 0  # fmt: skip
+    meta = validate(tmp_path / "replay.hdf5", task="place_return")
+    assert meta["n_demos"] == 2 and meta["max_steps"] == 20 and "success_rate" in meta
+    demo = read_demo(tmp_path / "replay.hdf5", 1)
+    assert demo["attrs"]["mode"] == "forward_pad1" and demo["obs"]["agent0_state"].shape == (20, STATE_DIM)

@@ -1,0 +1,137 @@
+rule distill_replay:
+    """Policy-distilled replay: rollouts of the frozen base policy in a source task."""
+    input:
+        rules.pretrain_base.output.model,
+    output:
+        f"data/replay/{SCALE}/{{task}}.hdf5",
+    log:
+        f"{LOGS}/distill_replay_{{task}}.log",
+    wildcard_constraints:
+        task="place_return|wipe_return",
+    conda:
+        "../envs/alter.yaml"
+    threads: config["panels"]["workers"]
+    params:
+        policy=lambda wildcards, input: os.path.dirname(input[0]),
+        episodes=ADAPT["replay"]["episodes_per_task"],
+        seed=ADAPT["replay"]["seed"],
+        attempts=ADAPT["replay"]["max_attempts"],
+        keep_failed="--keep-failed" if ADAPT["replay"]["keep_failed"] else "",
+        robot=config["sim"]["robot"],
+        workers=config["panels"]["workers"],
+        max_steps=lambda wildcards: episode_cap(wildcards.task),
+    shell:
+        "alter distill --policy {params.policy} --task {wildcards.task} --episodes {params.episodes}"
+        " --seed {params.seed} --max-attempts {params.attempts} {params.keep_failed}"
+        " --robot {params.robot} --workers {params.workers} --max-steps {params.max_steps}"
+        " --out {output} > {log} 2>&1"
+
+
+rule adapt:
+    """One adaptation run: ALTER's coordination head or a baseline, on the first {budget} demos."""
+    input:
+        base=rules.pretrain_base.output.model,
+        collab=rules.collab_demos.output,
+        replay=replay_inputs,
+    output:
+        f"{RESULTS}/models/{{method}}/{{size}}/{{budget}}/train.json",
+    log:
+        f"{LOGS}/adapt_{{method}}_{{size}}_{{budget}}.log",
+    wildcard_constraints:
+        method="ALTER|FS|FT-mixed|FT-multi",
+        size="XS|S|M|L|full",
+        budget=r"\d+",
+    conda:
+        "../envs/alter.yaml"
+    threads: 1
+    params:
+        base=lambda wildcards, input: os.path.dirname(input.base),
+        out=lambda wildcards, output: os.path.dirname(output[0]),
+        replay=lambda wildcards, input: (
+            f"--replay {' '.join(input.replay)}" if input.replay else ""
+        ),
+        size=lambda wildcards: (
+            "" if wildcards.size == "full" else f"--size {wildcards.size}"
+        ),
+        scale=SCALE,
+        seed=config["seed"],
+    shell:
+        "alter adapt --method {wildcards.method} --base {params.base} --collab {input.collab}"
+        " --budget {wildcards.budget} {params.replay} {params.size} --scale {params.scale}"
+        " --seed {params.seed} --threads {threads} --out {params.out} > {log} 2>&1"
+
+
+rule select_checkpoint:
+    """The saved EMA checkpoint with the highest coordination success on the selection panel."""
+    input:
+        rules.adapt.output,
+    output:
+        selection=f"{RESULTS}/eval/{{method}}/{{size}}/{{budget}}/selection.json",
+        policy=f"{RESULTS}/models/{{method}}/{{size}}/{{budget}}/selected/model.safetensors",
+    log:
+        f"{LOGS}/select_{{method}}_{{size}}_{{budget}}.log",
+    conda:
+        "../envs/alter.yaml"
+    threads: config["panels"]["workers"]
+    params:
+        run=lambda wildcards, input: os.path.dirname(input[0]),
+        export=lambda wildcards, output: os.path.dirname(output.policy),
+        episodes=config["panels"]["selection_episodes"],
+        seed=config["panels"]["selection_seed"],
+        robot=config["sim"]["robot"],
+        workers=config["panels"]["workers"],
+        max_steps=episode_cap("place_wipe"),
+    shell:
+        "alter select --run {params.run} --episodes {params.episodes} --seed {params.seed}"
+        " --robot {params.robot} --workers {params.workers} --max-steps {params.max_steps}"
+        " --export {params.export} --out {output.selection} > {log} 2>&1"
+
+
+rule eval_coord:
+    """The selected policy on the final two-arm coordination panel."""
+    input:
+        rules.select_checkpoint.output.policy,
+    output:
+        f"{RESULTS}/eval/{{method}}/{{size}}/{{budget}}/coordination.json",
+    log:
+        f"{LOGS}/eval_coord_{{method}}_{{size}}_{{budget}}.log",
+    conda:
+        "../envs/alter.yaml"
+    threads: config["panels"]["workers"]
+    params:
+        policy=lambda wildcards, input: os.path.dirname(input[0]),
+        episodes=config["panels"]["coordination_episodes"],
+        seed=config["panels"]["coordination_seed"],
+        robot=config["sim"]["robot"],
+        workers=config["panels"]["workers"],
+        max_steps=episode_cap("place_wipe"),
+    shell:
+        "alter evaluate --policy {params.policy} --task place_wipe --episodes {params.episodes}"
+        " --seed {params.seed} --robot {params.robot} --workers {params.workers}"
+        " --max-steps {params.max_steps} --out {output} > {log} 2>&1"
+
+
+rule eval_source:
+    """The selected policy, coordination head active, on a source panel (retention)."""
+    input:
+        rules.select_checkpoint.output.policy,
+    output:
+        f"{RESULTS}/eval/{{method}}/{{size}}/{{budget}}/source_{{task}}.json",
+    log:
+        f"{LOGS}/eval_source_{{method}}_{{size}}_{{budget}}_{{task}}.log",
+    wildcard_constraints:
+        task="place_return|wipe_return",
+    conda:
+        "../envs/alter.yaml"
+    threads: config["panels"]["workers"]
+    params:
+        policy=lambda wildcards, input: os.path.dirname(input[0]),
+        episodes=config["panels"]["source_episodes"],
+        seed=config["panels"]["source_seed"],
+        robot=config["sim"]["robot"],
+        workers=config["panels"]["workers"],
+        max_steps=lambda wildcards: episode_cap(wildcards.task),
+    shell:
+        "alter evaluate --policy {params.policy} --task {wildcards.task} --episodes {params.episodes}"
+        " --seed {params.seed} --robot {params.robot} --workers {params.workers}"
+        " --max-steps {params.max_steps} --out {output} > {log} 2>&1"

@@ -1,0 +1,138 @@
+$schema: https://json-schema.org/draft/2020-12/schema
+title: Adaptation and evaluation-panel settings
+description: >
+  Schema fragment for the `adapt` and `panels` sections of a scale file; reference them as
+  adapt.schema.yaml#/$defs/adapt and adapt.schema.yaml#/$defs/panels. Defaults are the `default`
+  scale (docs/method.md gives every scale's values and how the default ones were sized). Head sizes
+  are not config: alter.models.sizing derives them from the base's config.
+$defs:
+  adapt:
+    description: ALTER and its baselines (alter adapt, alter distill, alter select); alter.methods.AdaptConfig.
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      retention_weight:
+        description: lambda_ret, the weight of the replay loss in L = L_coord + lambda_ret L_replay (ALTER).
+        type: number
+        exclusiveMinimum: 0
+        default: 1.0
+      steps:
+        description: Optimiser steps of every adaptation run (all methods; the paper trains 900k).
+        type: integer
+        minimum: 1
+        default: 200
+      collab_batch:
+        description: Two-arm rows per step (pooled over the agents); FT-multi's whole batch.
+        type: integer
+        minimum: 1
+        default: 64
+      replay_batch:
+        description: Replay rows per step for ALTER, FS and FT-mixed (1:1 with collab_batch in the paper).
+        type: integer
+        minimum: 1
+        default: 64
+      checkpoint_every:
+        description: EMA checkpoint every this many steps; `alter select` evaluates each (a multiple of log_every).
+        type: integer
+        minimum: 1
+        default: 100
+      log_every:
+        description: One loss.csv row per this many steps.
+        type: integer
+        minimum: 1
+        default: 20
+      size:
+        description: Head size of the main comparison; FS is matched to base + this head.
+        enum: [XS, S, M, L]
+        default: L
+      sizes:
+        description: Head sizes of the ablation (ALTER and its matched FS at ablation_budget).
+        type: array
+        items: {enum: [XS, S, M, L]}
+        uniqueItems: true
+        default: [XS, S, M, L]
+      ablation_budget:
+        description: Two-arm demos (and replay episodes) of the head-size ablation.
+        type: integer
+        minimum: 1
+        default: 20
+      budgets:
+        description: Two-arm demos per run, each paired with as many replay episodes; nested prefixes of the files.
+        type: array
+        items: {type: integer, minimum: 1}
+        minItems: 1
+        uniqueItems: true
+        default: [20, 40, 60]
+      methods:
+        description: Methods of the main comparison.
+        type: array
+        items: {enum: [ALTER, FS, FT-mixed, FT-multi]}
+        uniqueItems: true
+        default: [ALTER, FS, FT-mixed, FT-multi]
+      replay:
+        description: Policy-distilled replay (alter distill) of each source task.
+        type: object
+        additionalProperties: false
+        default: {}
+        properties:
+          episodes_per_task:
+            description: Rollouts kept per source task; the largest budget splits evenly over the tasks (60 -> 30 + 30).
+            type: integer
+            minimum: 1
+            default: 30
+          seed:
+            description: Seed of the replay rollouts (slot k's env seeds derive from it and k only).
+            type: integer
+            minimum: 0
+            default: 401
+          max_attempts:
+            description: Rollouts per slot before distillation gives up (successful rollouts only).
+            type: integer
+            minimum: 1
+            default: 20
+          keep_failed:
+            description: Keep every slot's first rollout, successful or not (the authors kept successes only).
+            type: boolean
+            default: false
+  panels:
+    description: Evaluation panels (alter evaluate / alter select); each panel seed gives disjoint env seeds.
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      workers:
+        description: Parallel episode processes per evaluation job (1 at default - Snakemake runs jobs side by side).
+        type: integer
+        minimum: 1
+        default: 1
+      selection_episodes:
+        description: place_wipe episodes per saved checkpoint for checkpoint selection (paper 40).
+        type: integer
+        minimum: 1
+        default: 4
+      selection_seed:
+        description: Panel seed of checkpoint selection.
+        type: integer
+        minimum: 0
+        default: 201
+      coordination_episodes:
+        description: Fresh place_wipe episodes of the selected checkpoint (paper 200).
+        type: integer
+        minimum: 1
+        default: 16
+      coordination_seed:
+        description: Panel seed of the coordination evaluation.
+        type: integer
+        minimum: 0
+        default: 301
+      source_episodes:
+        description: Episodes per source task (place_return, wipe_return) for the base and every adapted policy (paper 100).
+        type: integer
+        minimum: 1
+        default: 8
+      source_seed:
+        description: Panel seed of the source-task evaluations (base and adapted policies alike).
+        type: integer
+        minimum: 0
+        default: 101
