@@ -67,3 +67,39 @@ def test_figures_are_byte_identical_on_rerun(tmp_path, hardware_summary, referen
     assert first == again
     assert first[0].startswith(b"%PDF") and b"CreationDate" not in first[0]
     assert b"/FontFile2" in first[0]  # TrueType fonts embedded
+
+
+def _panel(successes, episodes):
+    return {"successes": successes, "episodes": episodes}
+
+
+def test_simulation_tables_from_runs(reference):
+    from alter.report.tables import coordination_table, head_size_table, retention_table
+
+    def run(coord, place, wipe, step=500, trainable=100, total=1000):
+        return {"coordination": _panel(*coord), "place_return": _panel(*place), "wipe_return": _panel(*wipe),
+                "selection": {"chosen": {"step": step}},
+                "train": {"trainable_parameters": trainable, "total_parameters": total}}  # fmt: skip
+
+    runs = {
+        ("ALTER", "L", 20): run((7, 20), (10, 10), (9, 10)),
+        ("FS", "L", 20): run((3, 20), (5, 10), (1, 10), total=1000),
+        ("FT-multi", "full", 20): run((6, 20), (0, 10), (4, 10)),
+    }
+    base = {"place_return": _panel(10, 10), "wipe_return": _panel(9, 10)}
+    tex = coordination_table(runs, "L", reference).to_tex("default")
+    alter_row = next(line for line in tex.splitlines() if " ALTER " in line)
+    assert r"\textbf{35.0 [" in alter_row and "(35.0)" in alter_row  # ours beside the paper's 35.0
+    assert "20 & 0 & FT-multi" in tex  # FT-multi uses no replay
+    retention = retention_table(runs, base, "L", reference).to_csv("default")
+    assert "20,ALTER,100.0,72.2,100.0,99.0," in retention  # ours [interval] beside the paper's 99.0
+    assert retention.splitlines()[3].split(",")[-4] == "95.0"  # ALTER combined: 19/20
+    head = head_size_table(runs, 20, reference).to_tex("default")
+    assert "Trainable (\\%)" in head and "10.0" in head
+
+
+def test_collect_runs_names_missing_files(tmp_path):
+    from alter.report.results import collect_runs
+
+    with pytest.raises(AlterError, match="not found"):
+        collect_runs(tmp_path, ["ALTER/L/20"])

@@ -3,19 +3,40 @@ rule tables:
     input:
         hardware=f"{RESULTS}/eval/hardware/summary.json",
         reference="data/reference/paper.csv",
+        runs=expand(
+            f"{RESULTS}/eval/{{run}}/{{panel}}.json",
+            run=RUNS,
+            panel=[
+                "coordination",
+                "selection",
+                "source_place_return",
+                "source_wipe_return",
+            ],
+        ),
+        base=expand(f"{RESULTS}/eval/base/source_{{task}}.json", task=SOURCE_TASKS),
     output:
-        tex=f"{RESULTS}/tables/hardware.tex",
-        csv=f"{RESULTS}/tables/hardware.csv",
+        expand(
+            f"{RESULTS}/tables/{{table}}.{{ext}}",
+            table=["hardware", "coordination", "retention", "head_size"],
+            ext=["tex", "csv"],
+        ),
     log:
         f"{LOGS}/tables.log",
     conda:
         "../envs/alter.yaml"
     params:
         scale=SCALE,
-        out=lambda wildcards, output: os.path.dirname(output.tex),
+        out=lambda wildcards, output: os.path.dirname(output[0]),
+        results=lambda wildcards, input: os.path.dirname(
+            os.path.dirname(os.path.dirname(input.hardware))
+        ),
+        runs=" ".join(RUNS),
+        size=ADAPT["size"],
+        budget=ADAPT["ablation_budget"],
     shell:
         "alter tables --scale {params.scale} --hardware {input.hardware} --reference {input.reference}"
-        " --out {params.out} > {log} 2>&1"
+        " --results {params.results} --runs {params.runs} --primary-size {params.size}"
+        " --ablation-budget {params.budget} --out {params.out} > {log} 2>&1"
 
 
 rule figures:
@@ -23,19 +44,40 @@ rule figures:
     input:
         hardware=f"{RESULTS}/eval/hardware/summary.json",
         reference="data/reference/paper.csv",
+        runs=expand(
+            f"{RESULTS}/eval/{{run}}/{{panel}}.json",
+            run=RUNS,
+            panel=[
+                "coordination",
+                "selection",
+                "source_place_return",
+                "source_wipe_return",
+            ],
+        ),
+        base=expand(f"{RESULTS}/eval/base/source_{{task}}.json", task=SOURCE_TASKS),
     output:
-        pdf=f"{RESULTS}/figures/hardware.pdf",
-        png=f"{RESULTS}/figures/hardware.png",
+        expand(
+            f"{RESULTS}/figures/{{figure}}.{{ext}}",
+            figure=["hardware", "coordination", "retention", "head_size"],
+            ext=["pdf", "png"],
+        ),
     log:
         f"{LOGS}/figures.log",
     conda:
         "../envs/alter.yaml"
     params:
         scale=SCALE,
-        out=lambda wildcards, output: os.path.dirname(output.pdf),
+        out=lambda wildcards, output: os.path.dirname(output[0]),
+        results=lambda wildcards, input: os.path.dirname(
+            os.path.dirname(os.path.dirname(input.hardware))
+        ),
+        runs=" ".join(RUNS),
+        size=ADAPT["size"],
+        budget=ADAPT["ablation_budget"],
     shell:
         "alter figures --scale {params.scale} --hardware {input.hardware} --reference {input.reference}"
-        " --out {params.out} > {log} 2>&1"
+        " --results {params.results} --runs {params.runs} --primary-size {params.size}"
+        " --ablation-budget {params.budget} --out {params.out} > {log} 2>&1"
 
 
 rule paper:
@@ -64,6 +106,8 @@ rule metrics:
     """Key success rates in one flat JSON: what `dvc metrics show` reports."""
     input:
         hardware=f"{RESULTS}/eval/hardware/summary.json",
+        runs=rules.tables.input.runs,
+        base=rules.tables.input.base,
     output:
         f"{RESULTS}/metrics.json",
     log:
@@ -72,5 +116,8 @@ rule metrics:
         "../envs/alter.yaml"
     params:
         scale=SCALE,
+        results=lambda wildcards, input: os.path.dirname(os.path.dirname(os.path.dirname(input.hardware))),
+        runs=" ".join(RUNS),
     shell:
-        "alter metrics --scale {params.scale} --hardware {input.hardware} --out {output} > {log} 2>&1"
+        "alter metrics --scale {params.scale} --hardware {input.hardware} --results {params.results}"
+        " --runs {params.runs} --out {output} > {log} 2>&1"

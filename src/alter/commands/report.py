@@ -21,13 +21,22 @@ def _load_json(path: str) -> dict:
 def tables(args: argparse.Namespace) -> int:
     from alter.io import write_text_atomic
     from alter.logs import stage
+    from alter.report import tables as t
     from alter.report.reference import load_reference
+    from alter.report.results import collect_runs
     from alter.report.tables import hardware_table
 
     reference = load_reference(args.reference)
     out = Path(args.out)
     with stage(f"tables -> {out}"):
         made = [hardware_table(_load_json(args.hardware), reference)]
+        if args.runs:
+            runs, base = collect_runs(args.results, args.runs)
+            made += [
+                t.coordination_table(runs, args.primary_size, reference),
+                t.retention_table(runs, base, args.primary_size, reference),
+                t.head_size_table(runs, args.ablation_budget, reference),
+            ]
         for table in made:
             write_text_atomic(out / f"{table.name}.tex", table.to_tex(args.scale))
             write_text_atomic(out / f"{table.name}.csv", table.to_csv(args.scale))
@@ -37,25 +46,43 @@ def tables(args: argparse.Namespace) -> int:
 
 def figures(args: argparse.Namespace) -> int:
     from alter.logs import stage
+    from alter.report import figures as f
     from alter.report.figures import hardware_figure
     from alter.report.reference import load_reference
+    from alter.report.results import collect_runs
 
     reference = load_reference(args.reference)
     out = Path(args.out)
     with stage(f"figures -> {out}"):
         hardware_figure(_load_json(args.hardware), reference, out / "hardware", args.scale)
-    print(f"figures: hardware -> {out}")
+        made = ["hardware"]
+        if args.runs:
+            runs, base = collect_runs(args.results, args.runs)
+            f.coordination_figure(runs, args.primary_size, reference, out / "coordination", args.scale)
+            f.retention_figure(runs, base, args.primary_size, out / "retention", args.scale)
+            f.head_size_figure(runs, args.ablation_budget, out / "head_size", args.scale)
+            made += ["coordination", "retention", "head_size"]
+    print(f"figures: {', '.join(made)} -> {out}")
     return 0
 
 
 def metrics(args: argparse.Namespace) -> int:
     """Key success rates as one flat JSON (for `dvc metrics show` and a quick look)."""
     from alter.io import write_json_atomic
+    from alter.report.results import collect_runs
 
     values: dict[str, float] = {}
     for method, tasks in _load_json(args.hardware)["summary"].items():
         for task, cell in tasks.items():
             values[f"hardware/{method}/{task}"] = round(cell["rate"], 2)
+    if args.runs:
+        runs, base = collect_runs(args.results, args.runs)
+        for task, result in base.items():
+            values[f"sim/Base/{task}"] = round(100 * result["successes"] / result["episodes"], 2)
+        for (method, size, budget), run in runs.items():
+            for panel in ("coordination", "place_return", "wipe_return"):
+                rate = 100 * run[panel]["successes"] / run[panel]["episodes"]
+                values[f"sim/{method}/{size}/{budget}/{panel}"] = round(rate, 2)
     write_json_atomic(args.out, {"scale": args.scale, "success_percent": dict(sorted(values.items()))})
     print(f"metrics: {len(values)} success rates -> {args.out}")
     return 0
@@ -79,12 +106,19 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         )
         parser.add_argument("--hardware", required=True, help="summary JSON of the hardware_trials rule")
         parser.add_argument("--reference", default="data/reference/paper.csv")
+        parser.add_argument("--results", help="the scale's results folder (eval/, models/)")
+        parser.add_argument("--runs", nargs="*", default=[], metavar="METHOD/SIZE/BUDGET",
+                            help="adaptation runs to tabulate (the pipeline's list)")  # fmt: skip
+        parser.add_argument("--primary-size", default="L", help="head size of the main study")
+        parser.add_argument("--ablation-budget", type=int, default=20, help="budget of the head-size study")
         parser.add_argument("--out", required=True, help="output folder")
         parser.set_defaults(func=func)
 
     parser = subparsers.add_parser("metrics", help="key success rates as one flat JSON (DVC metrics)")
     parser.add_argument("--scale", required=True)
     parser.add_argument("--hardware", required=True, help="summary JSON of the hardware_trials rule")
+    parser.add_argument("--results", help="the scale's results folder (eval/, models/)")
+    parser.add_argument("--runs", nargs="*", default=[], metavar="METHOD/SIZE/BUDGET")
     parser.add_argument("--out", required=True)
     parser.set_defaults(func=metrics)
 

@@ -68,3 +68,93 @@ def hardware_figure(hardware: dict, reference: dict, out_stem: Path, scale: str)
         axis.legend(unique.values(), unique.keys(), ncol=5, fontsize=7, frameon=False, loc="lower center",
                     bbox_to_anchor=(0.5, -0.4))  # fmt: skip
         return save(figure, out_stem)
+
+
+def combined(first: dict, second: dict) -> dict:
+    """Successes and episodes of two panels together."""
+    return {
+        "successes": first["successes"] + second["successes"],
+        "episodes": first["episodes"] + second["episodes"],
+    }
+
+
+def _rate(cell: dict) -> tuple[float, float, float]:
+    from alter.metrics import success_summary
+
+    summary = success_summary(cell["successes"], cell["episodes"])
+    return summary["rate"], summary["rate"] - summary["ci95"][0], summary["ci95"][1] - summary["rate"]
+
+
+def coordination_figure(
+    runs: dict, primary_size: str, reference: dict, out_stem: Path, scale: str
+) -> list[Path]:
+    """Coordination success vs. two-arm budget per method (95 % intervals); the paper's values as markers."""
+    with plt.rc_context(STYLE):
+        figure, axis = plt.subplots(figsize=(3.4, 2.4))
+        for offset, method in enumerate(("ALTER", "FS", "FT-mixed", "FT-multi")):
+            size = primary_size if method in ("ALTER", "FS") else "full"
+            points = sorted((b, r) for (m, s, b), r in runs.items() if m == method and s == size)
+            if not points:
+                continue
+            budgets = [b for b, _ in points]
+            rates = [_rate(r["coordination"]) for _, r in points]
+            shift = [b + (offset - 1.5) * 0.6 for b in budgets]
+            axis.errorbar(shift, [r[0] for r in rates], yerr=[[r[1] for r in rates], [r[2] for r in rates]],
+                          color=METHOD_COLOURS[method], marker="o", markersize=3, capsize=2, label=method)  # fmt: skip
+            paper = [
+                (b, reference.get(("twoarm_primary", method, b, "coordination_success"))) for b in budgets
+            ]
+            paper = [(b, ref.value) for b, ref in paper if ref is not None]
+            if paper:
+                axis.plot([b for b, _ in paper], [v for _, v in paper], linestyle="none", marker="D",
+                          markerfacecolor="none", color=METHOD_COLOURS[method], markersize=4)  # fmt: skip
+        axis.set_xlabel("two-arm demonstrations")
+        axis.set_ylabel("coordination success (%)")
+        axis.set_ylim(-2, 102)
+        axis.set_title(f"Coordination (open diamonds: paper); scale: {scale}", fontsize=7)
+        axis.legend(fontsize=6, frameon=False)
+        return save(figure, out_stem)
+
+
+def retention_figure(runs: dict, base: dict, primary_size: str, out_stem: Path, scale: str) -> list[Path]:
+    """Combined source success per method and budget, with the base policy as a dashed line."""
+    with plt.rc_context(STYLE):
+        figure, axis = plt.subplots(figsize=(3.4, 2.4))
+        base_rate = _rate(combined(base["place_return"], base["wipe_return"]))[0]
+        axis.axhline(base_rate, color=METHOD_COLOURS["Base"], linestyle="--", linewidth=0.8, label="Base")
+        for offset, method in enumerate(("ALTER", "FS", "FT-mixed", "FT-multi")):
+            size = primary_size if method in ("ALTER", "FS") else "full"
+            points = sorted((b, r) for (m, s, b), r in runs.items() if m == method and s == size)
+            if points:
+                rates = [_rate(combined(r["place_return"], r["wipe_return"])) for _, r in points]
+                axis.errorbar([b + (offset - 1.5) * 0.6 for b, _ in points], [r[0] for r in rates],
+                              yerr=[[r[1] for r in rates], [r[2] for r in rates]], color=METHOD_COLOURS[method],
+                              marker="o", markersize=3, capsize=2, label=method)  # fmt: skip
+        axis.set_xlabel("two-arm demonstrations")
+        axis.set_ylabel("combined source success (%)")
+        axis.set_ylim(-2, 102)
+        axis.set_title(f"Source retention; scale: {scale}", fontsize=7)
+        axis.legend(fontsize=6, frameon=False)
+        return save(figure, out_stem)
+
+
+def head_size_figure(runs: dict, budget: int, out_stem: Path, scale: str) -> list[Path]:
+    """Coordination vs. combined source success for each head size (ALTER) and its matched FS."""
+    with plt.rc_context(STYLE):
+        figure, axis = plt.subplots(figsize=(3.4, 2.4))
+        for method, marker in (("ALTER", "o"), ("FS", "s")):
+            for size in ("XS", "S", "M", "L"):
+                run = runs.get((method, size, budget))
+                if run is None:
+                    continue
+                source = {"successes": run["place_return"]["successes"] + run["wipe_return"]["successes"],
+                          "episodes": run["place_return"]["episodes"] + run["wipe_return"]["episodes"]}  # fmt: skip
+                x, y = _rate(source)[0], _rate(run["coordination"])[0]
+                axis.plot(x, y, marker=marker, color=METHOD_COLOURS[method], linestyle="none")
+                axis.annotate(size, (x, y), fontsize=6, xytext=(3, 3), textcoords="offset points")
+        axis.set_xlabel("combined source success (%)")
+        axis.set_ylabel("coordination success (%)")
+        axis.set_xlim(-2, 102)
+        axis.set_ylim(-2, 102)
+        axis.set_title(f"Head size ({budget} demos; circles ALTER, squares FS); {scale}", fontsize=7)
+        return save(figure, out_stem)

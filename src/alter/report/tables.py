@@ -58,27 +58,32 @@ class Table:
         return best
 
     def to_csv(self, scale: str) -> str:
+        """Label columns as they are; each value column as value, ci95 low, ci95 high, paper."""
+        valued = [any(not isinstance(row[c], str) for row in self.rows) for c in range(len(self.columns))]
         out = io.StringIO()
         writer = csv.writer(out, lineterminator="\n")
         writer.writerow([f"# {self.caption} Scale: {scale}."])
-        header = [self.columns[0]]  # the first column labels the row
-        for column in self.columns[1:]:
-            header += [column, f"{column} ci95 low", f"{column} ci95 high", f"{column} paper"]
+        header = []
+        for column, has_values in zip(self.columns, valued, strict=True):
+            header += (
+                [column, f"{column} ci95 low", f"{column} ci95 high", f"{column} paper"]
+                if has_values
+                else [column]
+            )
         writer.writerow(header)
         for row in self.rows:
-            line = [row[0]]
-            for cell in row[1:]:
+            line = []
+            for cell, has_values in zip(row, valued, strict=True):
+                if not has_values:
+                    line.append(cell)
+                    continue
                 ours, paper = _split(cell)
+                reported = paper.text() if paper else ""
                 if ours is None:
-                    line += [cell if isinstance(cell, str) else "", "", "", paper.text() if paper else ""]
+                    line += ["", "", "", reported]
                 else:
                     value = f"{ours.successes}/{ours.trials}" if self.counts else f"{ours.rate:.1f}"
-                    line += [
-                        value,
-                        f"{ours.ci95[0]:.1f}",
-                        f"{ours.ci95[1]:.1f}",
-                        paper.text() if paper else "",
-                    ]
+                    line += [value, f"{ours.ci95[0]:.1f}", f"{ours.ci95[1]:.1f}", reported]
             writer.writerow(line)
         return out.getvalue()
 
@@ -89,7 +94,7 @@ class Table:
             f"% Scale: {scale}. Cells: ours [95 % Wilson interval] (paper).",
             r"\begin{tabular}{" + "l" * len(self.columns) + "}",
             r"\toprule",
-            " & ".join(self.columns) + r" \\",
+            " & ".join(_tex_escape(c) for c in self.columns) + r" \\",
             r"\midrule",
         ]
         for index, row in enumerate(self.rows):
@@ -160,4 +165,114 @@ def hardware_table(hardware: dict, reference: dict) -> Table:
         rows=rows,
         counts=True,
         groups=[0],
+    )
+
+
+METHOD_ORDER = ("ALTER", "FS", "FT-mixed", "FT-multi")
+SIZE_ORDER = ("XS", "S", "M", "L")
+
+
+def _summary(result: dict) -> Measured:
+    return Measured.from_summary(_counts(result["successes"], result["episodes"]))
+
+
+def _counts(successes: int, trials: int) -> dict:
+    from alter.metrics import success_summary
+
+    return success_summary(successes, trials)
+
+
+def _combined(first: dict, second: dict) -> Measured:
+    return Measured.from_summary(
+        _counts(first["successes"] + second["successes"], first["episodes"] + second["episodes"])
+    )
+
+
+def coordination_table(runs: dict, primary_size: str, reference: dict) -> Table:
+    """Table I: two-arm coordination success per budget and method (selected checkpoint)."""
+    rows, groups = [], []
+    budgets = sorted({budget for (_, size, budget) in runs if size in (primary_size, "full")})
+    for budget in budgets:
+        for method in METHOD_ORDER:
+            key = (method, primary_size if method in ("ALTER", "FS") else "full", budget)
+            if key not in runs:
+                continue
+            run = runs[key]
+            replay = 0 if method == "FT-multi" else budget
+            paper = reference.get(("twoarm_primary", method, budget, "coordination_success"))
+            rows.append([str(budget), str(replay), method, str(run["selection"]["chosen"]["step"]),
+                         (_summary(run["coordination"]), paper)])  # fmt: skip
+        groups.append(len(rows) - 1)
+    return Table(
+        name="coordination",
+        caption="TwoArmPlaceWipe coordination success (%) by demonstration budget.",
+        columns=["Multi-agent demos", "Single-arm demos", "Method", "Checkpoint", "Coordination success"],
+        rows=rows,
+        groups=groups[:-1],
+    )
+
+
+def retention_table(runs: dict, base: dict, primary_size: str, reference: dict) -> Table:
+    """Table II: source-task success after adaptation (head active), beside the base policy."""
+    metrics = ("place_return_success", "wipe_success", "combined_source_success")
+
+    def cells(method: str, budget: int, place: dict, wipe: dict) -> list:
+        values = (_summary(place), _summary(wipe), _combined(place, wipe))
+        return [
+            (v, reference.get(("source_retention", method, budget, m)))
+            for v, m in zip(values, metrics, strict=True)
+        ]
+
+    rows = [["0", "Base", *cells("Base", 0, base["place_return"], base["wipe_return"])]]
+    groups = [0]
+    budgets = sorted({budget for (_, size, budget) in runs if size in (primary_size, "full")})
+    for budget in budgets:
+        for method in METHOD_ORDER:
+            key = (method, primary_size if method in ("ALTER", "FS") else "full", budget)
+            if key in runs:
+                rows.append(
+                    [
+                        str(budget),
+                        method,
+                        *cells(method, budget, runs[key]["place_return"], runs[key]["wipe_return"]),
+                    ]
+                )
+        groups.append(len(rows) - 1)
+    return Table(
+        name="retention",
+        caption="Source-task success (%) after two-arm adaptation, coordination head active.",
+        columns=["Multi-arm demos", "Method", "Place-return", "Wipe", "Combined"],
+        rows=rows,
+        groups=groups[:-1],
+    )
+
+
+def head_size_table(runs: dict, budget: int, reference: dict) -> Table:
+    """Table III: coordination and combined source success per head size, ALTER vs matched FS."""
+    rows, groups = [], []
+    for size in SIZE_ORDER:
+        for method in ("ALTER", "FS"):
+            run = runs.get((method, size, budget))
+            if run is None:
+                continue
+            total = run["train"]["total_parameters"]
+            fraction = 100.0 * run["train"]["trainable_parameters"] / total
+            tag = f"{method}-{size}"
+            rows.append([
+                size,
+                method,
+                f"{total / 1e6:.3f}",
+                f"{fraction:.1f}",
+                (_summary(run["coordination"]), reference.get(("head_size", tag, budget, "coordination_success"))),
+                (_combined(run["place_return"], run["wipe_return"]),
+                 reference.get(("head_size", tag, budget, "combined_source_success"))),
+            ])  # fmt: skip
+        if rows:
+            groups.append(len(rows) - 1)
+    return Table(
+        name="head_size",
+        caption=f"Effect of coordination-head size ({budget} two-arm demos): success (%).",
+        columns=["Size", "Method", "Total params (M)", "Trainable (%)", "Coordination", "Source"],
+        rows=rows,
+        groups=sorted(set(groups))[:-1],
     )

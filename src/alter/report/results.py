@@ -1,0 +1,42 @@
+"""Collect a scale's evaluation files into one structure the tables and figures read."""
+
+import json
+from pathlib import Path
+
+from alter.errors import AlterError
+
+SOURCE_TASKS = ("place_return", "wipe_return")
+
+
+def _read(path: Path) -> dict:
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise AlterError(f"{path}: results file not found; run the pipeline stage that makes it") from None
+    except json.JSONDecodeError as error:
+        raise AlterError(f"{path}: not valid JSON ({error.msg}); rerun its stage") from None
+
+
+def collect_runs(results: str | Path, run_ids: list[str]) -> tuple[dict, dict]:
+    """(runs, base) of the runs named METHOD/SIZE/BUDGET (the pipeline's list, not whatever is on disk).
+
+    runs[(method, size, budget)] = {coordination, place_return, wipe_return, selection, train}.
+    """
+    results = Path(results)
+    base = {task: _read(results / "eval" / "base" / f"source_{task}.json") for task in SOURCE_TASKS}
+    runs = {}
+    for run_id in run_ids:
+        try:
+            method, size, budget = run_id.split("/")
+        except ValueError:
+            raise AlterError(f"run {run_id!r}: expected METHOD/SIZE/BUDGET, e.g. ALTER/L/20") from None
+        folder = results / "eval" / method / size / budget
+        run = {
+            "coordination": _read(folder / "coordination.json"),
+            "selection": _read(folder / "selection.json"),
+            "train": _read(results / "models" / method / size / budget / "train.json"),
+        }
+        for task in SOURCE_TASKS:
+            run[task] = _read(folder / f"source_{task}.json")
+        runs[method, size, int(budget)] = run
+    return runs, base
