@@ -59,6 +59,49 @@ stages:
     outs:
       - results/default/eval/base:
           persist: true
+  distill_replay:
+    cmd: snakemake --cores 2 data/replay/default/place_return.hdf5 data/replay/default/wipe_return.hdf5
+    deps:
+      - results/default/models/base
+      - src/alter/rollout.py
+    params:
+      - workflow/config/default.yaml:
+          - adapt.replay
+    outs:
+      - data/replay/default:
+          persist: true
+  adaptation:
+    cmd: snakemake --cores 2 --until eval_coord eval_source
+    deps:
+      - results/default/models/base
+      - data/demos/default/collab.hdf5
+      - data/replay/default
+      - src/alter/methods.py
+      - src/alter/models/residual.py
+      - src/alter/models/sizing.py
+      - src/alter/train.py
+      - src/alter/rollout.py
+    params:
+      - workflow/config/default.yaml:
+          - adapt
+          - panels
+    outs:
+      - results/default/models/ALTER:
+          persist: true
+      - results/default/models/FS:
+          persist: true
+      - results/default/models/FT-mixed:
+          persist: true
+      - results/default/models/FT-multi:
+          persist: true
+      - results/default/eval/ALTER:
+          persist: true
+      - results/default/eval/FS:
+          persist: true
+      - results/default/eval/FT-mixed:
+          persist: true
+      - results/default/eval/FT-multi:
+          persist: true
   hardware_trials:
     cmd: snakemake --cores 2 results/default/eval/hardware/summary.json
     deps:
@@ -69,9 +112,9 @@ stages:
       - results/default/eval/hardware/summary.json:
           persist: true
   tables:
-    cmd: snakemake --cores 2 results/default/tables/hardware.tex results/default/tables/hardware.csv
+    cmd: snakemake --cores 2 --until tables
     deps:
-      - results/default/eval/hardware/summary.json
+      - results/default/eval
       - data/reference/paper.csv
       - src/alter/report/tables.py
       - src/alter/report/reference.py
@@ -79,9 +122,9 @@ stages:
       - results/default/tables:
           persist: true
   figures:
-    cmd: snakemake --cores 2 results/default/figures/hardware.pdf results/default/figures/hardware.png
+    cmd: snakemake --cores 2 --until figures
     deps:
-      - results/default/eval/hardware/summary.json
+      - results/default/eval
       - data/reference/paper.csv
       - src/alter/report/figures.py
     outs:
@@ -90,7 +133,7 @@ stages:
   metrics:
     cmd: snakemake --cores 2 results/default/metrics.json
     deps:
-      - results/default/eval/hardware/summary.json
+      - results/default/eval
     params:
       - workflow/config/default.yaml:
     metrics:
