@@ -22,13 +22,13 @@ default-resources:
   runtime: 60 # minutes
   mem_mb: 8000
   cpus_per_task: 4
-# GPU jobs (training and evaluation): one entry per rule, added as those rules land; names of rules
-# not in the workflow are ignored. An empty `set-resources:` mapping is not allowed (snakemake then
-# passes `--set-resources` with no value and stops), so the template stays commented out:
-# set-resources:
-#   RULE_NAME:
-#     slurm_partition: "gpu"
-#     gpu: 1 # sbatch --gpus=1; or gres: "gpu:1", and gpu_model: "a100" where the cluster types them
-#     cpus_per_task: 8
-#     mem_mb: 32000
-#     runtime: 720
+# GPU jobs: training (pretrain_base, adapt) and the rules that run the policy in simulation. At the
+# paper scale one adaptation run is 900k steps; see README "Scaling out" for the job count.
+set-resources:
+  pretrain_base: {slurm_partition: "gpu", gpu: 1, cpus_per_task: 8, mem_mb: 32000, runtime: 2880}
+  adapt: {slurm_partition: "gpu", gpu: 1, cpus_per_task: 8, mem_mb: 32000, runtime: 2880}
+  distill_replay: {slurm_partition: "gpu", gpu: 1, cpus_per_task: 8, mem_mb: 16000, runtime: 240}
+  select_checkpoint: {slurm_partition: "gpu", gpu: 1, cpus_per_task: 8, mem_mb: 16000, runtime: 480}
+  eval_base: {slurm_partition: "gpu", gpu: 1, cpus_per_task: 8, mem_mb: 16000, runtime: 240}
+  eval_coord: {slurm_partition: "gpu", gpu: 1, cpus_per_task: 8, mem_mb: 16000, runtime: 480}
+  eval_source: {slurm_partition: "gpu", gpu: 1, cpus_per_task: 8, mem_mb: 16000, runtime: 240}

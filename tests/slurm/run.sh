@@ -350,8 +350,16 @@ export PATH="$VENV/bin:$PATH"
 # In the background, so that a signal to this script is handled at once (see on_exit).
 smk_rc=0
 : >"$WORK/snakemake.log"
+# The profile sends training and evaluation rules to a "gpu" partition with one GPU each; this
+# one-node cluster has neither, so those rules are pointed at its CPU partition here.
+gpu_overrides=()
+for rule in pretrain_base adapt distill_replay select_checkpoint eval_base eval_coord eval_source; do
+    gpu_overrides+=("$rule:slurm_partition=$PARTITION" "$rule:gpu=0" "$rule:cpus_per_task=1"
+                    "$rule:mem_mb=1000" "$rule:runtime=10")
+done
 PYTHONUNBUFFERED=1 "$SVENV/bin/python" -m snakemake --profile profiles/slurm --config scale=smoke \
     --default-resources "slurm_partition=$PARTITION" runtime=10 mem_mb=1000 cpus_per_task=1 \
+    --set-resources "${gpu_overrides[@]}" \
     --slurm-status-command squeue --slurm-init-seconds-before-status-checks 8 \
     --slurm-keep-successful-logs --latency-wait 10 >>"$WORK/snakemake.log" 2>&1 &
 SMK_PID=$!
