@@ -385,14 +385,16 @@ def _find_base(file: Path, reference: dict[str, Any], override: str | os.PathLik
 
 def read_checkpoint_config(path: str | os.PathLike) -> dict[str, Any]:
     """The JSON config stored in a checkpoint (DIR or .safetensors) without loading its tensors."""
-    from safetensors import safe_open
+    from safetensors import SafetensorError, safe_open
 
     file = _weights_file(path)
     try:
         with safe_open(str(file), "pt") as handle:
             metadata = handle.metadata() or {}
-    except (FileNotFoundError, OSError) as error:
-        raise AlterError(f"{file}: cannot read the checkpoint ({error})") from None
+    except (FileNotFoundError, OSError, SafetensorError) as error:
+        raise AlterError(
+            f"{file}: cannot read the checkpoint ({error}); checkpoints are safetensors files written by alter"
+        ) from None
     if "config" not in metadata:
         raise AlterError(f"{file}: no config in the safetensors metadata; not written by alter.train")
     return json.loads(metadata["config"])

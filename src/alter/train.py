@@ -38,6 +38,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from safetensors import SafetensorError
 from safetensors.torch import load_file, safe_open, save_file
 from torch import Tensor, nn
 from tqdm import tqdm
@@ -76,8 +77,10 @@ def load_weights(path: str | os.PathLike) -> tuple[dict[str, Tensor], dict[str, 
         with safe_open(str(path), "pt") as handle:
             metadata = handle.metadata() or {}
         tensors = load_file(str(path))
-    except (FileNotFoundError, OSError) as error:
-        raise AlterError(f"{path}: cannot read the checkpoint ({error})") from None
+    except (FileNotFoundError, OSError, SafetensorError) as error:
+        raise AlterError(
+            f"{path}: cannot read the checkpoint ({error}); checkpoints are safetensors files written by alter"
+        ) from None
     if "config" not in metadata:
         raise AlterError(f"{path}: no config in the safetensors metadata; not written by alter.train")
     return tensors, json.loads(metadata["config"])
