@@ -19,14 +19,6 @@ from alter.policy import AdaptedPolicy, DiffusionPolicy, load_policy
 from alter.train import load_weights
 
 
-@pytest.fixture(autouse=True)
-def one_torch_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
 class RecordingEnv(FakeEnv):
     """FakeEnv plus what the episode store records (flat state, metadata); success iff the seed is even."""
 

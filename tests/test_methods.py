@@ -34,14 +34,6 @@ from alter.train import to_tensors
 ROOT = Path(__file__).parents[1]
 
 
-@pytest.fixture(autouse=True)
-def one_torch_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
 TINY = ModelConfig(
     obs_keys=("state", "proprio"), state_dim=5, proprio_dim=3, d_model=32, depth=1, heads=2, ff_dim=64, horizon=4,
     state_tokens=2,

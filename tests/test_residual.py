@@ -12,16 +12,6 @@ from alter.models.config import EvalConfig, ModelConfig, TrainConfig
 from alter.models.residual import CoordinationHead, HeadConfig
 from alter.policy import AdaptedPolicy, DiffusionPolicy, load_policy
 
-
-@pytest.fixture(autouse=True)
-def one_torch_thread():
-    """One intra-op thread: with a busy second core, two OpenMP threads run ~15x slower."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
 # every observation pathway at once: image, state and proprio
 MODEL = ModelConfig(
     obs_keys=("rgb", "state", "proprio"),

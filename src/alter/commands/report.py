@@ -1,21 +1,13 @@
 """`alter tables` and `alter figures`: the paper's tables and figures from the results JSON files."""
 
 import argparse
-import json
 from pathlib import Path
 
 
 def _load_json(path: str) -> dict:
-    from alter.errors import AlterError
+    from alter.report.results import read_result
 
-    try:
-        return json.loads(Path(path).read_text())
-    except FileNotFoundError:
-        raise AlterError(f"{path}: results file not found; run the pipeline stage that makes it") from None
-    except json.JSONDecodeError as error:
-        raise AlterError(
-            f"{path}: not valid JSON ({error.msg} at line {error.lineno}); rerun its stage"
-        ) from None
+    return read_result(Path(path))
 
 
 def tables(args: argparse.Namespace) -> int:

@@ -8,7 +8,8 @@ from alter.errors import AlterError
 SOURCE_TASKS = ("place_return", "wipe_return")
 
 
-def _read(path: Path) -> dict:
+def read_result(path: Path) -> dict:
+    """A results JSON; AlterError naming the file (and the fix) when it is missing or corrupt."""
     try:
         return json.loads(path.read_text())
     except FileNotFoundError:
@@ -23,7 +24,7 @@ def collect_runs(results: str | Path, run_ids: list[str]) -> tuple[dict, dict]:
     runs[(method, size, budget)] = {coordination, place_return, wipe_return, selection, train}.
     """
     results = Path(results)
-    base = {task: _read(results / "eval" / "base" / f"source_{task}.json") for task in SOURCE_TASKS}
+    base = {task: read_result(results / "eval" / "base" / f"source_{task}.json") for task in SOURCE_TASKS}
     runs = {}
     for run_id in run_ids:
         try:
@@ -32,11 +33,11 @@ def collect_runs(results: str | Path, run_ids: list[str]) -> tuple[dict, dict]:
             raise AlterError(f"run {run_id!r}: expected METHOD/SIZE/BUDGET, e.g. ALTER/L/20") from None
         folder = results / "eval" / method / size / budget
         run = {
-            "coordination": _read(folder / "coordination.json"),
-            "selection": _read(folder / "selection.json"),
-            "train": _read(results / "models" / method / size / budget / "train.json"),
+            "coordination": read_result(folder / "coordination.json"),
+            "selection": read_result(folder / "selection.json"),
+            "train": read_result(results / "models" / method / size / budget / "train.json"),
         }
         for task in SOURCE_TASKS:
-            run[task] = _read(folder / f"source_{task}.json")
+            run[task] = read_result(folder / f"source_{task}.json")
         runs[method, size, int(budget)] = run
     return runs, base
