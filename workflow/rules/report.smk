@@ -116,7 +116,9 @@ rule metrics:
         "../envs/alter.yaml"
     params:
         scale=SCALE,
-        results=lambda wildcards, input: os.path.dirname(os.path.dirname(os.path.dirname(input.hardware))),
+        results=lambda wildcards, input: os.path.dirname(
+            os.path.dirname(os.path.dirname(input.hardware))
+        ),
         runs=" ".join(RUNS),
     shell:
         "alter metrics --scale {params.scale} --hardware {input.hardware} --results {params.results}"
