@@ -173,6 +173,12 @@ def _run_panel_episode(job: dict[str, Any]) -> dict[str, Any]:
     return {"index": job["index"], **result}
 
 
+def _worker_pool(processes: int, init_args: tuple):
+    """Spawned worker processes, each with its own env and policy (see _init_worker)."""
+    context = multiprocessing.get_context("spawn")
+    return context.Pool(processes, initializer=_init_worker, initargs=init_args)
+
+
 def _close_worker() -> None:
     env = _WORKER.pop("env", None)
     if env is not None:
@@ -244,9 +250,8 @@ def evaluate_panel(
             env.close()
     else:
         env.close()
-        context = multiprocessing.get_context("spawn")
         init_args = (make_env, load_policy, task, env_kwargs, policy_path, sampling, threads_per_worker)
-        with context.Pool(min(workers, len(jobs)), initializer=_init_worker, initargs=init_args) as pool:
+        with _worker_pool(min(workers, len(jobs)), init_args) as pool:
             for result in pool.imap_unordered(_run_panel_episode, jobs):
                 results.append(result)
                 bar.update(1)
@@ -421,9 +426,8 @@ def distill_replay(
                 env.close()
         else:
             env.close()
-            context = multiprocessing.get_context("spawn")
             init_args = (make_env, load_policy, task, env_kwargs, policy_path, sampling, threads_per_worker)
-            with context.Pool(min(workers, len(jobs)), initializer=_init_worker, initargs=init_args) as pool:
+            with _worker_pool(min(workers, len(jobs)), init_args) as pool:
                 for result in pool.imap(_run_distill_slot, jobs):  # in slot order
                     record(result, writer)
         attempts = sum(s["attempts"] for s in per_mode.values())

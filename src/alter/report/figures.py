@@ -8,6 +8,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
 from alter.io import atomic_path
+from alter.report.results import METHOD_ORDER, SIZE_ORDER, combined, run_size
 from alter.report.tables import HARDWARE_METHODS, HARDWARE_TASKS
 
 METHOD_COLOURS = {
@@ -70,14 +71,6 @@ def hardware_figure(hardware: dict, reference: dict, out_stem: Path, scale: str)
         return save(figure, out_stem)
 
 
-def combined(first: dict, second: dict) -> dict:
-    """Successes and episodes of two panels together."""
-    return {
-        "successes": first["successes"] + second["successes"],
-        "episodes": first["episodes"] + second["episodes"],
-    }
-
-
 def _rate(cell: dict) -> tuple[float, float, float]:
     from alter.metrics import success_summary
 
@@ -91,8 +84,8 @@ def coordination_figure(
     """Coordination success vs. two-arm budget per method (95 % intervals); the paper's values as markers."""
     with plt.rc_context(STYLE):
         figure, axis = plt.subplots(figsize=(3.4, 2.4))
-        for offset, method in enumerate(("ALTER", "FS", "FT-mixed", "FT-multi")):
-            size = primary_size if method in ("ALTER", "FS") else "full"
+        for offset, method in enumerate(METHOD_ORDER):
+            size = run_size(method, primary_size)
             points = sorted((b, r) for (m, s, b), r in runs.items() if m == method and s == size)
             if not points:
                 continue
@@ -122,8 +115,8 @@ def retention_figure(runs: dict, base: dict, primary_size: str, out_stem: Path, 
         figure, axis = plt.subplots(figsize=(3.4, 2.4))
         base_rate = _rate(combined(base["place_return"], base["wipe_return"]))[0]
         axis.axhline(base_rate, color=METHOD_COLOURS["Base"], linestyle="--", linewidth=0.8, label="Base")
-        for offset, method in enumerate(("ALTER", "FS", "FT-mixed", "FT-multi")):
-            size = primary_size if method in ("ALTER", "FS") else "full"
+        for offset, method in enumerate(METHOD_ORDER):
+            size = run_size(method, primary_size)
             points = sorted((b, r) for (m, s, b), r in runs.items() if m == method and s == size)
             if points:
                 rates = [_rate(combined(r["place_return"], r["wipe_return"])) for _, r in points]
@@ -143,13 +136,12 @@ def head_size_figure(runs: dict, budget: int, out_stem: Path, scale: str) -> lis
     with plt.rc_context(STYLE):
         figure, axis = plt.subplots(figsize=(3.4, 2.4))
         for method, marker in (("ALTER", "o"), ("FS", "s")):
-            for size in ("XS", "S", "M", "L"):
+            for size in SIZE_ORDER:
                 run = runs.get((method, size, budget))
                 if run is None:
                     continue
-                source = {"successes": run["place_return"]["successes"] + run["wipe_return"]["successes"],
-                          "episodes": run["place_return"]["episodes"] + run["wipe_return"]["episodes"]}  # fmt: skip
-                x, y = _rate(source)[0], _rate(run["coordination"])[0]
+                x = _rate(combined(run["place_return"], run["wipe_return"]))[0]
+                y = _rate(run["coordination"])[0]
                 axis.plot(x, y, marker=marker, color=METHOD_COLOURS[method], linestyle="none")
                 axis.annotate(size, (x, y), fontsize=6, xytext=(3, 3), textcoords="offset points")
         axis.set_xlabel("combined source success (%)")

@@ -6,6 +6,31 @@ from pathlib import Path
 from alter.errors import AlterError
 
 SOURCE_TASKS = ("place_return", "wipe_return")
+METHOD_ORDER = ("ALTER", "FS", "FT-mixed", "FT-multi")
+SIZE_ORDER = ("XS", "S", "M", "L")
+
+
+def run_size(method: str, primary_size: str) -> str:
+    """Folder size of a main-study run: ALTER and FS carry the head size, the fine-tuning baselines none."""
+    return primary_size if method in ("ALTER", "FS") else "full"
+
+
+def primary_runs(runs: dict, primary_size: str) -> dict[int, list[tuple[str, dict]]]:
+    """The main study by budget: {budget: [(method, run), ...]} in METHOD_ORDER."""
+    budgets = sorted({budget for (_, size, budget) in runs if size in (primary_size, "full")})
+    by_budget = {}
+    for budget in budgets:
+        keys = [(method, run_size(method, primary_size), budget) for method in METHOD_ORDER]
+        by_budget[budget] = [(key[0], runs[key]) for key in keys if key in runs]
+    return by_budget
+
+
+def combined(first: dict, second: dict) -> dict:
+    """Successes and episodes of two panels together (the combined source success)."""
+    return {
+        "successes": first["successes"] + second["successes"],
+        "episodes": first["episodes"] + second["episodes"],
+    }
 
 
 def read_result(path: Path) -> dict:

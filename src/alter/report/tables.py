@@ -11,6 +11,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from alter.report.reference import Reported
+from alter.report.results import SIZE_ORDER, combined, primary_runs
 
 
 @dataclass(frozen=True)
@@ -168,36 +169,18 @@ def hardware_table(hardware: dict, reference: dict) -> Table:
     )
 
 
-METHOD_ORDER = ("ALTER", "FS", "FT-mixed", "FT-multi")
-SIZE_ORDER = ("XS", "S", "M", "L")
-
-
 def _summary(result: dict) -> Measured:
-    return Measured.from_summary(_counts(result["successes"], result["episodes"]))
-
-
-def _counts(successes: int, trials: int) -> dict:
+    """A panel's successes over episodes as a Measured cell."""
     from alter.metrics import success_summary
 
-    return success_summary(successes, trials)
-
-
-def _combined(first: dict, second: dict) -> Measured:
-    return Measured.from_summary(
-        _counts(first["successes"] + second["successes"], first["episodes"] + second["episodes"])
-    )
+    return Measured.from_summary(success_summary(result["successes"], result["episodes"]))
 
 
 def coordination_table(runs: dict, primary_size: str, reference: dict) -> Table:
     """Table I: two-arm coordination success per budget and method (selected checkpoint)."""
     rows, groups = [], []
-    budgets = sorted({budget for (_, size, budget) in runs if size in (primary_size, "full")})
-    for budget in budgets:
-        for method in METHOD_ORDER:
-            key = (method, primary_size if method in ("ALTER", "FS") else "full", budget)
-            if key not in runs:
-                continue
-            run = runs[key]
+    for budget, methods in primary_runs(runs, primary_size).items():
+        for method, run in methods:
             replay = 0 if method == "FT-multi" else budget
             paper = reference.get(("twoarm_primary", method, budget, "coordination_success"))
             rows.append([str(budget), str(replay), method, str(run["selection"]["chosen"]["step"]),
@@ -217,7 +200,7 @@ def retention_table(runs: dict, base: dict, primary_size: str, reference: dict) 
     metrics = ("place_return_success", "wipe_success", "combined_source_success")
 
     def cells(method: str, budget: int, place: dict, wipe: dict) -> list:
-        values = (_summary(place), _summary(wipe), _combined(place, wipe))
+        values = (_summary(place), _summary(wipe), _summary(combined(place, wipe)))
         return [
             (v, reference.get(("source_retention", method, budget, m)))
             for v, m in zip(values, metrics, strict=True)
@@ -225,18 +208,11 @@ def retention_table(runs: dict, base: dict, primary_size: str, reference: dict) 
 
     rows = [["0", "Base", *cells("Base", 0, base["place_return"], base["wipe_return"])]]
     groups = [0]
-    budgets = sorted({budget for (_, size, budget) in runs if size in (primary_size, "full")})
-    for budget in budgets:
-        for method in METHOD_ORDER:
-            key = (method, primary_size if method in ("ALTER", "FS") else "full", budget)
-            if key in runs:
-                rows.append(
-                    [
-                        str(budget),
-                        method,
-                        *cells(method, budget, runs[key]["place_return"], runs[key]["wipe_return"]),
-                    ]
-                )
+    for budget, methods in primary_runs(runs, primary_size).items():
+        for method, run in methods:
+            rows.append(
+                [str(budget), method, *cells(method, budget, run["place_return"], run["wipe_return"])]
+            )
         groups.append(len(rows) - 1)
     return Table(
         name="retention",
@@ -264,7 +240,7 @@ def head_size_table(runs: dict, budget: int, reference: dict) -> Table:
                 f"{total / 1e6:.3f}",
                 f"{fraction:.1f}",
                 (_summary(run["coordination"]), reference.get(("head_size", tag, budget, "coordination_success"))),
-                (_combined(run["place_return"], run["wipe_return"]),
+                (_summary(combined(run["place_return"], run["wipe_return"])),
                  reference.get(("head_size", tag, budget, "combined_source_success"))),
             ])  # fmt: skip
         if rows:
