@@ -136,3 +136,26 @@ def test_alter_params_prints_the_paper_count(capsys):
     assert main(["params", "--scale", "paper"]) == 0
     report = json.loads(capsys.readouterr().out)
     assert report["base_total"] == 17_446_215 and report["breakdown"]["image_encoder"] == 11_176_512
+
+
+def test_state_with_proprio_feeds_proprio_into_the_state_tokens():
+    import dataclasses
+
+    config = dataclasses.replace(SMALL, obs_keys=("state", "proprio"), state_with_proprio=True)
+    plain = dataclasses.replace(config, state_with_proprio=False)
+    fused_net, plain_net = DiT(config), DiT(plain)
+    first = fused_net.observation.state_tokenizer.mlp[0]
+    assert first.in_features == config.state_dim + config.proprio_dim
+    assert plain_net.observation.state_tokenizer.mlp[0].in_features == config.state_dim
+    obs = observation(config, 3)
+    moved = dict(obs, proprio=obs["proprio"] + 1.0)
+    tokenizer = fused_net.observation.state_tokenizer
+    with torch.no_grad():
+        a = tokenizer(torch.cat([obs["state"], obs["proprio"]], -1))
+        b = (
+            fused_net.observation(obs)[:, : config.state_tokens]
+            - fused_net.observation.pos[: config.state_tokens]
+        )
+        c = fused_net.observation(moved)[:, : config.state_tokens]
+    assert torch.allclose(a, b, atol=1e-6)
+    assert not torch.allclose(b + fused_net.observation.pos[: config.state_tokens], c)

@@ -76,3 +76,35 @@ def test_expert_succeeds_in_every_mode(task):
         assert not failed
     finally:
         env.close()
+
+
+def test_action_noise_records_the_experts_action_and_is_reproducible():
+    """DART-style demos: the executed actions carry noise, the recorded ones are the expert's own."""
+    env = envs.make("place_return")
+    executed = []
+    step = env.step
+
+    def spy(actions):
+        executed.append(np.concatenate(actions).copy())
+        return step(actions)
+
+    try:
+        clean = run_episode(env, seed=7, mode=0)
+        env.step = spy
+        noisy = run_episode(env, seed=7, mode=0, action_noise=0.1)
+        env.step = step
+        again = run_episode(env, seed=7, mode=0, action_noise=0.1)
+        assert clean.success and noisy.success
+        # same initial state, so the expert's first action is the same with or without noise
+        assert np.array_equal(clean.states[0], noisy.states[0])
+        assert np.array_equal(clean.actions[0], noisy.actions[0])
+        # what ran was the expert's action plus noise on the six pose dimensions, gripper untouched
+        diff = np.array(executed) - np.array(noisy.actions)
+        assert np.abs(diff[:, :6]).mean() > 0.02 and np.all(diff[:, 6] == 0)
+        assert np.all(np.abs(np.array(executed)) <= 1.0)
+        assert not np.array_equal(clean.states[1], noisy.states[1])
+        # the noise stream derives from the seed: the same seed gives the same episode
+        assert len(noisy.actions) == len(again.actions)
+        assert all(np.array_equal(a, b) for a, b in zip(noisy.actions, again.actions, strict=True))
+    finally:
+        env.close()

@@ -17,6 +17,7 @@ demos:  # 60 expert demos per source task for the base; 60 two-arm demos (budget
 model:  # low-dimensional `state` view + proprioception, a small DiT trunk (1.12M parameters)
   obs_keys: [state, proprio]
   state_tokens: 4
+  state_with_proprio: true
   d_model: 128
   depth: 2
   heads: 4

@@ -24,6 +24,7 @@ $defs:
       state_dim: {description: Length of the `state` vector (0 = take it from the data)., type: integer, minimum: 0, default: 0}
       proprio_dim: {description: Length of the `proprio` vector (0 = take it from the data)., type: integer, minimum: 0, default: 0}
       state_tokens: {description: Tokens made from the `state` vector by its MLP tokeniser., type: integer, minimum: 1, default: 4}
+      state_with_proprio: {description: "The state tokeniser also reads proprio, so its first layer can form object-minus-gripper offsets.", type: boolean, default: false}
       d_model: {description: Transformer width., type: integer, minimum: 8, default: 128}
       depth: {description: Encoder blocks (= decoder blocks)., type: integer, minimum: 1, default: 2}
       heads: {description: Attention heads (must divide d_model)., type: integer, minimum: 1, default: 4}

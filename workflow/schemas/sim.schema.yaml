@@ -65,6 +65,18 @@ $defs:
         type: integer
         minimum: 1
         default: 60
+      action_noise:
+        description: "DART-style noise: std (action units) added to the executed pose actions of the expert; the recorded actions stay the expert's, so the demos show recoveries (0 = none)."
+        type: number
+        minimum: 0
+        maximum: 1
+        default: 0.0
+      noise_correlation:
+        description: AR(1) coefficient of the action noise over time (0 = white; near 1 = slow drift, like a policy's bias).
+        type: number
+        minimum: 0
+        exclusiveMaximum: 1
+        default: 0.0
       seed:
         description: Base seed of the demos; episode k's seed derives from it and k only.
         type: integer

@@ -33,6 +33,10 @@ def demos(args: argparse.Namespace) -> int:
 
     if args.episodes < 1:
         raise AlterError(f"--episodes {args.episodes}: must be at least 1")
+    if not 0.0 <= args.action_noise <= 1.0:
+        raise AlterError(f"--action-noise {args.action_noise}: must lie in [0, 1] (action units)")
+    if not 0.0 <= args.noise_correlation < 1.0:
+        raise AlterError(f"--noise-correlation {args.noise_correlation}: must lie in [0, 1)")
     obs = parse_obs(args.obs)
     env = envs.make(
         args.task, robot=args.robot, obs=obs, image_size=args.image_size, max_steps=args.max_steps
@@ -40,7 +44,13 @@ def demos(args: argparse.Namespace) -> int:
     expert = make_expert(env)
     stats = {m: {"attempts": 0, "successes": 0, "lengths": []} for m in env.modes}
     meta = env_metadata(env)
-    extra = {"seed": args.seed, "episodes": args.episodes, "source": "scripted expert (alter.experts)"}
+    extra = {
+        "seed": args.seed,
+        "episodes": args.episodes,
+        "action_noise": args.action_noise,
+        "noise_correlation": args.noise_correlation,
+        "source": "scripted expert (alter.experts)",
+    }
     try:
         with (
             stage(f"demos {args.task}: {args.episodes} expert episodes -> {args.out}"),
@@ -49,7 +59,14 @@ def demos(args: argparse.Namespace) -> int:
             for index in tqdm(range(args.episodes), desc=f"demos {args.task}", unit="ep", file=sys.stderr):
                 mode = index % len(env.modes)  # round robin over modes
                 for attempt in range(MAX_ATTEMPTS):
-                    episode = run_episode(env, episode_seed(args.seed, index, attempt), mode, expert=expert)
+                    episode = run_episode(
+                        env,
+                        episode_seed(args.seed, index, attempt),
+                        mode,
+                        expert=expert,
+                        action_noise=args.action_noise,
+                        noise_correlation=args.noise_correlation,
+                    )
                     s = stats[env.modes[mode]]
                     s["attempts"] += 1
                     if episode.success:
@@ -187,6 +204,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--image-size", type=int, default=84)
     parser.add_argument("--robot", default="Kinova3", choices=robots)
     parser.add_argument("--max-steps", type=int, default=None, help="episode cap (default 1800)")
+    parser.add_argument(
+        "--action-noise",
+        type=float,
+        default=0.0,
+        help="std of the noise added to the executed pose actions (recorded actions stay the expert's)",
+    )
+    parser.add_argument(
+        "--noise-correlation", type=float, default=0.0, help="AR(1) coefficient of that noise over time"
+    )
     parser.set_defaults(func=demos)
 
     parser = subparsers.add_parser(

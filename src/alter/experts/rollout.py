@@ -25,9 +25,28 @@ class Episode:
         return len(self.actions)
 
 
-def run_episode(env, seed: int, mode: int | None = None, record: bool = True, expert=None) -> Episode:
-    """One expert episode; obs[t] and states[t] are what the agents saw before actions[t]."""
+def run_episode(
+    env,
+    seed: int,
+    mode: int | None = None,
+    record: bool = True,
+    expert=None,
+    action_noise: float = 0.0,
+    noise_correlation: float = 0.0,
+) -> Episode:
+    """One expert episode; obs[t] and states[t] are what the agents saw before actions[t].
+
+    With `action_noise` > 0 (DART-style noise injection), the env executes the expert's action plus
+    Gaussian noise of that standard deviation on the six pose dimensions (clipped to [-1, 1]), while
+    actions[t] records the expert's own action: the closed-loop expert then shows how to recover from
+    the small deviations an imitating policy makes. `noise_correlation` rho makes the noise a
+    stationary AR(1) process, n_t = rho n_(t-1) + sqrt(1 - rho^2) e_t, so it drifts the arm off the
+    expert's path the way a policy's bias does. The noise stream derives from `seed`.
+    """
     expert = expert or make_expert(env)
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0xDA27]))
+    noise = [np.zeros(6) for _ in range(env.n_agents)]
+    keep = float(noise_correlation)
     obs = env.reset(seed=seed, mode=mode)
     expert.reset()
     ep = Episode(task=env.task, mode=env.mode, mode_name=env.mode_name, seed=env.seed, success=False)
@@ -37,7 +56,14 @@ def run_episode(env, seed: int, mode: int | None = None, record: bool = True, ex
         if record:
             ep.obs.append(obs)
             ep.states.append(env.flat_state())
-        obs, done, info = env.step(actions)
+        executed = actions
+        if action_noise > 0:
+            executed = [a.copy() for a in actions]
+            for a, n in zip(executed, noise, strict=True):
+                n *= keep
+                n += np.sqrt(1.0 - keep**2) * rng.normal(0.0, action_noise, size=6)
+                a[:6] = np.clip(a[:6] + n, -1.0, 1.0)
+        obs, done, info = env.step(executed)
         if record:
             ep.actions.append(np.concatenate(actions).astype(np.float32))
             ep.rewards.append(info["reward"])

@@ -47,6 +47,9 @@ class ModelConfig(_Config):
     state_dim: int = 0  # filled from the data at pretraining
     proprio_dim: int = 0  # filled from the data at pretraining
     state_tokens: int = 4  # tokens made from the `state` vector
+    # the state tokeniser's MLP also reads proprio, so its first layer can form object-minus-gripper
+    # offsets directly (a closed-loop reach needs them; the proprio token stays as well)
+    state_with_proprio: bool = False
     d_model: int = 128
     depth: int = 2  # encoder blocks = decoder blocks
     heads: int = 4

@@ -188,7 +188,8 @@ class ObservationTokenizer(nn.Module):
     """One agent's observation dict -> (B, N, d) tokens with learned position embeddings.
 
     rgb: uint8 (B, H, W, 3) or float (B, 3, H, W) in [-1, 1] -> ResNet-18-GN -> Linear(512, d);
-    state: (B, S) z-scored -> StateTokenizer; proprio: (B, P) z-scored -> one token.
+    state: (B, S) z-scored -> StateTokenizer (with `state_with_proprio`, [state, proprio] (B, S + P));
+    proprio: (B, P) z-scored -> one token.
     `drop` (B,) bool replaces the observation of those rows by zeros (classifier-free guidance):
     only the position embeddings remain.
     """
@@ -203,7 +204,9 @@ class ObservationTokenizer(nn.Module):
             self.image_proj = nn.Linear(self.image_encoder.out_channels, d)
             n_tokens += image_tokens(config.image_size)
         if "state" in self.obs_keys:
-            self.state_tokenizer = StateTokenizer(config.state_dim, d, config.state_tokens)
+            self.state_with_proprio = config.state_with_proprio and "proprio" in self.obs_keys
+            state_in = config.state_dim + (config.proprio_dim if self.state_with_proprio else 0)
+            self.state_tokenizer = StateTokenizer(state_in, d, config.state_tokens)
             n_tokens += config.state_tokens
         if "proprio" in self.obs_keys:
             self.proprio_tokenizer = ProprioTokenizer(config.proprio_dim, d)
@@ -218,7 +221,10 @@ class ObservationTokenizer(nn.Module):
             images = images_to_float(rgb) if rgb.dtype == torch.uint8 else rgb
             parts.append(self.image_proj(self.image_encoder(images)))
         if "state" in self.obs_keys:
-            parts.append(self.state_tokenizer(obs["state"]))
+            state = obs["state"]
+            if self.state_with_proprio:
+                state = torch.cat([state, obs["proprio"]], dim=-1)
+            parts.append(self.state_tokenizer(state))
         if "proprio" in self.obs_keys:
             parts.append(self.proprio_tokenizer(obs["proprio"]))
         tokens = torch.cat(parts, dim=1)

@@ -121,8 +121,11 @@ class SideNetwork(nn.Module):
             self.cnn_proj = nn.Linear(self.cnn.out_channels, d)
             n_tokens += head.cnn_grid**2
         if "state" in self.obs_keys:
+            # like the base's state tokeniser, it reads proprio too when the base does
+            self.state_with_proprio = model.state_with_proprio and "proprio" in self.obs_keys
+            state_in = model.state_dim + (model.proprio_dim if self.state_with_proprio else 0)
             self.state_mlp = nn.Sequential(
-                nn.Linear(model.state_dim, head.state_hidden),
+                nn.Linear(state_in, head.state_hidden),
                 nn.GELU(),
                 nn.Linear(head.state_hidden, head.state_tokens * d),
             )
@@ -151,6 +154,8 @@ class SideNetwork(nn.Module):
             parts.append(self.cnn_proj(self.cnn(images)))
         if "state" in self.obs_keys:
             state = obs["state"]
+            if self.state_with_proprio:
+                state = torch.cat([state, obs["proprio"]], dim=-1)
             parts.append(self.state_mlp(state).reshape(state.shape[0], self.state_tokens, self.d_model))
         if "proprio" in self.obs_keys:
             parts.append(self.proprio_mlp(obs["proprio"]).unsqueeze(1))
