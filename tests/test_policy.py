@@ -168,16 +168,50 @@ def test_evaluate_writes_one_json_with_outcomes_and_provenance(tmp_path):
     assert all(e["length"] == 23 for e in on_disk["per_episode"])
 
 
-def test_an_interrupted_evaluation_leaves_no_file(tmp_path):
-    crash_seed = make_panel(4, 5, FakeEnv("duo").modes)[2]["seed"]
+def test_an_interrupted_evaluation_resumes_without_counting_an_episode_twice(tmp_path):
+    panel = make_panel(5, 5, FakeEnv("duo").modes)
+    crash_seed = panel[3]["seed"]
+    resets = []
 
     def crashing_env(task, **kwargs):
         return FakeEnv(task, fail_at_seed=crash_seed, **kwargs)
 
+    policy = saved_policy(tmp_path)
     out = tmp_path / "eval.json"
     with pytest.raises(RuntimeError, match="simulated crash"):
-        evaluate_panel(saved_policy(tmp_path), "duo", 4, 5, out=out, make_env=crashing_env, progress=False)
-    assert not out.exists() and not list(tmp_path.glob(".eval.json*"))
+        evaluate_panel(policy, "duo", 5, 5, out=out, make_env=crashing_env, progress=False)
+    # nothing that looks complete; the journal holds the three finished episodes
+    assert not out.exists()
+    journal = tmp_path / ".eval.json.episodes.jsonl"
+    assert len(journal.read_text().splitlines()) == 3
+    with open(journal, "a") as f:
+        f.write('{"panel": {"torn')  # a writer killed mid-line
+    report = evaluate_panel(policy, "duo", 5, 5, out=out, make_env=counting_env(resets), progress=False)
+    assert resets == [panel[3]["seed"], panel[4]["seed"]]  # only the unfinished episodes ran
+    assert report["resumed_episodes"] == 3 and not journal.exists()
+    fresh = evaluate_panel(policy, "duo", 5, 5, make_env=make_fake_env, progress=False)
+    strip = lambda r: [{k: v for k, v in e.items() if k != "wall_s"} for e in r["per_episode"]]  # noqa: E731
+    assert strip(report) == strip(fresh) and report["successes"] == fresh["successes"]
+    assert [e["index"] for e in json.loads(out.read_text())["per_episode"]] == list(range(5))
+
+
+def test_a_journal_of_another_panel_is_ignored(tmp_path):
+    policy = saved_policy(tmp_path)
+    out = tmp_path / "eval.json"
+    journal = tmp_path / ".eval.json.episodes.jsonl"
+    journal.write_text(json.dumps({"panel": {"config_hash": "other"}, "result": {"index": 0}}) + "\n")
+    report = evaluate_panel(policy, "duo", 3, 5, out=out, make_env=make_fake_env, progress=False)
+    assert report["resumed_episodes"] == 0 and len(report["per_episode"]) == 3
+
+
+def counting_env(resets):
+    def make(task, **kwargs):
+        env = FakeEnv(task, **kwargs)
+        reset = env.reset
+        env.reset = lambda seed=None, mode=None: resets.append(seed) or reset(seed, mode)
+        return env
+
+    return make
 
 
 def test_parallel_workers_give_the_same_panel_as_one_process(tmp_path):

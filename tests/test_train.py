@@ -1,6 +1,7 @@
 """The training loop: a killed run resumes to the same weights; checkpoints reload bit-identically."""
 
 import csv
+import itertools
 import json
 from pathlib import Path
 
@@ -14,7 +15,7 @@ from alter.config import SCALES
 from alter.errors import AlterError
 from alter.models.config import EvalConfig, ModelConfig, Scale, TrainConfig, get_scale
 from alter.policy import DiffusionPolicy, pretrain_base
-from alter.train import load_weights, train
+from alter.train import load_weights, lr_at, train
 
 TINY = ModelConfig(
     obs_keys=("state", "proprio"), d_model=32, depth=1, heads=2, ff_dim=64, horizon=4, state_tokens=2
@@ -190,3 +191,17 @@ def test_alter_pretrain_cli_trains_the_smoke_scale_with_images(tmp_path, capsys)
     assert (
         main(["pretrain", "--data", str(tmp_path / "none.hdf5"), "--out", str(out), "--scale", "smoke"]) == 2
     )
+
+
+def test_lr_schedules():
+    constant = TrainConfig(steps=100, lr=1e-3)
+    assert all(lr_at(s, constant) == 1e-3 for s in (0, 50, 99))
+    cosine = TrainConfig(steps=100, lr=1e-3, lr_schedule="cosine", warmup_steps=10)
+    assert lr_at(0, cosine) == pytest.approx(1e-4) and lr_at(9, cosine) == pytest.approx(1e-3)
+    assert lr_at(10, cosine) == pytest.approx(1e-3)
+    assert lr_at(55, cosine) == pytest.approx(5e-4)
+    assert lr_at(99, cosine) < 1e-6 and lr_at(100, cosine) == pytest.approx(0.0, abs=1e-12)
+    values = [lr_at(s, cosine) for s in range(10, 100)]
+    assert all(a >= b for a, b in itertools.pairwise(values))
+    with pytest.raises(AlterError, match="lr_schedule"):
+        TrainConfig(lr_schedule="linear")

@@ -93,14 +93,20 @@ class AdaptConfig(_Config):
             )
 
     def train_config(self, base: TrainConfig, method: Method, steps: int | None = None) -> TrainConfig:
-        """The scale's TrainConfig (lr, weight decay, clipping, EMA, noise levels) with this run's length."""
+        """The scale's TrainConfig (lr and its schedule, weight decay, clipping, EMA, noise levels) with this
+        run's length; the warm-up is capped at a tenth of the run."""
         steps = steps or self.steps
         every = min(self.checkpoint_every, steps)
         log_every = min(self.log_every, every)
         every -= every % log_every
         batch = self.collab_batch + (self.replay_batch if method.uses_replay else 0)
         return base.replace(
-            steps=steps, batch_size=batch, checkpoint_every=every, log_every=log_every, cond_dropout=0.0
+            steps=steps,
+            batch_size=batch,
+            checkpoint_every=every,
+            log_every=log_every,
+            cond_dropout=0.0,
+            warmup_steps=min(base.warmup_steps, steps // 10),
         )
 
 

@@ -7,7 +7,8 @@ go through one batched `policy.act`, whose rows are independent), executes the f
 A panel is a fixed list of (env seed, mode) pairs derived from a panel seed, with the modes spread
 evenly; it is the same for every method. Episodes of a panel run in `workers` processes, each
 building its own env and loading the policy once. The panel's JSON is written atomically at the
-end only, so an interrupted evaluation leaves nothing that a rerun could double count.
+end only; finished episodes go to a journal beside it (EpisodeJournal), so a killed evaluation
+reruns only the episodes it had not finished and counts none twice.
 
 Policy-distilled replay (paper Sec. V-B, `distill_replay`, what `alter distill` runs): the same loop
 with the frozen base in a source task, recording every step's observations and executed actions
@@ -22,6 +23,8 @@ env.success(), env.n_agents, env.modes, env.max_steps, env.close(); recording al
 env.flat_state() and the attributes of alter.data.store.env_metadata.
 """
 
+import json
+import logging
 import multiprocessing
 import os
 import time
@@ -34,6 +37,8 @@ import numpy as np
 import torch
 
 from alter.models.config import EvalConfig
+
+LOG = logging.getLogger("alter")
 
 EnvFactory = Callable[..., Any]
 PolicyLoader = Callable[[str], Any]
@@ -185,6 +190,48 @@ def _close_worker() -> None:
         env.close()
 
 
+class EpisodeJournal:
+    """Finished episodes of a panel, one JSON line each, in `.{out name}.episodes.jsonl` beside `out`.
+
+    Lines carry the panel's identity (config hash, policy sha256); `load` keeps only lines of the same
+    panel and drops a torn last line (a process killed mid-write). With `out` None it does nothing.
+    """
+
+    def __init__(self, out: str | os.PathLike | None, identity: dict[str, Any]):
+        self.path = None if out is None else Path(out).parent / f".{Path(out).name}.episodes.jsonl"
+        self.identity = identity
+
+    def load(self) -> list[dict[str, Any]]:
+        if self.path is None or not self.path.exists():
+            return []
+        kept, seen = [], set()
+        for line in self.path.read_text().splitlines():
+            try:
+                entry = json.loads(line)
+            except json.JSONDecodeError:
+                continue  # torn write
+            if not isinstance(entry, dict) or entry.get("panel") != self.identity:
+                continue
+            result = entry.get("result", {})
+            if result.get("index") not in seen:
+                seen.add(result.get("index"))
+                kept.append(result)
+        return kept
+
+    def append(self, result: dict[str, Any]) -> None:
+        if self.path is None:
+            return
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        with open(self.path, "a") as f:
+            f.write(json.dumps({"panel": self.identity, "result": result}, sort_keys=True) + "\n")
+            f.flush()
+            os.fsync(f.fileno())
+
+    def remove(self) -> None:
+        if self.path is not None:
+            self.path.unlink(missing_ok=True)
+
+
 def evaluate_panel(
     policy_path: str | os.PathLike,
     task: str,
@@ -232,33 +279,6 @@ def evaluate_panel(
          "max_steps": max_steps}
         for episode in panel
     ]  # fmt: skip
-    results: list[dict[str, Any]] = []
-    bar = tqdm(total=len(jobs), desc=f"evaluate {task}", disable=not progress, dynamic_ncols=True)
-    if workers <= 1:
-        policy.eval_config = sampling
-        torch.set_num_threads(threads_per_worker)
-        try:
-            for job in jobs:
-                generator = torch.Generator().manual_seed(job["noise_seed"])
-                result = run_episode(
-                    env, policy, job["seed"], job["mode"], sampling.replan_every, max_steps, generator
-                )
-                results.append({"index": job["index"], **result})
-                bar.update(1)
-                bar.set_postfix(success=sum(r["success"] for r in results))
-        finally:
-            env.close()
-    else:
-        env.close()
-        init_args = (make_env, load_policy, task, env_kwargs, policy_path, sampling, threads_per_worker)
-        with _worker_pool(min(workers, len(jobs)), init_args) as pool:
-            for result in pool.imap_unordered(_run_panel_episode, jobs):
-                results.append(result)
-                bar.update(1)
-                bar.set_postfix(success=sum(r["success"] for r in results))
-    bar.close()
-    results.sort(key=lambda r: r["index"])
-    successes = sum(r["success"] for r in results)
     weights = Path(policy_path)
     weights = weights / "model.safetensors" if weights.is_dir() else weights
     described = {
@@ -269,21 +289,69 @@ def evaluate_panel(
         "env": {k: list(v) if isinstance(v, tuple) else v for k, v in env_kwargs.items()},
         "policy": policy.checkpoint_config() if hasattr(policy, "checkpoint_config") else {},
     }
+    panel_hash = config_hash(described)
+    policy_sha = file_sha256(weights) if weights.exists() else None
+    # finished episodes go to a journal beside `out`, so a killed panel resumes where it stopped and
+    # no episode is counted twice; the journal is removed once the report is in place
+    journal = EpisodeJournal(out, {"config_hash": panel_hash, "policy_sha256": policy_sha})
+    results = [r for r in journal.load() if any(r["index"] == job["index"] for job in jobs)]
+    done_indices = {r["index"] for r in results}
+    resumed = len(results)
+    if resumed:
+        LOG.info(
+            "evaluate %s: resuming with %d of %d episodes from %s", task, resumed, len(jobs), journal.path
+        )
+    jobs = [job for job in jobs if job["index"] not in done_indices]
+
+    def finished(result: dict[str, Any]) -> None:
+        results.append(result)
+        journal.append(result)
+        bar.update(1)
+        bar.set_postfix(success=sum(r["success"] for r in results))
+
+    bar = tqdm(
+        total=n_episodes, initial=resumed, desc=f"evaluate {task}", disable=not progress, dynamic_ncols=True
+    )
+    if not jobs:
+        env.close()
+    elif workers <= 1:
+        policy.eval_config = sampling
+        torch.set_num_threads(threads_per_worker)
+        try:
+            for job in jobs:
+                generator = torch.Generator().manual_seed(job["noise_seed"])
+                result = run_episode(
+                    env, policy, job["seed"], job["mode"], sampling.replan_every, max_steps, generator
+                )
+                finished({"index": job["index"], **result})
+        finally:
+            env.close()
+    else:
+        env.close()
+        init_args = (make_env, load_policy, task, env_kwargs, policy_path, sampling, threads_per_worker)
+        with _worker_pool(min(workers, len(jobs)), init_args) as pool:
+            for result in pool.imap_unordered(_run_panel_episode, jobs):
+                finished(result)
+    bar.close()
+    results.sort(key=lambda r: r["index"])
+    successes = sum(r["success"] for r in results)
     report = {
         **{k: described[k] for k in ("task", "episodes", "panel_seed", "eval", "env")},
         "policy_path": policy_path,
-        "policy_sha256": file_sha256(weights) if weights.exists() else None,
+        "policy_sha256": policy_sha,
         "successes": successes,
         "success_rate": successes / n_episodes if n_episodes else 0.0,
         "modes": modes,
         "per_episode": results,
-        "config_hash": config_hash(described),
+        "config_hash": panel_hash,
         "versions": package_versions(),
         "workers": workers,
+        "resumed_episodes": resumed,
         "wall_time_s": time.perf_counter() - start,
     }
     if out is not None:
         write_json_atomic(out, report)
+    journal.remove()
     return report
 
 

@@ -11,7 +11,7 @@
 - `checkpoint_tensors(ema) -> dict`: what the EMA checkpoints and model.safetensors hold (default:
   the whole state_dict; the coordination head writes only its own tensors and references the base).
 
-AdamW (constant lr, weight decay), gradient clipping by global norm, an EMA of the weights.
+AdamW (constant lr as in the paper, or linear warm-up + cosine decay for short CPU runs; weight decay), gradient clipping by global norm, an EMA of the weights.
 Every `checkpoint_every` steps and at the end, in `out_dir`:
 
     checkpoints/ema_{step:07d}.safetensors   EMA weights; the JSON config rides in the metadata
@@ -113,6 +113,18 @@ def ema_decay_at(step: int, config: TrainConfig) -> float:
 # --- the loop ------------------------------------------------------------------------------------
 
 
+def lr_at(step: int, config: TrainConfig) -> float:
+    """Learning rate of optimiser step `step` (0-based): linear warm-up over train.warmup_steps, then
+    constant (the paper) or a cosine from train.lr down to 0 at train.steps."""
+    if step < config.warmup_steps:
+        return config.lr * (step + 1) / config.warmup_steps
+    if config.lr_schedule == "constant":
+        return config.lr
+    span = max(config.steps - config.warmup_steps, 1)
+    progress = min((step - config.warmup_steps) / span, 1.0)
+    return config.lr * 0.5 * (1.0 + math.cos(math.pi * progress))
+
+
 def step_generator(seed: int, step: int) -> torch.Generator:
     """The torch.Generator of one training step: a pure function of (seed, step)."""
     state = np.random.SeedSequence([seed, step]).generate_state(2, dtype=np.uint32)
@@ -182,9 +194,9 @@ def train(
     (out / "checkpoints").mkdir(parents=True, exist_ok=True)
     checkpoint_config = dict(checkpoint_config or {})
     # what changes the numbers; steps / log_every / checkpoint_every may change between a run and its resume
-    math_config = {
-        k: v for k, v in config.to_dict().items() if k not in ("steps", "log_every", "checkpoint_every")
-    }
+    # (a cosine schedule depends on steps, so then steps stays in)
+    volatile = ("log_every", "checkpoint_every") + (("steps",) if config.lr_schedule == "constant" else ())
+    math_config = {k: v for k, v in config.to_dict().items() if k not in volatile}
     run_hash = config_hash({"train": math_config, "checkpoint": checkpoint_config, "seed": seed})
     model.to(device)
     trainable = (
@@ -236,6 +248,8 @@ def train(
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             grad_norm = torch.nn.utils.clip_grad_norm_(trainable, config.grad_clip)
+            for group in optimizer.param_groups:
+                group["lr"] = lr_at(step, config)
             optimizer.step()
             update_ema(ema, model, ema_decay_at(step, config))
             step += 1

@@ -15,6 +15,7 @@ from alter.errors import AlterError
 
 OBS_KEYS = ("rgb", "state", "proprio")
 SAMPLER_NAMES = ("heun", "euler")
+LR_SCHEDULES = ("constant", "cosine")
 
 
 class _Config:
@@ -71,11 +72,13 @@ class ModelConfig(_Config):
 
 @dataclass(frozen=True)
 class TrainConfig(_Config):
-    """One training run (alter.train.train): AdamW, constant lr, EMA, periodic EMA checkpoints."""
+    """One training run (alter.train.train): AdamW (constant or cosine lr), EMA, periodic EMA checkpoints."""
 
     steps: int = 3000
     batch_size: int = 256
     lr: float = 2e-4
+    lr_schedule: str = "constant"  # or "cosine": lr decays to 0 at the last step (alter.train.lr_at)
+    warmup_steps: int = 0  # linear warm-up from 0 over the first steps
     weight_decay: float = 1e-4
     grad_clip: float = 10.0
     ema_decay: float = 0.999
@@ -88,6 +91,10 @@ class TrainConfig(_Config):
     p_std: float = 1.2
 
     def __post_init__(self) -> None:
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise AlterError(
+                f"train.lr_schedule = {self.lr_schedule!r}: choose from {', '.join(LR_SCHEDULES)}"
+            )
         if self.checkpoint_every % self.log_every:
             raise AlterError(
                 f"train.checkpoint_every = {self.checkpoint_every} is not a multiple of train.log_every = "
