@@ -113,6 +113,17 @@ def test_distill_gives_up_clearly_and_writes_nothing(tmp_path):
     assert not (tmp_path / "none.hdf5").exists() and not list(tmp_path.glob(".none.hdf5*"))
 
 
+def test_distill_fallback_keeps_the_last_failed_rollout_and_counts_it(tmp_path):
+    summary = rollout.distill_replay(
+        saved_policy(tmp_path), "solo", 2, 7, tmp_path / "fallback.hdf5", max_attempts=3,
+        fallback_failed=True, make_env=make_hopeless_env, progress=False,
+    )  # fmt: skip
+    assert summary["attempts"] == 6 and summary["successes"] == 0 and summary["kept_failed"] == 2
+    kept = [read_demo(tmp_path / "fallback.hdf5", k)["attrs"] for k in range(2)]
+    assert [a["seed"] for a in kept] == [rollout.replay_seed(7, k, 2) for k in range(2)]  # the last attempt
+    assert not any(a["success"] for a in kept)
+
+
 def base_tensors(files):  # noqa: F811
     return load_weights(files["base"] / "model.safetensors")[0]
 

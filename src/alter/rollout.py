@@ -375,7 +375,8 @@ def _distill_slot(env: Any, policy: Any, job: dict[str, Any]) -> dict[str, Any]:
             env, policy, env_seed, job["mode"], job["replan_every"], job["max_steps"], generator, record=True
         )
         outcomes.append(result["success"])
-        if result["success"] or job["keep_failed"]:
+        last_try = attempt == job["max_attempts"] - 1
+        if result["success"] or job["keep_failed"] or (last_try and job.get("fallback_failed")):
             return {
                 "index": job["index"],
                 "mode": job["mode"],
@@ -411,6 +412,7 @@ def distill_replay(
     keep_failed: bool = False,
     workers: int = 1,
     max_attempts: int = DISTILL_MAX_ATTEMPTS,
+    fallback_failed: bool = False,
     robot: str = "Kinova3",
     max_steps: int | None = None,
     threads_per_worker: int = 1,
@@ -422,8 +424,9 @@ def distill_replay(
 
     Slot k runs mode k mod M. By default only successful rollouts are kept: a slot retries with the
     seeds of attempts 1, 2, ... and the run fails (writing nothing) when a slot fails `max_attempts`
-    times. With keep_failed, every slot keeps its first rollout, success or not (flag in the demo
-    attrs). The file attrs and the returned summary hold the rollout success rate (all attempts).
+    times, or, with fallback_failed, keeps that slot's last (failed) rollout and counts it in
+    "kept_failed" (the replay loss only needs states the base visits). With keep_failed, every slot
+    keeps its first rollout, success or not (flag in the demo attrs). The file attrs and the returned summary hold the rollout success rate (all attempts).
     """
     from tqdm import tqdm
 
@@ -447,7 +450,8 @@ def distill_replay(
     meta = env_metadata(env)
     jobs = [
         {"index": k, "mode": modes[k % len(modes)], "seed": seed, "max_attempts": max_attempts,
-         "keep_failed": keep_failed, "replan_every": sampling.replan_every, "max_steps": cap}
+         "keep_failed": keep_failed, "fallback_failed": fallback_failed,
+         "replan_every": sampling.replan_every, "max_steps": cap}
         for k in range(episodes)
     ]  # fmt: skip
     weights = Path(policy_path)
@@ -460,6 +464,7 @@ def distill_replay(
         "policy_sha256": file_sha256(weights) if weights.exists() else None,
         "policy_kind": getattr(policy, "kind", "base"),
         "keep_failed": bool(keep_failed),
+        "fallback_failed": bool(fallback_failed),
         "eval": sampling.to_dict() | {"max_steps": cap},
     }
     per_mode = {m: {"attempts": 0, "successes": 0, "kept": 0, "kept_failed": 0} for m in modes}
@@ -475,7 +480,7 @@ def distill_replay(
             raise AlterError(
                 f"{out}: the policy failed {max_attempts} rollouts in a row at replay slot {result['index']} "
                 f"(mode {result['mode']}; {won}/{tried} successes so far); raise --max-attempts, pass "
-                "--keep-failed, or train a better base policy"
+                "--keep-failed or --fallback-failed, or train a better base policy"
             )
         writer.add(result["episode"])
         stats["kept"] += 1

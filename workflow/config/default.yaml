@@ -12,27 +12,33 @@ sim:
 demos:  # 60 expert demos per source task for the base; 60 two-arm demos (budgets 20/40/60 are prefixes)
   source_episodes: {place_return: 60, wipe_return: 60}
   collab_episodes: 60
+  action_noise: 0.1  # DART-style: executed actions drift (AR(1)), recorded ones are the expert's corrections
+  noise_correlation: 0.9
   seed: 0
 
-model:  # low-dimensional `state` view + proprioception, a small DiT trunk (1.12M parameters)
+model:  # low-dimensional `state` view + proprioception, a small DiT trunk (1.36M parameters)
   obs_keys: [state, proprio]
   state_tokens: 4
   state_with_proprio: true
+  cross_attention: true
   d_model: 128
   depth: 2
   heads: 4
   ff_dim: 512
   horizon: 20
 
-train:
+train:  # short CPU run: peak lr 1e-3 with cosine decay, noise levels centred higher (docs/policy.md)
   steps: 3000
   batch_size: 256
-  lr: 0.0002
+  lr: 0.001
+  lr_schedule: cosine
+  warmup_steps: 100
   weight_decay: 0.0001
   grad_clip: 10.0
   ema_decay: 0.999
   checkpoint_every: 500
   log_every: 50
+  p_mean: 0.0
 
 eval:
   sampler: heun
@@ -51,7 +57,8 @@ adapt:  # ~1 minute per run on one core (docs/method.md); budgets are nested pre
   ablation_budget: 20
   budgets: [20, 40, 60]
   methods: [ALTER, FS, FT-mixed, FT-multi]
-  replay: {episodes_per_task: 30, seed: 401, max_attempts: 20, keep_failed: false}
+  # successful rollouts only, but a slot that fails twice keeps its last rollout (counted in the file)
+  replay: {episodes_per_task: 30, seed: 401, max_attempts: 2, keep_failed: false, fallback_failed: true}
 
 panels:  # small panels: their 95 % intervals are wide (tables show them)
   selection_episodes: 4

@@ -17,12 +17,13 @@ rule distill_replay:
         seed=ADAPT["replay"]["seed"],
         attempts=ADAPT["replay"]["max_attempts"],
         keep_failed="--keep-failed" if ADAPT["replay"]["keep_failed"] else "",
+        fallback="--fallback-failed" if ADAPT["replay"]["fallback_failed"] else "",
         robot=config["sim"]["robot"],
         workers=config["panels"]["workers"],
         max_steps=lambda wildcards: episode_cap(wildcards.task),
     shell:
         "alter distill --policy {params.policy} --task {wildcards.task} --episodes {params.episodes}"
-        " --seed {params.seed} --max-attempts {params.attempts} {params.keep_failed}"
+        " --seed {params.seed} --max-attempts {params.attempts} {params.keep_failed} {params.fallback}"
         " --robot {params.robot} --workers {params.workers} --max-steps {params.max_steps}"
         " --out {output} > {log} 2>&1"
 

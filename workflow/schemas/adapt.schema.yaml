@@ -95,6 +95,10 @@ $defs:
             description: Keep every slot's first rollout, successful or not (the authors kept successes only).
             type: boolean
             default: false
+          fallback_failed:
+            description: When a slot fails max_attempts times, keep its last (failed) rollout instead of stopping the run; the file and log count these.
+            type: boolean
+            default: false
   panels:
     description: Evaluation panels (alter evaluate / alter select); each panel seed gives disjoint env seeds.
     type: object

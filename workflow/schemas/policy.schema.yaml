@@ -43,7 +43,9 @@ $defs:
     properties:
       steps: {description: Optimiser steps., type: integer, minimum: 1, default: 3000}
       batch_size: {description: Samples per step., type: integer, minimum: 1, default: 256}
-      lr: {description: AdamW learning rate (constant)., type: number, exclusiveMinimum: 0, default: 0.0002}
+      lr: {description: AdamW learning rate (peak with a schedule)., type: number, exclusiveMinimum: 0, default: 0.0002}
+      lr_schedule: {description: "constant (the paper) or cosine (decays to 0 at the last step).", enum: [constant, cosine], default: constant}
+      warmup_steps: {description: Linear learning-rate warm-up steps., type: integer, minimum: 0, default: 0}
       weight_decay: {description: AdamW weight decay., type: number, minimum: 0, default: 0.0001}
       grad_clip: {description: Gradient clipping (global norm)., type: number, exclusiveMinimum: 0, default: 10.0}
       ema_decay: {description: EMA decay of the weights., type: number, minimum: 0, maximum: 1, default: 0.999}

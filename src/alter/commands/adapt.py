@@ -62,10 +62,12 @@ def distill(args: argparse.Namespace) -> int:
             keep_failed=args.keep_failed,
             workers=args.workers,
             max_attempts=args.max_attempts,
+            fallback_failed=args.fallback_failed,
             robot=args.robot,
             max_steps=args.max_steps,
         )
-    print(f"wrote {args.episodes} {'' if args.keep_failed else 'successful '}{args.task} rollouts to {args.out}; "
+    kind = "" if args.keep_failed or summary["kept_failed"] else "successful "
+    print(f"wrote {args.episodes} {kind}{args.task} rollouts to {args.out} ({summary['kept_failed']} failed kept); "
           f"rollout success rate {summary['successes']}/{summary['attempts']} = {summary['success_rate']:.1%}")  # fmt: skip
     json.dump(summary["per_mode"], sys.stdout, indent=2, sort_keys=True)
     print()
@@ -163,6 +165,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--keep-failed", action="store_true", help="keep every slot's first rollout")
     parser.add_argument("--workers", type=int, default=1, help="parallel rollout processes")
     parser.add_argument("--max-attempts", type=int, default=20, help="rollouts per slot before giving up")
+    parser.add_argument(
+        "--fallback-failed",
+        action="store_true",
+        help="when a slot fails --max-attempts times, keep its last rollout instead of stopping",
+    )
     parser.add_argument("--robot", default="Kinova3", choices=robots)
     parser.add_argument("--max-steps", type=int, help="episode cap (default: the env's)")
     parser.set_defaults(func=distill)
