@@ -12,7 +12,7 @@ export PYTHONHASHSEED := 0
 # Rules call `alter`, `snakemake` calls itself: the venv comes first on PATH.
 export PATH := $(abspath $(BIN)):$(PATH)
 
-.PHONY: setup reproduce test lint pytest smoke notebooks test-slurm lock dag
+.PHONY: setup reproduce test lint pytest smoke workflow-check notebooks test-slurm lock dag
 
 setup: $(STAMP)
 	@requirements/system-packages.sh
@@ -30,7 +30,7 @@ $(STAMP): environment.lock environment.cuda.lock pyproject.toml
 reproduce: setup
 	$(BIN)/snakemake --cores 2 --config scale=$(SCALE)
 
-test: setup lint pytest smoke notebooks
+test: setup lint pytest smoke workflow-check notebooks
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
@@ -40,10 +40,14 @@ lint: $(STAMP)
 
 # Exit code 5 means "no tests collected": that is a failure here, not a pass.
 pytest: $(STAMP)
-	@$(BIN)/pytest -q || { rc=$$?; [ $$rc -ne 5 ] || echo "pytest collected no tests: that is a failure" >&2; exit $$rc; }
+	@$(BIN)/pytest -q --ignore=tests/workflow || { rc=$$?; [ $$rc -ne 5 ] || echo "pytest collected no tests: that is a failure" >&2; exit $$rc; }
 
 smoke: $(STAMP)
 	$(BIN)/snakemake --cores 2 --config scale=smoke
+
+# After the smoke DAG: a rerun is a no-op and one changed setting reruns only what reads it (dry runs).
+workflow-check: smoke
+	$(BIN)/pytest -q -p no:cacheprovider tests/workflow
 
 # The notebooks, executed against the smoke outputs (their committed .ipynb carry no outputs).
 notebooks: smoke

@@ -5,6 +5,7 @@ import sys
 
 from snakemake.utils import min_version, validate
 
+from alter.config import load_config
 from alter.report.paper import INSTALL_HINT as TEX_HINT, tex_available
 
 min_version("9.0")
@@ -16,6 +17,18 @@ configfile: f"workflow/config/{config.get('scale', 'default')}.yaml"
 validate(config, "workflow/schemas/config.schema.yaml")
 
 SCALE = config["scale"]
+# The alter commands read workflow/config/SCALE.yaml themselves: an override given with
+# --config (other than scale) would reach Snakemake but not them, so it is refused.
+OVERRIDDEN = sorted(
+    key
+    for key in set(config) | set(load_config(SCALE))
+    if config.get(key) != load_config(SCALE).get(key)
+)
+if OVERRIDDEN:
+    raise ValueError(
+        f"--config {', '.join(OVERRIDDEN)}: only scale=NAME can be set on the command line; "
+        f"edit workflow/config/{SCALE}.yaml (or copy it to a new scale) instead"
+    )
 RESULTS = f"results/{SCALE}"
 LOGS = f"results/{SCALE}/logs"
 

@@ -12,7 +12,7 @@ sim:
 demos:  # 60 expert demos per source task for the base; 60 two-arm demos (budgets 20/40/60 are prefixes)
   source_episodes: {place_return: 60, wipe_return: 60}
   collab_episodes: 60
-  action_noise: 0.1  # DART-style: executed actions drift (AR(1)), recorded ones are the expert's corrections
+  action_noise: 0.1  # source demos, DART-style: executed actions drift (AR(1)), recorded ones correct it
   noise_correlation: 0.9
   seed: 0
 

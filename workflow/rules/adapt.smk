@@ -56,6 +56,7 @@ rule adapt:
         ),
         scale=SCALE,
         seed=config["seed"],
+        settings=adapt_settings,
     shell:
         "alter adapt --method {wildcards.method} --base {params.base} --collab {input.collab}"
         " --budget {wildcards.budget} {params.replay} {params.size} --scale {params.scale}"

@@ -14,6 +14,7 @@ rule pretrain_base:
         scale=SCALE,
         seed=config["seed"],
         out=lambda wildcards, output: os.path.dirname(output.model),
+        settings=settings("model", "train", "eval"),
     shell:
         "alter pretrain --data {input} --scale {params.scale} --seed {params.seed}"
         " --threads {threads} --out {params.out} > {log} 2>&1"

@@ -1,5 +1,31 @@
 # Names and helpers shared by the rule files.
+import json
+
 SOURCE_TASKS = ["place_return", "wipe_return"]
+
+# Settings an adaptation run of each method does not read (so changing them leaves its runs alone).
+IGNORED_BY = {
+    "ALTER": set(),
+    "FS": {"retention_weight"},
+    "FT-mixed": {"retention_weight"},
+    "FT-multi": {"retention_weight", "replay_batch"},
+}
+# Keys of the adapt section that pick runs or feed other rules, not the training of one run.
+RUN_PICKERS = {"size", "sizes", "ablation_budget", "budgets", "methods", "replay"}
+
+
+def settings(*sections):
+    """The named config sections as one JSON string: a rule parameter, so that Snakemake reruns a job
+    whose settings changed (the alter commands read them from workflow/config/SCALE.yaml).
+    """
+    return json.dumps({name: config[name] for name in sections}, sort_keys=True)
+
+
+def adapt_settings(wildcards):
+    """The adapt settings one method's training reads (see IGNORED_BY)."""
+    ignored = RUN_PICKERS | IGNORED_BY[wildcards.method]
+    section = {k: v for k, v in config["adapt"].items() if k not in ignored}
+    return json.dumps(section, sort_keys=True)
 
 
 def episode_cap(task):

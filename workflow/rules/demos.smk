@@ -36,8 +36,6 @@ rule collab_demos:
     params:
         episodes=config["demos"]["collab_episodes"],
         seed=config["demos"]["seed"],
-        action_noise=config["demos"]["action_noise"],
-        noise_correlation=config["demos"]["noise_correlation"],
         obs=",".join(config["sim"]["obs"]),
         image_size=config["sim"]["image_size"],
         robot=config["sim"]["robot"],
@@ -45,6 +43,4 @@ rule collab_demos:
     shell:
         "alter demos --task place_wipe --episodes {params.episodes} --seed {params.seed}"
         " --obs {params.obs} --image-size {params.image_size} --robot {params.robot}"
-        " --max-steps {params.max_steps} --action-noise {params.action_noise}"
-        " --noise-correlation {params.noise_correlation}"
-        " --out {output} > {log} 2>&1"
+        " --max-steps {params.max_steps} --out {output} > {log} 2>&1"

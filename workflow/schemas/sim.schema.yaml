@@ -66,7 +66,7 @@ $defs:
         minimum: 1
         default: 60
       action_noise:
-        description: "DART-style noise: std (action units) added to the executed pose actions of the expert; the recorded actions stay the expert's, so the demos show recoveries (0 = none)."
+        description: "DART-style noise in the source-task demos (the base's data): std (action units) added to the executed pose actions of the expert; the recorded actions stay the expert's, so the demos show recoveries (0 = none). The two-arm demos stay noise-free."
         type: number
         minimum: 0
         maximum: 1

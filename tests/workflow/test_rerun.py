@@ -1,0 +1,86 @@
+"""After the smoke DAG has run (`make smoke`): a repeated run does nothing, and changing one method's
+setting reruns only what reads it. Dry runs only (seconds); `make workflow-check` runs this file.
+
+The copy keeps the outputs' modification times and Snakemake's metadata, so the dry run in it sees
+exactly what a rerun in the checkout would see.
+"""
+
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+SNAKEMAKE = str(Path(sys.executable).with_name("snakemake"))
+OUTPUTS = (
+    "results/smoke",
+    "data/demos/smoke",
+    "data/replay/smoke",
+    "paper/build/smoke",
+    ".snakemake/metadata",
+)
+
+pytestmark = pytest.mark.skipif(
+    not (ROOT / "results/smoke/metrics.json").exists(), reason="needs the smoke DAG's outputs (make smoke)"
+)
+
+
+def planned_jobs(workdir: Path) -> list[tuple[str, str]]:
+    """(rule, wildcards) of every job `snakemake -n` would run in workdir."""
+    run = subprocess.run(
+        [SNAKEMAKE, "-n", "--cores", "2", "--config", "scale=smoke"],
+        cwd=workdir, capture_output=True, text=True, check=True,
+    )  # fmt: skip
+    jobs, rule = [], None
+    for line in run.stdout.splitlines():
+        if match := re.match(r"^(?:local)?rule (\w+):", line):
+            if rule is not None:
+                jobs.append((rule, ""))
+            rule = match.group(1)
+        elif rule is not None and (match := re.match(r"^\s+wildcards: (.*)$", line)):
+            jobs.append((rule, match.group(1)))
+            rule = None
+    if rule is not None:
+        jobs.append((rule, ""))
+    return jobs
+
+
+@pytest.fixture(scope="module")
+def copy(tmp_path_factory) -> Path:
+    work = tmp_path_factory.mktemp("checkout")
+    tracked = subprocess.run(["git", "ls-files"], cwd=ROOT, capture_output=True, text=True, check=True)
+    for name in tracked.stdout.splitlines():
+        source = ROOT / name
+        if source.is_file():
+            (work / name).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(source, work / name)
+    for name in OUTPUTS:
+        if (ROOT / name).exists():
+            shutil.copytree(ROOT / name, work / name, copy_function=shutil.copy2, symlinks=True)
+    return work
+
+
+def test_a_completed_run_has_nothing_to_do(copy):
+    assert planned_jobs(copy) == []
+
+
+def test_changing_one_methods_setting_reruns_only_that_method(copy):
+    config = copy / "workflow/config/smoke.yaml"
+    original = config.read_text()
+    assert "retention_weight" in original
+    config.write_text(re.sub(r"retention_weight: [0-9.]+", "retention_weight: 0.5", original))
+    try:
+        jobs = planned_jobs(copy)
+    finally:
+        config.write_text(original)
+    trained = {wildcards for rule, wildcards in jobs if rule == "adapt"}
+    assert trained and all(w.startswith("method=ALTER,") for w in trained)  # lambda_ret is ALTER's only
+    rules = {rule for rule, _ in jobs}
+    assert not rules & {"expert_demos", "collab_demos", "pretrain_base", "eval_base", "distill_replay"}
+    # downstream of the ALTER runs: their selection and evaluations, then the report
+    assert {"select_checkpoint", "eval_coord", "tables"} <= rules
+    evaluated = {w for rule, w in jobs if rule in ("select_checkpoint", "eval_coord", "eval_source")}
+    assert all("method=ALTER" in w for w in evaluated)
