@@ -547,8 +547,10 @@ def benchmark(
     batch_size: int,
     act_repeats: int = 20,
     threads: int | None = None,
+    head_sizes: Sequence[str] = (),
 ) -> dict[str, Any]:
-    """Training samples/s (the real loop: loss, AdamW, EMA, prefetch) and inference latency on this CPU."""
+    """Training samples/s (the real loop: loss, AdamW, EMA, prefetch) and inference latency on this CPU;
+    with `head_sizes`, ALTER's chunk latency with a head of each size on the same base."""
     import tempfile
     import time
 
@@ -603,6 +605,22 @@ def benchmark(
         call_ms = timed(lambda: policy.denoiser(x, sigma, context), act_repeats * 5)
     chunk_ms = timed(lambda: policy.act(single, generator=0), act_repeats)
     pair_ms = timed(lambda: policy.act(pair, generator=0), act_repeats)
+    adapted = {}
+    for size in head_sizes:  # ALTER: the same base plus a coordination head of each size
+        from alter.models.sizing import head_config
+
+        alter_policy = AdaptedPolicy(model, head_config(model, size), sampling)
+        alter_policy.load_state_dict(policy.state_dict(), strict=False)
+        alter_policy.eval()
+        alter_policy.act(single, generator=0)  # warm-up
+        alter_ms = timed(lambda p=alter_policy: p.act(single, generator=0), act_repeats)
+        alter_pair_ms = timed(lambda p=alter_policy: p.act(pair, generator=0), act_repeats)
+        adapted[size] = {
+            "trainable_parameters": sum(p.numel() for p in alter_policy.head.parameters()),
+            "chunk_ms": alter_ms,
+            "two_agent_chunks_ms": alter_pair_ms,
+            "chunk_ms_vs_base": alter_ms / chunk_ms,
+        }
     return {
         "parameters": parameter_breakdown(policy.network),
         "train": {
@@ -620,6 +638,7 @@ def benchmark(
             "chunk_ms": chunk_ms,
             "two_agent_chunks_ms": pair_ms,
         },
+        "alter_inference": adapted,
         "threads": torch.get_num_threads(),
     }
 

@@ -136,14 +136,18 @@ def bench_policy(args: argparse.Namespace) -> int:
         batch = batch or scale.train.batch_size
         with stage(f"bench {name}: {steps} training steps of batch {batch}, inference"):
             result = benchmark(
-                _scale_model(name), scale.train, scale.eval, steps, batch, threads=args.threads
-            )
+                _scale_model(name), scale.train, scale.eval, steps, batch, threads=args.threads,
+                head_sizes=args.head_sizes,
+            )  # fmt: skip
         report["scales"][name] = result
         train, infer = result["train"], result["inference"]
         print(f"{name}: {result['parameters']['total']:,} parameters, {train['samples_per_s']:.0f} samples/s "
               f"(batch {batch}), {infer['chunk_ms']:.1f} ms per chunk ({infer['sampler']} "
               f"{infer['sampler_steps']} steps = {infer['denoiser_calls_per_chunk']} calls, "
               f"{infer['denoiser_call_ms']:.2f} ms per call, encode {infer['encode_ms']:.2f} ms)")  # fmt: skip
+        for size, alter in result["alter_inference"].items():
+            print(f"{name}: ALTER {size}: {alter['chunk_ms']:.1f} ms per chunk = "
+                  f"{alter['chunk_ms_vs_base']:.2f}x the base")  # fmt: skip
     write_json_atomic(args.out, report)
     print(f"wrote {args.out}")
     return 0
@@ -201,4 +205,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--default-steps", type=int, default=30, help="timed training steps at default size")
     parser.add_argument("--paper-steps", type=int, default=3, help="timed training steps at paper size")
     parser.add_argument("--paper-batch", type=int, default=16, help="batch at paper size (CPU)")
+    parser.add_argument(
+        "--head-sizes", nargs="*", default=["XS", "L"], choices=["XS", "S", "M", "L"],
+        help="also time ALTER with a coordination head of these sizes (none: base only)",
+    )  # fmt: skip
     parser.set_defaults(func=bench_policy)
