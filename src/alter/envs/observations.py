@@ -3,6 +3,11 @@
 `state` is a fixed layout shared by all three tasks (STATE_FIELDS): what the agent's shoulder camera
 could see. An object or scene element that the task does not have is encoded as all zeros, including
 its `present` flag, wherever it is absent. Nothing here reads the other robot's joints or sensors.
+Besides poses, `state` holds offsets between what the camera sees: the agent's own finger pads to
+the grasp points (the handle bar's centre, the sponge's upper half), also clipped to +-OFFSET_CLIP so
+the last centimetres of a reach keep their resolution after z-scoring, and the tray / sponge to their
+pads. A policy reads the closed-loop error directly from them instead of as a difference of two
+z-scored inputs (a grasp needs ~1 cm where positions span ~30 cm).
 `proprio` is the agent's own end-effector pose and finger gap.
 """
 
@@ -30,7 +35,17 @@ STATE_FIELDS = (
     ("dirt_present", 1),
     ("dirt_pos", 3),  # dirt patch centre
     ("dirt_mask", scene.N_TILES),  # 1 = still dirty, x-major tile order (scene.TILE_CENTRES)
+    ("bar_from_pads", 3),  # handle bar centre minus this agent's finger-pad midpoint
+    ("bar_from_pads_near", 3),  # the same, clipped to +-OFFSET_CLIP
+    ("sponge_from_pads", 3),  # sponge grasp point (upper half) minus the finger-pad midpoint
+    ("sponge_from_pads_near", 3),
+    ("tray_from_dest_pad0", 3),  # tray base centre minus the pad centre
+    ("tray_from_dest_pad1", 3),
+    ("tray_from_return_pad", 3),
+    ("sponge_from_sponge_pad", 3),
 )
+OFFSET_CLIP = 0.04  # m
+SPONGE_GRASP_ABOVE = 0.012  # m above the sponge centre: where the scripted grasp puts the pads
 PROPRIO_FIELDS = (
     ("eef_pos", 3),  # grip site
     ("eef_quat", 4),  # w, x, y, z with w >= 0
@@ -110,7 +125,23 @@ def agent_state(env, agent: int) -> np.ndarray:
     def put(name, value):
         out[STATE_SLICES[name]] = value
 
+    pads = env.pad_midpoint(agent)
+
+    def put_offset(name, world_vector):
+        vector = frame.rot.T @ np.asarray(world_vector, dtype=float)  # a direction: rotate only
+        put(name, vector)
+        if name + "_near" in STATE_SLICES:
+            put(name + "_near", np.clip(vector, -OFFSET_CLIP, OFFSET_CLIP))
+
     if env.HAS_TRAY:
+        tray = env.tray_pos()
+        bar = tray + np.array((0.0, 0.0, scene.TRAY_BAR_Z - scene.TRAY_REST_Z))
+        put_offset("bar_from_pads", bar - pads)
+        for i, pad_offset in enumerate(scene.DEST_PAD_OFFSETS):
+            put_offset(f"tray_from_dest_pad{i}", tray - scene.table_point(pad_offset, scene.TRAY_REST_Z))
+        put_offset(
+            "tray_from_return_pad", tray - scene.table_point(scene.RETURN_PAD_OFFSET, scene.TRAY_REST_Z)
+        )
         put("tray_present", 1.0)
         put("tray_pos", frame.point(env.tray_pos()))
         put("tray_quat", frame.quat(env.tray_quat()))
@@ -121,6 +152,10 @@ def agent_state(env, agent: int) -> np.ndarray:
         put("return_pad_present", 1.0)
         put("return_pad_pos", frame.point(scene.table_point(scene.RETURN_PAD_OFFSET)))
     if env.HAS_SPONGE:
+        sponge = env.sponge_pos()
+        put_offset("sponge_from_pads", sponge + np.array((0.0, 0.0, SPONGE_GRASP_ABOVE)) - pads)
+        pad = scene.table_point(scene.SPONGE_PAD_OFFSETS[env.sponge_side], scene.SPONGE_REST_Z)
+        put_offset("sponge_from_sponge_pad", sponge - pad)
         put("sponge_present", 1.0)
         put("sponge_pos", frame.point(env.sponge_pos()))
         put("sponge_quat", frame.quat(env.sponge_quat()))
