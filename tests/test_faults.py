@@ -57,3 +57,36 @@ def test_a_demo_file_of_the_wrong_task_is_refused(tmp_path):
     with pytest.raises(AlterError) as error:
         validate(path, task="place_wipe")
     assert "place_wipe" in str(error.value) and str(path) in str(error.value)
+
+
+def test_an_observation_of_another_layout_is_refused_in_one_line():
+    import numpy as np
+
+    from alter.models.config import ModelConfig
+    from alter.policy import DiffusionPolicy
+
+    model = ModelConfig(state_dim=5, proprio_dim=3, d_model=16, depth=1, heads=2, ff_dim=32, horizon=4)
+    policy = DiffusionPolicy(model)
+    good = {"state": np.zeros(5, np.float32), "proprio": np.zeros(3, np.float32)}
+    assert policy.act([good], generator=0).shape == (1, 4, 7)
+    with pytest.raises(AlterError) as error:
+        policy.act([dict(good, state=np.zeros(6, np.float32))], generator=0)
+    assert "'state' is 6 wide" in str(error.value) and "trained on 5" in str(error.value)
+    assert "\n" not in str(error.value)
+
+
+@pytest.mark.parametrize(
+    ("override", "message"),
+    [
+        ("adapt.budgets=[-1]", "key adapt.budgets"),
+        ("adapt.methods=[ALTERX]", "key adapt.methods"),
+        ("eval.replan_every=30", "eval.replan_every = 30 is more than model.horizon = 20"),
+        ("adapt.ablation_budget=7", "adapt.ablation_budget = 7 is not one of adapt.budgets"),
+    ],
+)
+def test_config_values_out_of_range_name_key_value_and_what_is_allowed(override, message):
+    from alter.config import load_config
+
+    with pytest.raises(AlterError) as error:
+        load_config("default", [override])
+    assert message in str(error.value) and "\n" not in str(error.value)

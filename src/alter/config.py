@@ -72,7 +72,37 @@ def validate(config: dict, source: str = "config") -> dict:
     errors = sorted(validator.iter_errors(config), key=lambda e: list(e.absolute_path))
     if errors:
         raise AlterError(f"{source}: {_describe(errors[0])}")
+    problem = _cross_field_problem(config)
+    if problem:
+        raise AlterError(f"{source}: {problem}")
     return config
+
+
+def _cross_field_problem(config: dict) -> str | None:
+    """Constraints between keys that a JSON schema cannot state; the first one broken, else None."""
+    model, run, adapt = config["model"], config["eval"], config["adapt"]
+    if run["replan_every"] > model["horizon"]:
+        return (
+            f"eval.replan_every = {run['replan_every']} is more than model.horizon = {model['horizon']}; "
+            "a chunk cannot execute more actions than it predicts"
+        )
+    if adapt["ablation_budget"] not in adapt["budgets"]:
+        return f"adapt.ablation_budget = {adapt['ablation_budget']} is not one of adapt.budgets = {adapt['budgets']}"
+    if adapt["size"] not in adapt["sizes"]:
+        return f"adapt.size = {adapt['size']!r} is not one of adapt.sizes = {adapt['sizes']}"
+    largest = max(adapt["budgets"])
+    if config["demos"]["collab_episodes"] < largest:
+        return (
+            f"demos.collab_episodes = {config['demos']['collab_episodes']} is less than the largest "
+            f"budget {largest} (adapt.budgets): the budgets are prefixes of the two-arm demos"
+        )
+    replay = adapt["replay"]["episodes_per_task"] * len(config["demos"]["source_episodes"])
+    if replay < largest:
+        return (
+            f"adapt.replay.episodes_per_task = {adapt['replay']['episodes_per_task']} gives {replay} "
+            f"rollouts in all, fewer than the largest budget {largest}: budget B pairs with B rollouts"
+        )
+    return None
 
 
 def _set_dotted(config: dict, assignment: str) -> None:

@@ -87,9 +87,29 @@ class DiffusionPolicy(nn.Module):
             value = torch.as_tensor(
                 np.asarray(batch[key]) if not isinstance(batch[key], Tensor) else batch[key]
             )
+            self._check_size(key, value)
             value = value.to(self.device)
             out[key] = self.normalisers[key].normalise(value.float()) if key in LOW_DIM_KEYS else value
         return out
+
+    def _check_size(self, key: str, value: Tensor) -> None:
+        """A one-line error when an observation does not have the layout this policy was trained on."""
+        model = self.model_config
+        expected = {"state": model.state_dim, "proprio": model.proprio_dim}.get(key)
+        got = value.shape[-1] if value.ndim else 0
+        if key == "rgb":
+            size = model.image_size
+            ok = tuple(value.shape[-3:]) in ((size, size, 3), (3, size, size))
+            expected, got = f"{size} x {size} images", f"{tuple(value.shape[-3:])}"
+        else:
+            ok = got == expected
+        if not ok:
+            raise AlterError(
+                f"observation {key!r} is {got} wide; this {self.kind} policy was trained on "
+                f"{expected}: it comes from another observation layout (an older alter, another scale's "
+                "env settings); retrain the policy on data from this version, or evaluate it with the one "
+                "it was trained with"
+            )
 
     def stack_observations(self, observations: Sequence[dict[str, Any]]) -> dict[str, Tensor]:
         """A list of per-agent observation dicts -> one normalised batch."""
