@@ -19,10 +19,13 @@ validate(config, "workflow/schemas/config.schema.yaml")
 SCALE = config["scale"]
 # The alter commands read workflow/config/SCALE.yaml themselves: an override given with
 # --config (other than scale) would reach Snakemake but not them, so it is refused.
+SCALE_FILE = load_config(
+    os.path.join(workflow.basedir, f"workflow/config/{SCALE}.yaml")
+)
 OVERRIDDEN = sorted(
     key
-    for key in set(config) | set(load_config(SCALE))
-    if config.get(key) != load_config(SCALE).get(key)
+    for key in set(config) | set(SCALE_FILE)
+    if config.get(key) != SCALE_FILE.get(key)
 )
 if OVERRIDDEN:
     raise ValueError(
