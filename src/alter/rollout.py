@@ -190,6 +190,15 @@ def _close_worker() -> None:
         env.close()
 
 
+def policy_weights_sha256(policy_path: str | os.PathLike) -> str | None:
+    """sha256 of a policy's weights file (DIR/model.safetensors or the file itself); None if absent."""
+    from alter.provenance import file_sha256
+
+    weights = Path(policy_path)
+    weights = weights / "model.safetensors" if weights.is_dir() else weights
+    return file_sha256(weights) if weights.exists() else None
+
+
 class EpisodeJournal:
     """Finished episodes of a panel, one JSON line each, in `.{out name}.episodes.jsonl` beside `out`.
 
@@ -255,7 +264,7 @@ def evaluate_panel(
 
     from alter.errors import AlterError
     from alter.io import write_json_atomic
-    from alter.provenance import config_hash, file_sha256, package_versions
+    from alter.provenance import config_hash, package_versions
 
     if n_episodes < 1 or workers < 1:
         raise AlterError(f"episodes = {n_episodes}, workers = {workers}: both must be at least 1")
@@ -279,8 +288,6 @@ def evaluate_panel(
          "max_steps": max_steps}
         for episode in panel
     ]  # fmt: skip
-    weights = Path(policy_path)
-    weights = weights / "model.safetensors" if weights.is_dir() else weights
     described = {
         "task": task,
         "episodes": n_episodes,
@@ -290,11 +297,12 @@ def evaluate_panel(
         "policy": policy.checkpoint_config() if hasattr(policy, "checkpoint_config") else {},
     }
     panel_hash = config_hash(described)
-    policy_sha = file_sha256(weights) if weights.exists() else None
+    policy_sha = policy_weights_sha256(policy_path)
     # finished episodes go to a journal beside `out`, so a killed panel resumes where it stopped and
     # no episode is counted twice; the journal is removed once the report is in place
     journal = EpisodeJournal(out, {"config_hash": panel_hash, "policy_sha256": policy_sha})
-    results = [r for r in journal.load() if any(r["index"] == job["index"] for job in jobs)]
+    indices = {job["index"] for job in jobs}
+    results = [r for r in journal.load() if r["index"] in indices]
     done_indices = {r["index"] for r in results}
     resumed = len(results)
     if resumed:
@@ -432,7 +440,6 @@ def distill_replay(
 
     from alter.data.store import EpisodeWriter, env_metadata
     from alter.errors import AlterError
-    from alter.provenance import file_sha256
 
     if episodes < 1 or workers < 1 or max_attempts < 1:
         raise AlterError(
@@ -454,14 +461,12 @@ def distill_replay(
          "replan_every": sampling.replan_every, "max_steps": cap}
         for k in range(episodes)
     ]  # fmt: skip
-    weights = Path(policy_path)
-    weights = weights / "model.safetensors" if weights.is_dir() else weights
     extra = {
         "seed": seed,
         "episodes": episodes,
         "source": "policy-distilled replay (alter distill)",
         "policy_path": policy_path,
-        "policy_sha256": file_sha256(weights) if weights.exists() else None,
+        "policy_sha256": policy_weights_sha256(policy_path),
         "policy_kind": getattr(policy, "kind", "base"),
         "keep_failed": bool(keep_failed),
         "fallback_failed": bool(fallback_failed),
