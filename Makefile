@@ -12,7 +12,7 @@ export PYTHONHASHSEED := 0
 # Rules call `alter`, `snakemake` calls itself: the venv comes first on PATH.
 export PATH := $(abspath $(BIN)):$(PATH)
 
-.PHONY: setup reproduce test lint pytest smoke workflow-check notebooks test-slurm lock dag
+.PHONY: setup reproduce test lint pytest smoke workflow-check notebooks report test-slurm lock dag
 
 setup: $(STAMP)
 	@requirements/system-packages.sh
@@ -52,6 +52,11 @@ workflow-check: smoke
 # The notebooks, executed against the smoke outputs (their committed .ipynb carry no outputs).
 notebooks: smoke
 	cd notebooks && ALTER_SCALE=smoke ../$(BIN)/pytest --nbmake -q -p no:cacheprovider *.ipynb
+
+# The HTML report of a finished run: figures, tables and metrics with captions, rule provenance, runtimes.
+report: $(STAMP)
+	@mkdir -p results/$(SCALE)
+	$(BIN)/snakemake --cores 1 --config scale=$(SCALE) --report results/$(SCALE)/report.html
 
 # The smoke DAG through profiles/slurm on a one-node SLURM cluster on loopback (root, apt; ~0.5-2 min).
 test-slurm: $(STAMP)

@@ -16,6 +16,10 @@ configfile: f"workflow/config/{config.get('scale', 'default')}.yaml"
 
 validate(config, "workflow/schemas/config.schema.yaml")
 
+
+report: "workflow/report/workflow.rst"
+
+
 SCALE = config["scale"]
 # The alter commands read workflow/config/SCALE.yaml themselves: an override given with
 # --config (other than scale) would reach Snakemake but not them, so it is refused.

@@ -90,6 +90,22 @@ def test_samplers_recover_a_gaussian_mixture(sampler, steps, var_rel):
     assert left.std().item() == pytest.approx(0.3, rel=0.1)
 
 
+def test_noise_scale_zero_gives_one_chunk_and_smaller_scales_shrink_the_spread():
+    mixture = GaussianMixture()
+    draws = {}
+    for scale in (1.0, 0.5, 0.0):
+        generator = torch.Generator().manual_seed(3)
+        x = edm.sample(
+            mixture.denoise, (4_000, 1), 18, "heun", generator, dtype=torch.float64, noise_scale=scale
+        )
+        draws[scale] = x.squeeze(1)
+    assert draws[0.0].std().item() < 1e-9  # every start is the origin: one deterministic chunk
+    assert draws[0.5].var().item() < 0.8 * draws[1.0].var().item()
+    same = torch.Generator().manual_seed(3)
+    exact = edm.sample(mixture.denoise, (4_000, 1), 18, "heun", same, dtype=torch.float64)
+    assert torch.equal(exact.squeeze(1), draws[1.0])  # 1 is the default, exact sampler
+
+
 def test_exact_denoiser_has_zero_loss_gradient_direction():
     """The exact posterior mean beats any shifted denoiser in the weighted loss (Tweedie)."""
     mixture = GaussianMixture()

@@ -108,3 +108,34 @@ def test_action_noise_records_the_experts_action_and_is_reproducible():
         assert all(np.array_equal(a, b) for a, b in zip(noisy.actions, again.actions, strict=True))
     finally:
         env.close()
+
+
+def test_gripper_noise_only_closes_falsely_while_the_expert_holds_open():
+    """False closes: executed CLOSE for 2-6 steps where the record says OPEN; never the other way."""
+    env = envs.make("place_return")
+    executed = []
+    step = env.step
+
+    def spy(actions):
+        executed.append(np.concatenate(actions).copy())
+        return step(actions)
+
+    try:
+        env.step = spy
+        episode = run_episode(env, seed=7, mode=0, gripper_noise=0.1)
+        env.step = step
+        done, recorded = np.array(executed)[:, 6], np.array(episode.actions)[:, 6]
+        flipped = done != recorded
+        assert flipped.any()
+        assert np.all(recorded[flipped] == -1.0) and np.all(done[flipped] == 1.0)
+        # runs of false closes last 2-6 steps (a run can be cut short when the expert itself closes)
+        edges = np.flatnonzero(np.diff(np.r_[0, flipped.astype(int), 0]))
+        runs = edges[1::2] - edges[::2]
+        assert runs.max() <= 6
+        assert np.allclose(np.array(executed)[:, :6], np.array(episode.actions)[:, :6], atol=1e-6)  # pose
+        # p = 0 draws nothing from the gripper stream: the pose-noise episode is unchanged
+        a = run_episode(env, seed=7, mode=0, action_noise=0.1)
+        b = run_episode(env, seed=7, mode=0, action_noise=0.1, gripper_noise=0.0)
+        assert all(np.array_equal(x, y) for x, y in zip(a.actions, b.actions, strict=True))
+    finally:
+        env.close()

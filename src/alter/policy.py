@@ -150,7 +150,9 @@ class DiffusionPolicy(nn.Module):
             uncond = self.encode(obs, drop=torch.ones(batch, dtype=torch.bool, device=self.device))
         shape = (batch, self.model_config.horizon, self.model_config.action_dim)
         denoise = self.denoise_fn(context, uncond, cfg.guidance)
-        return edm.sample(denoise, shape, cfg.steps, cfg.sampler, generator, device=self.device)
+        return edm.sample(
+            denoise, shape, cfg.steps, cfg.sampler, generator, device=self.device, noise_scale=cfg.noise_scale
+        )
 
     @torch.inference_mode()
     def act(

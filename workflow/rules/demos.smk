@@ -13,6 +13,7 @@ rule expert_demos:
         seed=config["demos"]["seed"],
         action_noise=config["demos"]["action_noise"],
         noise_correlation=config["demos"]["noise_correlation"],
+        gripper_noise=config["demos"]["gripper_noise"],
         obs=",".join(config["sim"]["obs"]),
         image_size=config["sim"]["image_size"],
         robot=config["sim"]["robot"],
@@ -21,7 +22,7 @@ rule expert_demos:
         "alter demos --task {wildcards.task} --episodes {params.episodes} --seed {params.seed}"
         " --obs {params.obs} --image-size {params.image_size} --robot {params.robot}"
         " --max-steps {params.max_steps} --action-noise {params.action_noise}"
-        " --noise-correlation {params.noise_correlation}"
+        " --noise-correlation {params.noise_correlation} --gripper-noise {params.gripper_noise}"
         " --out {output} > {log} 2>&1"
 
 

@@ -1,3 +1,9 @@
+# `snakemake --report FILE.html` collects the outputs flagged with report() below (captions in
+# workflow/report/); `make report` writes results/SCALE/report.html.
+TABLES = ["hardware", "coordination", "retention", "head_size"]
+FIGURES = ["hardware", "coordination", "retention", "head_size"]
+
+
 rule tables:
     """The paper's tables as booktabs .tex and .csv, from the results JSON files only."""
     input:
@@ -15,11 +21,12 @@ rule tables:
         ),
         base=expand(f"{RESULTS}/eval/base/source_{{task}}.json", task=SOURCE_TASKS),
     output:
-        expand(
-            f"{RESULTS}/tables/{{table}}.{{ext}}",
-            table=["hardware", "coordination", "retention", "head_size"],
-            ext=["tex", "csv"],
+        report(
+            expand(f"{RESULTS}/tables/{{table}}.csv", table=TABLES),
+            caption="../report/tables.rst",
+            category="Tables",
         ),
+        expand(f"{RESULTS}/tables/{{table}}.tex", table=TABLES),
     log:
         f"{LOGS}/tables.log",
     conda:
@@ -56,11 +63,16 @@ rule figures:
         ),
         base=expand(f"{RESULTS}/eval/base/source_{{task}}.json", task=SOURCE_TASKS),
     output:
-        expand(
-            f"{RESULTS}/figures/{{figure}}.{{ext}}",
-            figure=["hardware", "coordination", "retention", "head_size"],
-            ext=["pdf", "png"],
-        ),
+        [
+            report(
+                f"{RESULTS}/figures/{figure}.png",
+                caption=f"../report/{figure}.rst",
+                category="Figures",
+                labels={"figure": figure},
+            )
+            for figure in FIGURES
+        ],
+        expand(f"{RESULTS}/figures/{{figure}}.pdf", figure=FIGURES),
     log:
         f"{LOGS}/figures.log",
     conda:
@@ -87,7 +99,11 @@ rule paper:
         tables=rules.tables.output,
         figures=rules.figures.output,
     output:
-        f"paper/build/{SCALE}/alter-reproduction.pdf",
+        report(
+            f"paper/build/{SCALE}/alter-reproduction.pdf",
+            caption="../report/paper.rst",
+            category="Report",
+        ),
     log:
         f"{LOGS}/paper.log",
     conda:
@@ -109,7 +125,11 @@ rule metrics:
         runs=rules.tables.input.runs,
         base=rules.tables.input.base,
     output:
-        f"{RESULTS}/metrics.json",
+        report(
+            f"{RESULTS}/metrics.json",
+            caption="../report/metrics.rst",
+            category="Metrics",
+        ),
     log:
         f"{LOGS}/metrics.log",
     conda:

@@ -65,5 +65,6 @@ $defs:
       sampler: {description: "ODE solver: heun (Karras Algorithm 1) or euler.", enum: [heun, euler], default: heun}
       steps: {description: Sampler steps N (Heun makes 2N - 1 denoiser calls)., type: integer, minimum: 1, default: 10}
       guidance: {description: Classifier-free guidance weight (1 = off)., type: number, minimum: 0, default: 1.0}
+      noise_scale: {description: "Initial sampler noise as a fraction of sigma_max (1 = the exact sampler, 0 = one deterministic chunk).", type: number, minimum: 0, maximum: 1, default: 1.0}
       replan_every: {description: Actions executed from each chunk before replanning., type: integer, minimum: 1, default: 15}
       max_steps: {description: Episode cap in env steps (null = the env's own cap)., type: [integer, "null"], minimum: 1, default: null}

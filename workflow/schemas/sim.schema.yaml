@@ -77,6 +77,12 @@ $defs:
         minimum: 0
         exclusiveMaximum: 1
         default: 0.0
+      gripper_noise:
+        description: "Per-step probability, while the source expert holds the gripper open, of a false close of 2-6 executed steps (recorded actions stay open), so the demos show re-opening (0 = none)."
+        type: number
+        minimum: 0
+        maximum: 1
+        default: 0.0
       seed:
         description: Base seed of the demos; episode k's seed derives from it and k only.
         type: integer

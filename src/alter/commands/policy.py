@@ -92,6 +92,7 @@ def evaluate(args: argparse.Namespace) -> int:
         "sampler": args.sampler,
         "steps": args.sampler_steps,
         "replan_every": args.replan_every,
+        "noise_scale": args.noise_scale,
         "max_steps": args.max_steps,
     }
     sampling = sampling.replace(**{k: v for k, v in changes.items() if v is not None})
@@ -194,6 +195,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--sampler", choices=("heun", "euler"), help="override the checkpoint's eval.sampler")
     parser.add_argument("--sampler-steps", type=int, help="override eval.steps")
     parser.add_argument("--replan-every", type=int, help="override eval.replan_every")
+    parser.add_argument("--noise-scale", type=float, help="override eval.noise_scale (sampler temperature)")
     parser.add_argument("--max-steps", type=int, help="override the episode cap")
     parser.set_defaults(func=evaluate)
 

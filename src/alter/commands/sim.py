@@ -37,6 +37,8 @@ def demos(args: argparse.Namespace) -> int:
         raise AlterError(f"--action-noise {args.action_noise}: must lie in [0, 1] (action units)")
     if not 0.0 <= args.noise_correlation < 1.0:
         raise AlterError(f"--noise-correlation {args.noise_correlation}: must lie in [0, 1)")
+    if not 0.0 <= args.gripper_noise <= 1.0:
+        raise AlterError(f"--gripper-noise {args.gripper_noise}: must lie in [0, 1] (a probability per step)")
     obs = parse_obs(args.obs)
     env = envs.make(
         args.task, robot=args.robot, obs=obs, image_size=args.image_size, max_steps=args.max_steps
@@ -49,6 +51,7 @@ def demos(args: argparse.Namespace) -> int:
         "episodes": args.episodes,
         "action_noise": args.action_noise,
         "noise_correlation": args.noise_correlation,
+        "gripper_noise": args.gripper_noise,
         "source": "scripted expert (alter.experts)",
     }
     try:
@@ -66,6 +69,7 @@ def demos(args: argparse.Namespace) -> int:
                         expert=expert,
                         action_noise=args.action_noise,
                         noise_correlation=args.noise_correlation,
+                        gripper_noise=args.gripper_noise,
                     )
                     s = stats[env.modes[mode]]
                     s["attempts"] += 1
@@ -212,6 +216,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument(
         "--noise-correlation", type=float, default=0.0, help="AR(1) coefficient of that noise over time"
+    )
+    parser.add_argument(
+        "--gripper-noise",
+        type=float,
+        default=0.0,
+        help="per-step probability of a false 2-6 step close while the expert holds the gripper open",
     )
     parser.set_defaults(func=demos)
 

@@ -4,6 +4,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from alter.experts.motion import CLOSE, OPEN
 from alter.experts.scripts import make_expert
 
 
@@ -33,6 +34,7 @@ def run_episode(
     expert=None,
     action_noise: float = 0.0,
     noise_correlation: float = 0.0,
+    gripper_noise: float = 0.0,
 ) -> Episode:
     """One expert episode; obs[t] and states[t] are what the agents saw before actions[t].
 
@@ -42,11 +44,19 @@ def run_episode(
     the small deviations an imitating policy makes. `noise_correlation` rho makes the noise a
     stationary AR(1) process, n_t = rho n_(t-1) + sqrt(1 - rho^2) e_t, so it drifts the arm off the
     expert's path the way a policy's bias does. The noise stream derives from `seed`.
+
+    With `gripper_noise` p > 0, each step on which the expert holds the gripper open starts, with
+    probability p, a false close of 2-6 steps (the env executes CLOSE, the record keeps OPEN): the
+    demos then show partly closed fingers away from the object followed by re-opening, so a policy
+    cannot learn "fingers closing -> keep closing" from the proprioception alone. It has its own
+    stream from `seed`, so p = 0 leaves the pose noise (and existing demos) unchanged.
     """
     expert = expert or make_expert(env)
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0xDA27]))
     noise = [np.zeros(6) for _ in range(env.n_agents)]
     keep = float(noise_correlation)
+    grip_rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x6219]))
+    false_close = [0] * env.n_agents  # steps left of each agent's false close
     obs = env.reset(seed=seed, mode=mode)
     expert.reset()
     ep = Episode(task=env.task, mode=env.mode, mode_name=env.mode_name, seed=env.seed, success=False)
@@ -63,6 +73,17 @@ def run_episode(
                 n *= keep
                 n += np.sqrt(1.0 - keep**2) * rng.normal(0.0, action_noise, size=6)
                 a[:6] = np.clip(a[:6] + n, -1.0, 1.0)
+        if gripper_noise > 0:
+            executed = [a.copy() for a in executed]
+            for i, a in enumerate(executed):
+                if a[6] != OPEN:
+                    false_close[i] = 0
+                    continue
+                if false_close[i] == 0 and grip_rng.random() < gripper_noise:
+                    false_close[i] = int(grip_rng.integers(2, 7))
+                if false_close[i] > 0:
+                    a[6] = CLOSE
+                    false_close[i] -= 1
         obs, done, info = env.step(executed)
         if record:
             ep.actions.append(np.concatenate(actions).astype(np.float32))

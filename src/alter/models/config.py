@@ -109,12 +109,15 @@ class EvalConfig(_Config):
     sampler: str = "heun"  # heun (Karras Algorithm 1) or euler
     steps: int = 10  # sampler steps N (Heun: 2N - 1 denoiser calls)
     guidance: float = 1.0  # classifier-free guidance weight (1 = off; needs train.cond_dropout > 0)
+    noise_scale: float = 1.0  # initial noise as a fraction of sigma_max (1 = the exact sampler)
     replan_every: int = 15  # execute this many actions of each chunk, then replan
     max_steps: int | None = None  # episode cap in env steps; None = the env's own max_steps
 
     def __post_init__(self) -> None:
         if self.sampler not in SAMPLER_NAMES:
             raise AlterError(f"eval.sampler = {self.sampler!r}: choose from {', '.join(SAMPLER_NAMES)}")
+        if not 0.0 <= self.noise_scale <= 1.0:
+            raise AlterError(f"eval.noise_scale = {self.noise_scale}: must lie in [0, 1]")
 
 
 @dataclass(frozen=True)

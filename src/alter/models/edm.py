@@ -166,8 +166,13 @@ def sample(
     rho: float = RHO,
     dtype: torch.dtype = torch.float32,
     device: torch.device | str = "cpu",
+    noise_scale: float = 1.0,
 ) -> Tensor:
-    """Draw x_0 ~ N(0, sigma_max^2 I) and integrate the ODE to sigma = 0 with the named solver.
+    """Draw x_0 ~ N(0, (noise_scale sigma_max)^2 I) and integrate the ODE to sigma = 0 with the named solver.
+
+    noise_scale = 1 is the exact sampler; below 1 it draws the start closer to the origin, which at
+    sigma_max (where D is the conditional mean) moves samples towards the conditional mean chunk
+    (a "temperature"; 0 gives one deterministic chunk per observation).
 
     The noise is drawn on the CPU from `generator` and then moved, so a seed gives the same chunk on
     every device.
@@ -175,5 +180,5 @@ def sample(
     if sampler not in SAMPLERS:
         raise ValueError(f"unknown sampler {sampler!r}; allowed: {', '.join(SAMPLERS)}")
     sigmas = karras_sigmas(n_steps, sigma_min, sigma_max, rho)
-    x = (torch.randn(shape, generator=generator, dtype=dtype) * sigmas[0].item()).to(device)
+    x = (torch.randn(shape, generator=generator, dtype=dtype) * (noise_scale * sigmas[0].item())).to(device)
     return SAMPLERS[sampler](denoise, x, sigmas)
