@@ -239,3 +239,22 @@ def test_guidance_runs_cond_and_uncond_in_one_batched_call(tmp_path):
         )
         got = policy.denoise_fn(cond, uncond, 1.5)(x, sigma)
     torch.testing.assert_close(got, expected, rtol=1e-5, atol=1e-6)
+
+
+def test_benchmark_reports_training_stalls_and_alter_latency():
+    """`alter bench policy` on a tiny model: every figure present and in range (no timing asserted)."""
+    from alter.models.config import TrainConfig
+    from alter.policy import BATCHED_CHUNKS, benchmark
+
+    model = ModelConfig(obs_keys=("state", "proprio"), state_dim=12, proprio_dim=8, d_model=32, depth=1,
+                        heads=4, ff_dim=64, horizon=8)  # fmt: skip
+    result = benchmark(model, TrainConfig(), EvalConfig(steps=2), train_steps=4, batch_size=8,
+                       act_repeats=4, threads=1, head_sizes=["XS"])  # fmt: skip
+    train = result["train"]
+    assert train["samples_per_s"] > 0 and 0.0 < train["compute_fraction"] <= 1.0
+    assert train["data_wait_ms_per_step"] >= 0.0
+    infer = result["inference"]
+    assert infer["denoiser_calls_per_chunk"] == 3 and infer[f"chunks_x{BATCHED_CHUNKS}_ms"] > 0
+    xs = result["alter_inference"]["XS"]
+    assert xs["trainable_parameters"] > 0 and xs["chunk_ms_vs_base"] > 0
+    assert xs[f"chunks_x{BATCHED_CHUNKS}_ms_vs_base"] > 0

@@ -561,6 +561,9 @@ def synthetic_streams(model: ModelConfig, episodes: int = 8, length: int = 100, 
     return streams
 
 
+BATCHED_CHUNKS = 16  # observations per act() call in the batched latency figure
+
+
 def benchmark(
     model: ModelConfig,
     train_config: TrainConfig,
@@ -596,7 +599,7 @@ def benchmark(
         return {k: v for k, v in batch.items() if k not in ("stream", "t")}
 
     with tempfile.TemporaryDirectory() as scratch:
-        train(
+        result = train(
             policy,
             base_denoising_loss(config),
             sample_batch,
@@ -627,6 +630,9 @@ def benchmark(
         call_ms = timed(lambda: policy.denoiser(x, sigma, context), act_repeats * 5)
     chunk_ms = timed(lambda: policy.act(single, generator=0), act_repeats)
     pair_ms = timed(lambda: policy.act(pair, generator=0), act_repeats)
+    # many episodes' agents in one call: per-call overheads amortise, FLOPs dominate
+    crowd = [single[0]] * BATCHED_CHUNKS
+    crowd_ms = timed(lambda: policy.act(crowd, generator=0), max(3, act_repeats // 4))
     adapted = {}
     for size in head_sizes:  # ALTER: the same base plus a coordination head of each size
         from alter.models.sizing import head_config
@@ -637,11 +643,14 @@ def benchmark(
         alter_policy.act(single, generator=0)  # warm-up
         alter_ms = timed(lambda p=alter_policy: p.act(single, generator=0), act_repeats)
         alter_pair_ms = timed(lambda p=alter_policy: p.act(pair, generator=0), act_repeats)
+        alter_crowd_ms = timed(lambda p=alter_policy: p.act(crowd, generator=0), max(3, act_repeats // 4))
         adapted[size] = {
             "trainable_parameters": sum(p.numel() for p in alter_policy.head.parameters()),
             "chunk_ms": alter_ms,
             "two_agent_chunks_ms": alter_pair_ms,
             "chunk_ms_vs_base": alter_ms / chunk_ms,
+            f"chunks_x{BATCHED_CHUNKS}_ms": alter_crowd_ms,
+            f"chunks_x{BATCHED_CHUNKS}_ms_vs_base": alter_crowd_ms / crowd_ms,
         }
     return {
         "parameters": parameter_breakdown(policy.network),
@@ -650,6 +659,9 @@ def benchmark(
             "steps_timed": train_steps,
             "samples_per_s": train_steps * batch_size / train_seconds,
             "s_per_step": train_seconds / train_steps,
+            # share of the loop's wall time not spent blocked on the prefetched batch (target >= 0.9)
+            "compute_fraction": 1.0 - result.data_wait_s / result.wall_time_s,
+            "data_wait_ms_per_step": 1e3 * result.data_wait_s / (train_steps + 3),
         },
         "inference": {
             "sampler": sampling.sampler,
@@ -659,6 +671,7 @@ def benchmark(
             "denoiser_call_ms": call_ms,
             "chunk_ms": chunk_ms,
             "two_agent_chunks_ms": pair_ms,
+            f"chunks_x{BATCHED_CHUNKS}_ms": crowd_ms,
         },
         "alter_inference": adapted,
         "threads": torch.get_num_threads(),

@@ -142,6 +142,8 @@ class TrainResult:
     final_loss: float  # mean loss of the last loss.csv window
     samples_per_s: float
     resumed_from: int
+    data_wait_s: float = 0.0  # time the loop spent blocked on the next batch (prefetch not ready)
+    wall_time_s: float = 0.0
 
 
 def _read_loss_rows(path: Path, up_to: int) -> list[dict[str, float]]:
@@ -229,7 +231,10 @@ def train(
     summary_path = out / "train.json"
     if step >= config.steps and (out / FINAL_WEIGHTS).exists() and summary_path.exists():
         summary = json.loads(summary_path.read_text())
-        return TrainResult(step, ema, summary["final_loss"], summary["samples_per_s"], resumed_from)
+        return TrainResult(
+            step, ema, summary["final_loss"], summary["samples_per_s"], resumed_from,
+            summary.get("data_wait_s", 0.0), summary.get("wall_time_s", 0.0),
+        )  # fmt: skip
 
     config_json = {**checkpoint_config, "train": config.to_dict(), "seed": seed}
     write_json_atomic(out / "config.json", config_json)
@@ -237,12 +242,15 @@ def train(
     start = time.perf_counter()
     # window sums stay on the device (no host sync per step); they are read every log_every steps
     window_loss, window_norm, window_n, window_start, total_samples = 0.0, 0.0, 0, start, 0
+    data_wait = 0.0  # seconds blocked on the prefetched batch: the data-loading stall
     loss_value = float(rows[-1]["loss"]) if rows else math.nan
     bar = tqdm(total=config.steps, initial=step, desc=description, disable=not progress, dynamic_ncols=True)
     with ThreadPoolExecutor(max_workers=1) as prefetch:
         upcoming = prefetch.submit(sample_batch, step) if step < config.steps else None
         while step < config.steps:
+            waited = time.perf_counter()
             batch = to_tensors(upcoming.result(), device)
+            data_wait += time.perf_counter() - waited
             upcoming = prefetch.submit(sample_batch, step + 1) if step + 1 < config.steps else None
             loss = loss_fn(model, batch, step_generator(seed, step))
             optimizer.zero_grad(set_to_none=True)
@@ -303,10 +311,14 @@ def train(
             "final_loss": loss_value,
             "samples_per_s": samples_per_s,
             "wall_time_s": elapsed,
+            "data_wait_s": data_wait,
+            "compute_fraction": 1.0 - data_wait / elapsed if elapsed > 0 else None,
             "config_hash": run_hash,
             "versions": package_versions(),
             "trainable_parameters": sum(p.numel() for p in trainable),
             "total_parameters": sum(p.numel() for p in model.parameters()),
         },
     )
-    return TrainResult(step, ema, loss_value, samples_per_s, resumed_from)
+    LOG.info("%s: %d steps in %.1f s, %.1f %% of it waiting for data", description, step - resumed_from,
+             elapsed, 100.0 * data_wait / elapsed if elapsed > 0 else 0.0)  # fmt: skip
+    return TrainResult(step, ema, loss_value, samples_per_s, resumed_from, data_wait, elapsed)

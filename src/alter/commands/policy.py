@@ -145,10 +145,12 @@ def bench_policy(args: argparse.Namespace) -> int:
         print(f"{name}: {result['parameters']['total']:,} parameters, {train['samples_per_s']:.0f} samples/s "
               f"(batch {batch}), {infer['chunk_ms']:.1f} ms per chunk ({infer['sampler']} "
               f"{infer['sampler_steps']} steps = {infer['denoiser_calls_per_chunk']} calls, "
-              f"{infer['denoiser_call_ms']:.2f} ms per call, encode {infer['encode_ms']:.2f} ms)")  # fmt: skip
+              f"{infer['denoiser_call_ms']:.2f} ms per call, encode {infer['encode_ms']:.2f} ms); "
+              f"training spent {100 * train['compute_fraction']:.1f} % of its time off the data path")  # fmt: skip
         for size, alter in result["alter_inference"].items():
             print(f"{name}: ALTER {size}: {alter['chunk_ms']:.1f} ms per chunk = "
-                  f"{alter['chunk_ms_vs_base']:.2f}x the base")  # fmt: skip
+                  f"{alter['chunk_ms_vs_base']:.2f}x the base; 16 chunks per call "
+                  f"{alter['chunks_x16_ms_vs_base']:.2f}x")  # fmt: skip
     write_json_atomic(args.out, report)
     print(f"wrote {args.out}")
     return 0
