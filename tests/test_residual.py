@@ -178,3 +178,37 @@ def test_guidance_is_refused_and_the_base_kind_is_checked(base_dir, tmp_path):
         AdaptedPolicy.from_base(tmp_path / "adapted", HEAD)
     with pytest.raises(AlterError, match="base_token_layers"):
         CoordinationHead(MODEL, HEAD.replace(base_token_layers=3))
+
+
+@pytest.mark.parametrize("cross_attention", [False, True])
+def test_cached_cross_attention_keys_give_the_same_denoiser_bit_for_bit(tmp_path, cross_attention):
+    """The sampler computes cross-attention keys/values once per observation (base and head): the
+    denoiser's output is exactly what it is without the cache."""
+    torch.manual_seed(4)
+    model = MODEL.replace(cross_attention=cross_attention)
+    base = DiffusionPolicy(model, EvalConfig(steps=3))
+    with torch.no_grad():
+        for p in base.network.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+    base.save(tmp_path / "base")
+    policy = perturbed(AdaptedPolicy.from_base(tmp_path / "base", HEAD))
+    obs = policy.stack_observations([observation(i) for i in range(3)])
+    x, sigma = torch.randn(3, 5, 7) * 3, torch.tensor([0.01, 1.0, 30.0])
+    with torch.no_grad():
+        context = policy.encode(obs)
+        cached = policy.network.cache_keys_values(context.base)
+        assert (cached.kv is not None) == cross_attention
+        assert torch.equal(base.denoiser(x, sigma, cached), base.denoiser(x, sigma, context.base))
+        head = policy.head.cache_keys_values(context.head)
+        assert head.kv is not None and len(head.kv) == HEAD.depth
+        d_base = policy.base_prediction(x, sigma, context)
+        assert torch.equal(
+            policy.head.residual(x, sigma, d_base, head), policy.head.residual(x, sigma, d_base, context.head)
+        )
+        assert torch.equal(policy.denoise_fn(context)(x, sigma), policy.adapted_denoise(x, sigma, context))
+        # repeat / cat carry the cache along (classifier-free guidance stacks two contexts)
+        both = type(cached).cat([cached, cached.repeat(1)])
+        assert torch.equal(
+            base.denoiser(torch.cat([x, x]), torch.cat([sigma, sigma]), both)[:3],
+            base.denoiser(x, sigma, cached),
+        )

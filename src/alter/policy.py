@@ -130,8 +130,9 @@ class DiffusionPolicy(nn.Module):
         """D(x, sigma) for the sampler. With an unconditional context and guidance w != 1, the
         conditional and unconditional rows go through one network call and are combined by edm.guided."""
         if uncond is None or guidance == 1.0:
+            context = self.network.cache_keys_values(context)
             return lambda x, sigma: self.denoiser(x, sigma, context)
-        both = ObservationContext.cat([context, uncond])
+        both = self.network.cache_keys_values(ObservationContext.cat([context, uncond]))
 
         def denoise(x: Tensor, sigma: Tensor) -> Tensor:
             d_cond, d_uncond = self.denoiser(torch.cat([x, x]), torch.cat([sigma, sigma]), both).chunk(2)
@@ -311,6 +312,9 @@ class AdaptedPolicy(DiffusionPolicy):
             raise AlterError(
                 "classifier-free guidance is not supported by adapted policies; set eval.guidance: 1"
             )
+        context = AdaptedContext(
+            self.network.cache_keys_values(context.base), self.head.cache_keys_values(context.head)
+        )
         return lambda x, sigma: self.adapted_denoise(x, sigma, context)
 
     # --- checkpoints -------------------------------------------------------------------------------
@@ -623,7 +627,7 @@ def benchmark(
 
     with torch.no_grad():
         tensors = policy.stack_observations(single)
-        context = policy.encode(tensors)
+        context = policy.network.cache_keys_values(policy.encode(tensors))  # as the sampler calls it
         x = torch.randn(1, model.horizon, model.action_dim)
         sigma = torch.ones(1)
         encode_ms = timed(lambda: policy.encode(tensors), act_repeats)

@@ -39,22 +39,33 @@ class ObservationContext:
     """What the decoder needs from one batch of observations.
 
     tokens[i]: (B, N, d) output of encoder block i; pooled[i]: (B, d) its mean over tokens.
+    kv (optional, DiT.cache_keys_values): decoder block i's cross-attention keys and values of
+    tokens[i], computed once per observation instead of once per denoiser call.
     """
 
     tokens: list[Tensor]
     pooled: list[Tensor]
+    kv: list[tuple[Tensor, Tensor]] | None = None
 
     def repeat(self, n: int) -> "ObservationContext":
         """The same context for n stacked copies of the batch (n B rows), e.g. for guidance."""
+        kv = None if self.kv is None else [(k.repeat(n, 1, 1, 1), v.repeat(n, 1, 1, 1)) for k, v in self.kv]
         return ObservationContext(
-            [t.repeat(n, 1, 1) for t in self.tokens], [p.repeat(n, 1) for p in self.pooled]
+            [t.repeat(n, 1, 1) for t in self.tokens], [p.repeat(n, 1) for p in self.pooled], kv
         )
 
     @staticmethod
     def cat(contexts: list["ObservationContext"]) -> "ObservationContext":
+        kv = None
+        if all(c.kv is not None for c in contexts):
+            kv = [
+                (torch.cat([k for k, _ in pairs]), torch.cat([v for _, v in pairs]))
+                for pairs in zip(*(c.kv for c in contexts), strict=True)
+            ]
         return ObservationContext(
             [torch.cat(ts) for ts in zip(*(c.tokens for c in contexts), strict=True)],
             [torch.cat(ps) for ps in zip(*(c.pooled for c in contexts), strict=True)],
+            kv,
         )
 
 
@@ -86,13 +97,21 @@ class Attention(nn.Module):
         batch, tokens, _ = x.shape
         return x.reshape(batch, tokens, n, self.heads, -1).permute(2, 0, 3, 1, 4)
 
-    def forward(self, x: Tensor, context: Tensor | None = None) -> Tensor:
+    def keys_values(self, context: Tensor) -> tuple[Tensor, Tensor]:
+        """Cross-attention keys and values of `context` (B, N, d), each (B, heads, N, d / heads)."""
+        k, v = self._heads(self.kv(context), 2)
+        return k, v
+
+    def forward(
+        self, x: Tensor, context: Tensor | None = None, kv: tuple[Tensor, Tensor] | None = None
+    ) -> Tensor:
+        """Self-attention (no context), or cross-attention to `context` or to its precomputed `kv`."""
         batch, n_query, d = x.shape
-        if context is None:
+        if context is None and kv is None:
             q, k, v = self._heads(self.qkv(x), 3)
         else:
             (q,) = self._heads(self.q(x), 1)
-            k, v = self._heads(self.kv(context), 2)
+            k, v = kv if kv is not None else self.keys_values(context)
         y = F.scaled_dot_product_attention(q, k, v, dropout_p=self.dropout if self.training else 0.0)
         return self.out(y.transpose(1, 2).reshape(batch, n_query, d))
 
@@ -144,14 +163,16 @@ class DecoderBlock(nn.Module):
         self.modulation = nn.Sequential(nn.SiLU(), nn.Linear(d_model, 3 * n_sublayers * d_model))
         self.drop = nn.Dropout(dropout)
 
-    def forward(self, x: Tensor, c: Tensor, tokens: Tensor) -> Tensor:
+    def forward(
+        self, x: Tensor, c: Tensor, tokens: Tensor, kv: tuple[Tensor, Tensor] | None = None
+    ) -> Tensor:
         chunks = self.modulation(c).chunk(9 if self.cross_attn is not None else 6, dim=-1)
         shift, scale, gate = chunks[0:3]
         x = x + gate.unsqueeze(1) * self.drop(self.attn(modulate(self.norm(x), shift, scale)))
         if self.cross_attn is not None:
             shift, scale, gate = chunks[3:6]
             x = x + gate.unsqueeze(1) * self.drop(
-                self.cross_attn(modulate(self.norm(x), shift, scale), tokens)
+                self.cross_attn(modulate(self.norm(x), shift, scale), tokens, kv)
             )
         shift, scale, gate = chunks[-3:]
         return x + gate.unsqueeze(1) * self.drop(self.ff(modulate(self.norm(x), shift, scale)))
@@ -276,12 +297,21 @@ class DiT(nn.Module):
             pooled.append(x.mean(dim=1))
         return ObservationContext(tokens, pooled)
 
+    def cache_keys_values(self, context: ObservationContext) -> ObservationContext:
+        """`context` with every decoder block's cross-attention keys and values computed once: what a
+        sampler uses, since the observation is the same for all its denoiser calls (same numbers)."""
+        if not self.config.cross_attention or context.kv is not None:
+            return context
+        kv = [block.cross_attn.keys_values(t) for block, t in zip(self.decoder, context.tokens, strict=True)]
+        return ObservationContext(context.tokens, context.pooled, kv)
+
     def forward(self, x_in: Tensor, c_noise: Tensor, context: ObservationContext) -> Tensor:
         """x_in (B, H, x_dim) preconditioned chunk, c_noise (B,) -> F (B, H, x_dim)."""
         e = self.noise_embedding(c_noise)
         x = self.action_proj(x_in) + self.action_pos
-        for block, pooled, tokens in zip(self.decoder, context.pooled, context.tokens, strict=True):
-            x = block(x, pooled + e, tokens)
+        kvs = context.kv if context.kv is not None else [None] * len(self.decoder)
+        for block, pooled, tokens, kv in zip(self.decoder, context.pooled, context.tokens, kvs, strict=True):
+            x = block(x, pooled + e, tokens, kv)
         return self.final(x, context.pooled[-1] + e)
 
 

@@ -169,6 +169,7 @@ class HeadContext:
 
     tokens: Tensor
     cond: Tensor
+    kv: list[tuple[Tensor, Tensor]] | None = None  # per block cross-attention keys/values of tokens
 
 
 class CoordinationHead(nn.Module):
@@ -237,12 +238,20 @@ class CoordinationHead(nn.Module):
         cond = self.base_pooled_proj(torch.cat(base.pooled, dim=-1)) + side_tokens.mean(dim=1)
         return HeadContext(tokens, cond)
 
+    def cache_keys_values(self, context: HeadContext) -> HeadContext:
+        """`context` with each block's cross-attention keys and values computed once per observation."""
+        if context.kv is not None:
+            return context
+        kv = [block.cross_attn.keys_values(context.tokens) for block in self.blocks]
+        return HeadContext(context.tokens, context.cond, kv)
+
     def forward(self, x_in: Tensor, c_noise: Tensor, base_prediction: Tensor, context: HeadContext) -> Tensor:
         """x_in = c_in x (B, H, 7), c_noise (B,), base_prediction = D_base (B, H, 7) -> F (B, H, 7)."""
         c = self.noise_embedding(c_noise) + context.cond
         x = self.chunk_proj(x_in) + self.base_prediction_proj(base_prediction) + self.action_pos
-        for block in self.blocks:
-            x = block(x, c, context.tokens)
+        kvs = context.kv if context.kv is not None else [None] * len(self.blocks)
+        for block, kv in zip(self.blocks, kvs, strict=True):
+            x = block(x, c, context.tokens, kv)
         return self.final(x, c)
 
     def raw(self, x: Tensor, sigma: Tensor, base_prediction: Tensor, context: HeadContext) -> Tensor:
