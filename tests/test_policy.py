@@ -258,3 +258,11 @@ def test_benchmark_reports_training_stalls_and_alter_latency():
     xs = result["alter_inference"]["XS"]
     assert xs["trainable_parameters"] > 0 and xs["chunk_ms_vs_base"] > 0
     assert xs[f"chunks_x{BATCHED_CHUNKS}_ms_vs_base"] > 0
+
+
+def test_bench_medians_are_taken_figure_by_figure():
+    from alter.commands.policy import median_of
+
+    runs = [{"a": {"ms": 3.0, "n": 19}, "name": "x"}, {"a": {"ms": 1.0, "n": 19}, "name": "x"},
+            {"a": {"ms": 2.5, "n": 19}, "name": "x"}]  # fmt: skip
+    assert median_of(runs) == {"a": {"ms": 2.5, "n": 19}, "name": "x"}

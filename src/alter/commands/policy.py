@@ -111,6 +111,24 @@ def evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def median_of(runs: list[dict]) -> dict:
+    """The runs' common structure with every number replaced by its median over the runs (ratios
+    included: the median of per-run ratios, each from one run's own base and ALTER times)."""
+    import statistics
+
+    first = runs[0]
+    out = {}
+    for key, value in first.items():
+        if isinstance(value, dict):
+            out[key] = median_of([run[key] for run in runs])
+        elif isinstance(value, (int, float)) and not isinstance(value, bool):
+            median = statistics.median(run[key] for run in runs)
+            out[key] = type(value)(median) if isinstance(value, int) and median == int(median) else median
+        else:
+            out[key] = value
+    return out
+
+
 def bench_policy(args: argparse.Namespace) -> int:
     import platform
 
@@ -135,11 +153,14 @@ def bench_policy(args: argparse.Namespace) -> int:
         scale = get_scale(name)
         steps, batch = plan.get(name, (args.default_steps, None))
         batch = batch or scale.train.batch_size
-        with stage(f"bench {name}: {steps} training steps of batch {batch}, inference"):
-            result = benchmark(
-                _scale_model(name), scale.train, scale.eval, steps, batch, threads=args.threads,
-                head_sizes=args.head_sizes,
-            )  # fmt: skip
+        with stage(f"bench {name}: {args.repeats} x ({steps} training steps of batch {batch}, inference)"):
+            model = _scale_model(name)
+            runs = []
+            for _ in range(args.repeats):
+                runs.append(benchmark(model, scale.train, scale.eval, steps, batch, threads=args.threads,
+                                      head_sizes=args.head_sizes))  # fmt: skip
+        result = median_of(runs)  # each figure: the median over the runs
+        result["runs"] = args.repeats
         report["scales"][name] = result
         train, infer = result["train"], result["inference"]
         print(f"{name}: {result['parameters']['total']:,} parameters, {train['samples_per_s']:.0f} samples/s "
@@ -206,6 +227,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--out", default="results/bench/policy.json")
     parser.add_argument("--scales", nargs="+", default=["default", "paper"], choices=scales)
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--repeats", type=int, default=3, help="runs per scale; every figure is their median")
     parser.add_argument("--default-steps", type=int, default=30, help="timed training steps at default size")
     parser.add_argument("--paper-steps", type=int, default=3, help="timed training steps at paper size")
     parser.add_argument("--paper-batch", type=int, default=16, help="batch at paper size (CPU)")
