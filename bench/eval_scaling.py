@@ -1,13 +1,14 @@
-"""Does an evaluation panel scale with worker processes? The same panel at 1 and at 2 workers.
+"""Does an evaluation panel scale with worker processes and with batched episodes?
 
     .venv/bin/python bench/eval_scaling.py --policy results/default/models/base --task place_return \
-        --episodes 8 --repeats 3 --out results/bench/eval_scaling.json
+        --episodes 8 --repeats 3 --batch-episodes 1 4 --out results/bench/eval_scaling.json
 
 Each run is a fresh `alter.rollout.evaluate_panel` (its episode journal in a new temporary folder, so
 nothing is resumed) with one torch thread per worker, as the DAG's eval rules run it. Reports the median
 wall time of `--repeats` runs per worker count and the speed-up (target: >= 1.8x from 1 to 2 workers),
 plus the panel's successes, which must not depend on the worker count (the episodes are seeded).
-Run it on otherwise idle cores.
+With `--batch-episodes 1 K`, every worker count also runs with groups of K episodes in lockstep
+(`evaluate_panel(batch_episodes=K)`, one batched policy call per round). Run it on idle cores.
 """
 
 import argparse
@@ -28,6 +29,7 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=101)
     parser.add_argument("--workers", type=int, nargs="+", default=[1, 2])
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--batch-episodes", type=int, nargs="+", default=[1])
     parser.add_argument("--out", default="results/bench/eval_scaling.json")
     args = parser.parse_args()
 
@@ -36,24 +38,29 @@ def main() -> None:
     from alter.rollout import evaluate_panel
 
     runs: dict[str, dict] = {}
-    for workers in args.workers:
-        walls, successes = [], set()
-        for _ in range(args.repeats):
-            with tempfile.TemporaryDirectory() as scratch:
-                start = time.perf_counter()
-                report = evaluate_panel(
-                    args.policy, args.task, args.episodes, args.seed,
-                    out=Path(scratch) / "panel.json", workers=workers, progress=False,
-                )  # fmt: skip
-                walls.append(time.perf_counter() - start)
-            successes.add(report["successes"])
-        runs[str(workers)] = {"wall_s": walls, "median_wall_s": statistics.median(walls),
-                              "successes": sorted(successes)}  # fmt: skip
-        print(f"{workers} worker(s): median {statistics.median(walls):.1f} s over {args.repeats} runs "
-              f"({', '.join(f'{w:.1f}' for w in walls)}), successes {sorted(successes)}")  # fmt: skip
-    first, last = str(args.workers[0]), str(args.workers[-1])
-    speedup = runs[first]["median_wall_s"] / runs[last]["median_wall_s"]
-    print(f"speed-up {first} -> {last} workers: {speedup:.2f}x")
+    for batch in args.batch_episodes:
+        for workers in args.workers:
+            walls, successes = [], set()
+            for _ in range(args.repeats):
+                with tempfile.TemporaryDirectory() as scratch:
+                    start = time.perf_counter()
+                    report = evaluate_panel(
+                        args.policy, args.task, args.episodes, args.seed,
+                        out=Path(scratch) / "panel.json", workers=workers, progress=False, batch_episodes=batch,
+                    )  # fmt: skip
+                    walls.append(time.perf_counter() - start)
+                successes.add(report["successes"])
+            key = f"workers={workers},batch={batch}"
+            runs[key] = {"workers": workers, "batch_episodes": batch, "wall_s": walls,
+                         "median_wall_s": statistics.median(walls), "successes": sorted(successes)}  # fmt: skip
+            print(f"{key}: median {statistics.median(walls):.1f} s over {args.repeats} runs "
+                  f"({', '.join(f'{w:.1f}' for w in walls)}), successes {sorted(successes)}")  # fmt: skip
+    base = runs[f"workers={args.workers[0]},batch={args.batch_episodes[0]}"]["median_wall_s"]
+    speedup = {key: base / run["median_wall_s"] for key, run in runs.items()}
+    for key, value in speedup.items():
+        print(
+            f"speed-up of {key} over workers={args.workers[0]},batch={args.batch_episodes[0]}: {value:.2f}x"
+        )
     write_json_atomic(
         args.out,
         {

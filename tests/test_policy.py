@@ -266,3 +266,76 @@ def test_bench_medians_are_taken_figure_by_figure():
     runs = [{"a": {"ms": 3.0, "n": 19}, "name": "x"}, {"a": {"ms": 1.0, "n": 19}, "name": "x"},
             {"a": {"ms": 2.5, "n": 19}, "name": "x"}]  # fmt: skip
     assert median_of(runs) == {"a": {"ms": 2.5, "n": 19}, "name": "x"}
+
+
+class DriftEnv(FakeEnv):
+    """Outcomes that depend on the sampled actions: an episode ends once the agents' summed action[1]
+    leaves [-2, 2] (or at the cap), and succeeds if it left upwards."""
+
+    def reset(self, seed=None, mode=None):
+        self.total = 0.0
+        return super().reset(seed, mode)
+
+    def step(self, actions):
+        observations, capped, info = super().step(actions)
+        self.total += float(sum(a[1] for a in actions))
+        return observations, capped or abs(self.total) > 2.0, info
+
+    def success(self):
+        return self.total > 2.0
+
+
+def make_drift_env(task, **kwargs):
+    return DriftEnv(task, **{**kwargs, "max_steps": 40})
+
+
+def test_row_generators_draw_each_groups_noise_as_its_own_call(tmp_path):
+    policy = DiffusionPolicy.from_checkpoint(saved_policy(tmp_path))
+    groups = [
+        [observation(0, 1), observation(1, 1)],
+        [observation(0, 2), observation(1, 2)],
+        [observation(0, 3)],
+    ]
+    alone = [policy.act(g, generator=torch.Generator().manual_seed(10 + i)) for i, g in enumerate(groups)]
+    row_generators = [(torch.Generator().manual_seed(10 + i), len(g)) for i, g in enumerate(groups)]
+    together = policy.act([o for g in groups for o in g], row_generators=row_generators)
+    np.testing.assert_allclose(together, np.concatenate(alone), rtol=0, atol=1e-6)
+    with pytest.raises(ValueError, match="cover 2 rows"):
+        policy.act([observation(0)] * 3, row_generators=[(torch.Generator(), 2)])
+
+
+def test_batched_episodes_give_the_panel_of_one_episode_at_a_time(tmp_path):
+    """batch_episodes K runs fixed groups in lockstep: per-episode outcomes equal K = 1's, for any
+    worker count, and a K > 1 panel is a panel of its own (hash)."""
+    policy = saved_policy(tmp_path, mean=0.0, std=1.0)  # wide actions: episodes end at different steps
+    strip = lambda r: [{k: v for k, v in e.items() if k != "wall_s"} for e in r["per_episode"]]  # noqa: E731
+    run = lambda **kw: evaluate_panel(policy, "duo", 7, 3, make_env=make_drift_env, progress=False, **kw)  # noqa: E731
+    one = run()
+    assert len({e["length"] for e in one["per_episode"]}) > 1  # the lockstep loop must handle early ends
+    for kwargs in ({"batch_episodes": 3}, {"batch_episodes": 3, "workers": 2}, {"batch_episodes": 8}):
+        batched = run(**kwargs)
+        assert strip(batched) == strip(one), kwargs
+        assert (
+            batched["config_hash"] != one["config_hash"]
+            and batched["batch_episodes"] == kwargs["batch_episodes"]
+        )
+    assert run(batch_episodes=1)["config_hash"] == one["config_hash"]
+
+
+def test_a_batched_panel_resumes_whole_groups(tmp_path):
+    policy = saved_policy(tmp_path)
+    panel = make_panel(5, 5, FakeEnv("duo").modes)
+
+    def crashing_env(task, **kwargs):
+        return FakeEnv(task, fail_at_seed=panel[3]["seed"], **kwargs)
+
+    out = tmp_path / "eval.json"
+    with pytest.raises(RuntimeError, match="simulated crash"):  # group [2, 3] crashes at reset of 3
+        evaluate_panel(policy, "duo", 5, 5, out=out, make_env=crashing_env, progress=False, batch_episodes=2)
+    journal = tmp_path / ".eval.json.episodes.jsonl"
+    assert [json.loads(line)["result"]["index"] for line in journal.read_text().splitlines()] == [0, 1]
+    resets = []
+    report = evaluate_panel(policy, "duo", 5, 5, out=out, make_env=counting_env(resets), progress=False,
+                            batch_episodes=2)  # fmt: skip
+    assert report["resumed_episodes"] == 2 and [e["index"] for e in report["per_episode"]] == list(range(5))
+    assert sorted(s for s in resets if s is not None) == sorted(panel[i]["seed"] for i in (2, 3, 4))

@@ -141,7 +141,12 @@ class DiffusionPolicy(nn.Module):
         return denoise
 
     @torch.inference_mode()
-    def sample_normalised(self, obs: dict[str, Tensor], generator: torch.Generator | None) -> Tensor:
+    def sample_normalised(
+        self,
+        obs: dict[str, Tensor],
+        generator: torch.Generator | None,
+        row_generators: Sequence[tuple[torch.Generator, int]] | None = None,
+    ) -> Tensor:
         """z-scored action chunks (B, H, 7) from normalised observations."""
         cfg = self.eval_config
         batch = next(iter(obs.values())).shape[0]
@@ -152,20 +157,29 @@ class DiffusionPolicy(nn.Module):
         shape = (batch, self.model_config.horizon, self.model_config.action_dim)
         denoise = self.denoise_fn(context, uncond, cfg.guidance)
         return edm.sample(
-            denoise, shape, cfg.steps, cfg.sampler, generator, device=self.device, noise_scale=cfg.noise_scale
-        )
+            denoise, shape, cfg.steps, cfg.sampler, generator, device=self.device, noise_scale=cfg.noise_scale,
+            row_generators=row_generators,
+        )  # fmt: skip
 
     @torch.inference_mode()
     def act(
-        self, observations: Sequence[dict[str, Any]], generator: torch.Generator | int | None = None
+        self,
+        observations: Sequence[dict[str, Any]],
+        generator: torch.Generator | int | None = None,
+        row_generators: Sequence[tuple[torch.Generator, int]] | None = None,
     ) -> np.ndarray:
-        """Action chunks (B, H, 7) in env units, clipped to [-1, 1], one per observation dict."""
+        """Action chunks (B, H, 7) in env units, clipped to [-1, 1], one per observation dict.
+
+        `row_generators` [(generator, n), ...]: consecutive groups of n observations (e.g. the agents
+        of several episodes in one call) draw their noise from their own generators, as separate
+        `act(group, generator)` calls would.
+        """
         if isinstance(generator, int):
             generator = torch.Generator().manual_seed(generator)
         was_training = self.training
         self.eval()
         try:
-            z = self.sample_normalised(self.stack_observations(observations), generator)
+            z = self.sample_normalised(self.stack_observations(observations), generator, row_generators)
         finally:
             self.train(was_training)
         return self.normalisers["actions"].unnormalise(z).clamp(-1.0, 1.0).cpu().numpy()

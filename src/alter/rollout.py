@@ -130,6 +130,63 @@ def run_episode(
     return result
 
 
+def run_episodes(
+    envs: Sequence[Any],
+    policy: Any,
+    jobs: Sequence[dict[str, Any]],
+    replan_every: int,
+    max_steps: int,
+) -> list[dict[str, Any]]:
+    """Several episodes in lockstep, one env each, with one batched `policy.act` per replanning round.
+
+    Episode i runs jobs[i] ({index, seed, mode, noise_seed}) in envs[i] exactly as `run_episode`
+    would (same observations per agent, the same noise from its own generator: `row_generators`),
+    except that its agents' rows share the call with the other unfinished episodes' rows. Results
+    are `run_episode`'s dicts plus the index, in job order; wall_s is measured from the group's start.
+    """
+    start = time.perf_counter()
+    if len(envs) < len(jobs):
+        raise ValueError(f"{len(jobs)} episodes need as many envs, got {len(envs)}")
+    live = []
+    for env, job in zip(envs, jobs, strict=False):
+        live.append({
+            "env": env, "job": job, "obs": env.reset(seed=job["seed"], mode=job["mode"]), "steps": 0,
+            "plans": 0, "done": False, "generator": torch.Generator().manual_seed(job["noise_seed"]),
+        })  # fmt: skip
+    results: dict[int, dict[str, Any]] = {}
+    while True:
+        active = [e for e in live if not e["done"] and e["steps"] < max_steps]
+        for e in live:
+            if e not in active and e["job"]["index"] not in results:
+                results[e["job"]["index"]] = _episode_result(e, start)
+        if not active:
+            break
+        observations = [o for e in active for o in e["obs"]]
+        chunks = policy.act(
+            observations, row_generators=[(e["generator"], e["env"].n_agents) for e in active]
+        )
+        row = 0
+        for e in active:
+            env, n = e["env"], e["env"].n_agents
+            own = chunks[row : row + n]
+            row += n
+            e["plans"] += 1
+            for k in range(min(replan_every, own.shape[1])):
+                e["obs"], e["done"], _ = env.step([own[agent, k] for agent in range(n)])
+                e["steps"] += 1
+                if e["done"] or e["steps"] >= max_steps:
+                    break
+            if e["done"] or e["steps"] >= max_steps:
+                results[e["job"]["index"]] = _episode_result(e, start)
+    return [results[job["index"]] for job in jobs]
+
+
+def _episode_result(e: dict[str, Any], start: float) -> dict[str, Any]:
+    job = e["job"]
+    return {"index": job["index"], "seed": job["seed"], "mode": job["mode"], "success": bool(e["env"].success()),
+            "length": e["steps"], "plans": e["plans"], "wall_s": time.perf_counter() - start}  # fmt: skip
+
+
 # --- worker processes ------------------------------------------------------------------------
 
 _WORKER: dict[str, Any] = {}
@@ -155,13 +212,15 @@ def _init_worker(
     policy_path: str,
     sampling: EvalConfig,
     threads: int,
+    batch_episodes: int = 1,
 ) -> None:
     torch.set_num_threads(threads)
     make_env = make_env or _default_env_factory()
     load_policy = load_policy or _default_policy_loader()
     policy = load_policy(policy_path)
     policy.eval_config = sampling
-    _WORKER.update(env=make_env(task, **env_kwargs), policy=policy)
+    envs = [make_env(task, **env_kwargs) for _ in range(batch_episodes)]
+    _WORKER.update(env=envs[0], envs=envs, policy=policy)
 
 
 def _run_panel_episode(job: dict[str, Any]) -> dict[str, Any]:
@@ -178,6 +237,11 @@ def _run_panel_episode(job: dict[str, Any]) -> dict[str, Any]:
     return {"index": job["index"], **result}
 
 
+def _run_panel_group(jobs: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    first = jobs[0]
+    return run_episodes(_WORKER["envs"], _WORKER["policy"], jobs, first["replan_every"], first["max_steps"])
+
+
 def _worker_pool(processes: int, init_args: tuple):
     """Spawned worker processes, each with its own env and policy (see _init_worker)."""
     context = multiprocessing.get_context("spawn")
@@ -185,8 +249,8 @@ def _worker_pool(processes: int, init_args: tuple):
 
 
 def _close_worker() -> None:
-    env = _WORKER.pop("env", None)
-    if env is not None:
+    _WORKER.pop("env", None)
+    for env in _WORKER.pop("envs", []):
         env.close()
 
 
@@ -254,11 +318,18 @@ def evaluate_panel(
     make_env: EnvFactory | None = None,
     load_policy: PolicyLoader | None = None,
     progress: bool = True,
+    batch_episodes: int = 1,
 ) -> dict[str, Any]:
     """Run the panel of (task, n_episodes, panel_seed) and return (and write, if `out`) its JSON.
 
     `make_env` / `load_policy` default to alter.envs.make and alter.policy.load_policy (any policy
     kind); both must be picklable (module-level) when workers > 1.
+
+    `batch_episodes` K > 1 runs the panel in fixed groups of K consecutive episodes, each group in
+    lockstep with one batched policy call per round (`run_episodes`): each episode keeps its own
+    noise, but its rows share a batch, so float rounding may differ from K = 1; the groups do not
+    depend on `workers`, so neither do the results. K is part of the panel's identity, and a group
+    reaches the journal only once all its episodes have finished.
     """
     from tqdm import tqdm
 
@@ -266,8 +337,11 @@ def evaluate_panel(
     from alter.io import write_json_atomic
     from alter.provenance import config_hash, package_versions
 
-    if n_episodes < 1 or workers < 1:
-        raise AlterError(f"episodes = {n_episodes}, workers = {workers}: both must be at least 1")
+    if n_episodes < 1 or workers < 1 or batch_episodes < 1:
+        raise AlterError(
+            f"episodes = {n_episodes}, workers = {workers}, batch_episodes = {batch_episodes}: "
+            "each must be at least 1"
+        )
     start = time.perf_counter()
     make_env = make_env or _default_env_factory()
     load_policy_fn = load_policy or _default_policy_loader()
@@ -296,6 +370,8 @@ def evaluate_panel(
         "env": {k: list(v) if isinstance(v, tuple) else v for k, v in env_kwargs.items()},
         "policy": policy.checkpoint_config() if hasattr(policy, "checkpoint_config") else {},
     }
+    if batch_episodes > 1:  # K = 1 keeps the identity (and hash) panels had before K existed
+        described["batch_episodes"] = batch_episodes
     panel_hash = config_hash(described)
     policy_sha = policy_weights_sha256(policy_path)
     # finished episodes go to a journal beside `out`, so a killed panel resumes where it stopped and
@@ -309,6 +385,11 @@ def evaluate_panel(
         LOG.info(
             "evaluate %s: resuming with %d of %d episodes from %s", task, resumed, len(jobs), journal.path
         )
+    if batch_episodes > 1:  # whole groups only: a group is journalled once all of it has finished
+        groups = [jobs[i : i + batch_episodes] for i in range(0, len(jobs), batch_episodes)]
+        groups = [g for g in groups if not all(job["index"] in done_indices for job in g)]
+        results = [r for r in results if not any(r["index"] in {j["index"] for j in g} for g in groups)]
+        resumed = len(results)
     jobs = [job for job in jobs if job["index"] not in done_indices]
 
     def finished(result: dict[str, Any]) -> None:
@@ -322,6 +403,23 @@ def evaluate_panel(
     )
     if not jobs:
         env.close()
+    elif batch_episodes > 1:
+        env.close()
+        init_args = (make_env, load_policy, task, env_kwargs, policy_path, sampling, threads_per_worker,
+                     batch_episodes)  # fmt: skip
+        if workers <= 1:
+            _init_worker(*init_args)
+            try:
+                for group in groups:
+                    for result in _run_panel_group(group):
+                        finished(result)
+            finally:
+                _close_worker()
+        else:
+            with _worker_pool(min(workers, len(groups)), init_args) as pool:
+                for group_results in pool.imap_unordered(_run_panel_group, groups):
+                    for result in group_results:
+                        finished(result)
     elif workers <= 1:
         policy.eval_config = sampling
         torch.set_num_threads(threads_per_worker)
@@ -354,6 +452,7 @@ def evaluate_panel(
         "config_hash": panel_hash,
         "versions": package_versions(),
         "workers": workers,
+        "batch_episodes": batch_episodes,
         "resumed_episodes": resumed,
         "wall_time_s": time.perf_counter() - start,
     }

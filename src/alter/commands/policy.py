@@ -106,6 +106,7 @@ def evaluate(args: argparse.Namespace) -> int:
         sampling=sampling,
         robot=args.robot,
         threads_per_worker=args.threads_per_worker,
+        batch_episodes=args.batch_episodes,
     )
     print(f"{args.task}: {report['successes']}/{report['episodes']} successes -> {args.out}")
     return 0
@@ -214,6 +215,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--out", required=True, metavar="FILE.json")
     parser.add_argument("--workers", type=int, default=1, help="parallel episode processes")
     parser.add_argument("--threads-per-worker", type=int, default=1)
+    parser.add_argument(
+        "--batch-episodes", type=int, default=1,
+        help="run fixed groups of K episodes in lockstep, one batched policy call per round (1 = one at a time)",
+    )  # fmt: skip
     parser.add_argument("--robot", default="Kinova3")
     parser.add_argument("--sampler", choices=("heun", "euler"), help="override the checkpoint's eval.sampler")
     parser.add_argument("--sampler-steps", type=int, help="override eval.steps")

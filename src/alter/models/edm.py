@@ -10,7 +10,7 @@ Algorithm 1 of Karras et al. (Heun, Euler on the last step to sigma = 0); the au
 plain Euler, available here as a switch.
 """
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import torch
 from torch import Tensor, nn
@@ -167,8 +167,13 @@ def sample(
     dtype: torch.dtype = torch.float32,
     device: torch.device | str = "cpu",
     noise_scale: float = 1.0,
+    row_generators: Sequence[tuple[torch.Generator | None, int]] | None = None,
 ) -> Tensor:
     """Draw x_0 ~ N(0, (noise_scale sigma_max)^2 I) and integrate the ODE to sigma = 0 with the named solver.
+
+    `row_generators` [(generator, n), ...] (n summing to shape[0]) draws each group of n consecutive
+    rows from its own generator, exactly the noise `sample` with shape (n, ...) and that generator
+    would draw: batching several episodes' calls then leaves each episode's noise unchanged.
 
     noise_scale = 1 is the exact sampler; below 1 it draws the start closer to the origin, which at
     sigma_max (where D is the conditional mean) moves samples towards the conditional mean chunk
@@ -180,5 +185,10 @@ def sample(
     if sampler not in SAMPLERS:
         raise ValueError(f"unknown sampler {sampler!r}; allowed: {', '.join(SAMPLERS)}")
     sigmas = karras_sigmas(n_steps, sigma_min, sigma_max, rho)
-    x = (torch.randn(shape, generator=generator, dtype=dtype) * (noise_scale * sigmas[0].item())).to(device)
+    if row_generators is None:
+        row_generators = [(generator, shape[0])]
+    if sum(n for _, n in row_generators) != shape[0]:
+        raise ValueError(f"row_generators cover {sum(n for _, n in row_generators)} rows, not {shape[0]}")
+    draws = [torch.randn((n, *shape[1:]), generator=g, dtype=dtype) for g, n in row_generators]
+    x = ((draws[0] if len(draws) == 1 else torch.cat(draws)) * (noise_scale * sigmas[0].item())).to(device)
     return SAMPLERS[sampler](denoise, x, sigmas)
