@@ -287,6 +287,17 @@ def test_fast_control_matches_robosuites_controller(place_wipe):
     assert np.abs(fast[-1] - fast[0]).max() > 0.1  # the arms did move
 
 
+def test_one_compiled_call_per_arm_substep_matches_the_python_path(place_wipe, monkeypatch):
+    """ArmTorques.apply (one numba call: OSC law, clip, ctrl writes) == apply_reference."""
+    from alter.envs.control import ArmTorques
+
+    compiled = _random_rollout(place_wipe, seed=5, mode=1, steps=12)
+    monkeypatch.setattr(ArmTorques, "apply", ArmTorques.apply_reference)
+    reference = _random_rollout(place_wipe, seed=5, mode=1, steps=12)
+    assert np.abs(compiled - reference).max() < 1e-12
+    assert np.abs(compiled[-1] - compiled[0]).max() > 0.1
+
+
 def test_mode_from_seed_and_explicit_mode_agree(place_return):
     place_return.reset(seed=11)
     mode = place_return.mode

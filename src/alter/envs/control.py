@@ -60,6 +60,26 @@ def osc_law(jacp, jacr, cjacp, cjacr, qvel, qpos, qvel_index, qpos_index, mass_m
     return torques
 
 
+@numba.njit(cache=True)
+def clipped_osc_torques(jacp, jacr, cjacp, cjacr, qvel, qpos, qvel_index, qpos_index, mass_matrix_full,
+                        site_xpos, site_xmat, center_site, ref_site, goal_pos, goal_ori, kp, kd, initial_joint,
+                        qfrc_bias, uncoupling, low, high, ctrl, arm_act, grip_act, grip_ctrl):  # fmt: skip
+    """One arm's substep in a single compiled call: osc_law on the site poses and bias forces read
+    from the full MuJoCo arrays, clipped to the actuator range (as np.clip) and written into `ctrl`
+    with the gripper command. The same numbers as ArmTorques.apply_reference, fewer Python calls."""
+    bias = np.empty(qvel_index.shape[0])
+    for a in range(qvel_index.shape[0]):
+        bias[a] = qfrc_bias[qvel_index[a]]
+    torques = osc_law(jacp, jacr, cjacp, cjacr, qvel, qpos, qvel_index, qpos_index, mass_matrix_full,
+                      site_xpos[center_site], site_xmat[center_site].reshape(3, 3), site_xpos[ref_site],
+                      site_xmat[ref_site].reshape(3, 3), goal_pos, goal_ori, kp, kd, initial_joint, bias,
+                      uncoupling)  # fmt: skip
+    for a in range(arm_act.shape[0]):
+        ctrl[arm_act[a]] = min(max(torques[a], low[a]), high[a])
+    for g in range(grip_act.shape[0]):
+        ctrl[grip_act[g]] = grip_ctrl[g]
+
+
 class ArmTorques:
     """Per-substep torques of one single-arm robot under robosuite's OSC (fixed impedance, no
     interpolator, input frame "base") plus its gripper command."""
@@ -84,6 +104,8 @@ class ArmTorques:
         self.arm_low = model.actuator_ctrlrange[self.arm_act, 0].copy()
         self.arm_high = model.actuator_ctrlrange[self.arm_act, 1].copy()
         self.grip_act = np.asarray(robot._ref_actuators_indexes_dict[self.gripper_name])
+        self.arm_act_i = self.arm_act.astype(np.int64)
+        self.grip_act_i = self.grip_act.astype(np.int64)
         grip_range = model.actuator_ctrlrange[self.grip_act]
         self.grip_low, self.grip_high = grip_range[:, 0].copy(), grip_range[:, 1].copy()
         nv = model.nv
@@ -108,10 +130,31 @@ class ArmTorques:
         # the gripper command depends on the goal only: reuse it for the other substeps
         self.grip_ctrl = np.clip(applied[self.gripper_name], self.grip_low, self.grip_high)
         ctrl[self.grip_act] = self.grip_ctrl
+        # the goal is fixed for the rest of the control step (no interpolator)
+        self._goal_pos = np.asarray(osc.goal_pos, dtype=np.float64)
+        self._goal_ori = np.ascontiguousarray(osc.goal_ori, dtype=np.float64)
+        self._uncoupling = bool(osc.uncoupling)
+        self._grip_ctrl = np.broadcast_to(
+            np.asarray(self.grip_ctrl, dtype=np.float64), self.grip_act.shape
+        ).copy()
 
     def apply(self, mass_matrix_full, ctrl) -> None:
         """Any later substep: robosuite's OSC law on the fresh state, written into `ctrl` with the
-        gripper command."""
+        gripper command, in one compiled call (clipped_osc_torques)."""
+        data = self.sim.data._data
+        model = self.sim.model._model
+        mujoco.mj_jacSite(model, data, self._jacp, self._jacr, self.ref_site)
+        mujoco.mj_jacSite(model, data, self._cjacp, self._cjacr, self.center_site)
+        clipped_osc_torques(
+            self._jacp, self._jacr, self._cjacp, self._cjacr, data.qvel, data.qpos, self.qvel_index,
+            self.qpos_index, mass_matrix_full, data.site_xpos, data.site_xmat, self.center_site,
+            self.ref_site, self._goal_pos, self._goal_ori, self._kp, self._kd, self._initial_joint,
+            data.qfrc_bias, self._uncoupling, self.arm_low, self.arm_high, ctrl, self.arm_act_i,
+            self.grip_act_i, self._grip_ctrl,
+        )  # fmt: skip
+
+    def apply_reference(self, mass_matrix_full, ctrl) -> None:
+        """`apply` step by step in Python around osc_law (the previous hot path; tests compare them)."""
         data = self.sim.data._data
         model = self.sim.model._model
         osc = self.osc
