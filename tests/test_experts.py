@@ -1,5 +1,7 @@
 """Scripted experts: one short episode per task, every mode on the slow path."""
 
+import contextlib
+
 import numpy as np
 import pytest
 
@@ -78,21 +80,29 @@ def test_expert_succeeds_in_every_mode(task):
         env.close()
 
 
-def test_action_noise_records_the_experts_action_and_is_reproducible():
-    """DART-style demos: the executed actions carry noise, the recorded ones are the expert's own."""
-    env = envs.make("place_return")
-    executed = []
-    step = env.step
+@contextlib.contextmanager
+def executed_actions(env):
+    """The concatenated actions the env is stepped with while inside the block."""
+    executed, step = [], env.step
 
     def spy(actions):
         executed.append(np.concatenate(actions).copy())
         return step(actions)
 
+    env.step = spy
+    try:
+        yield executed
+    finally:
+        env.step = step
+
+
+def test_action_noise_records_the_experts_action_and_is_reproducible():
+    """DART-style demos: the executed actions carry noise, the recorded ones are the expert's own."""
+    env = envs.make("place_return")
     try:
         clean = run_episode(env, seed=7, mode=0)
-        env.step = spy
-        noisy = run_episode(env, seed=7, mode=0, action_noise=0.1)
-        env.step = step
+        with executed_actions(env) as executed:
+            noisy = run_episode(env, seed=7, mode=0, action_noise=0.1)
         again = run_episode(env, seed=7, mode=0, action_noise=0.1)
         assert clean.success and noisy.success
         # same initial state, so the expert's first action is the same with or without noise
@@ -113,17 +123,9 @@ def test_action_noise_records_the_experts_action_and_is_reproducible():
 def test_gripper_noise_only_closes_falsely_while_the_expert_holds_open():
     """False closes: executed CLOSE for 2-6 steps where the record says OPEN; never the other way."""
     env = envs.make("place_return")
-    executed = []
-    step = env.step
-
-    def spy(actions):
-        executed.append(np.concatenate(actions).copy())
-        return step(actions)
-
     try:
-        env.step = spy
-        episode = run_episode(env, seed=7, mode=0, gripper_noise=0.1)
-        env.step = step
+        with executed_actions(env) as executed:
+            episode = run_episode(env, seed=7, mode=0, gripper_noise=0.1)
         done, recorded = np.array(executed)[:, 6], np.array(episode.actions)[:, 6]
         flipped = done != recorded
         assert flipped.any()

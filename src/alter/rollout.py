@@ -380,16 +380,17 @@ def evaluate_panel(
     indices = {job["index"] for job in jobs}
     results = [r for r in journal.load() if r["index"] in indices]
     done_indices = {r["index"] for r in results}
+    if batch_episodes > 1:  # whole groups only: a group is journalled once all of it has finished
+        groups = [jobs[i : i + batch_episodes] for i in range(0, len(jobs), batch_episodes)]
+        groups = [g for g in groups if not all(job["index"] in done_indices for job in g)]
+        rerun = {job["index"] for g in groups for job in g}
+        results = [r for r in results if r["index"] not in rerun]
+        done_indices -= rerun
     resumed = len(results)
     if resumed:
         LOG.info(
             "evaluate %s: resuming with %d of %d episodes from %s", task, resumed, len(jobs), journal.path
         )
-    if batch_episodes > 1:  # whole groups only: a group is journalled once all of it has finished
-        groups = [jobs[i : i + batch_episodes] for i in range(0, len(jobs), batch_episodes)]
-        groups = [g for g in groups if not all(job["index"] in done_indices for job in g)]
-        results = [r for r in results if not any(r["index"] in {j["index"] for j in g} for g in groups)]
-        resumed = len(results)
     jobs = [job for job in jobs if job["index"] not in done_indices]
 
     def finished(result: dict[str, Any]) -> None:
@@ -404,18 +405,21 @@ def evaluate_panel(
     if not jobs:
         env.close()
     elif batch_episodes > 1:
-        env.close()
-        init_args = (make_env, load_policy, task, env_kwargs, policy_path, sampling, threads_per_worker,
-                     batch_episodes)  # fmt: skip
-        if workers <= 1:
-            _init_worker(*init_args)
+        if workers <= 1:  # in this process: the policy and env already loaded, K - 1 more envs
+            policy.eval_config = sampling
+            torch.set_num_threads(threads_per_worker)
+            envs = [env] + [make_env(task, **env_kwargs) for _ in range(batch_episodes - 1)]
             try:
                 for group in groups:
-                    for result in _run_panel_group(group):
+                    for result in run_episodes(envs, policy, group, sampling.replan_every, max_steps):
                         finished(result)
             finally:
-                _close_worker()
+                for e in envs:
+                    e.close()
         else:
+            env.close()
+            init_args = (make_env, load_policy, task, env_kwargs, policy_path, sampling, threads_per_worker,
+                         batch_episodes)  # fmt: skip
             with _worker_pool(min(workers, len(groups)), init_args) as pool:
                 for group_results in pool.imap_unordered(_run_panel_group, groups):
                     for result in group_results:
