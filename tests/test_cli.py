@@ -1,3 +1,4 @@
+import os
 import subprocess
 import sys
 
@@ -37,3 +38,18 @@ def test_debug_shows_the_traceback():
 def test_check_render_draws_a_frame(capsys):
     assert main(["check-render", "--size", "48"]) == 0
     assert "rendering ok" in capsys.readouterr().out
+
+
+def test_omp_wait_policy_passive_only_when_sharing_cores(monkeypatch):
+    from alter.cli import set_omp_wait_policy
+
+    for name in ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT"):
+        monkeypatch.delenv(name, raising=False)
+    assert set_omp_wait_policy(2, cores=2) is None  # the job owns the cores: keep the default spin
+    assert set_omp_wait_policy(None, cores=2) is None
+    assert "OMP_WAIT_POLICY" not in os.environ
+    assert set_omp_wait_policy(1, cores=2) == "PASSIVE"  # siblings share the cores
+    assert os.environ["OMP_WAIT_POLICY"] == "PASSIVE"
+    monkeypatch.setenv("OMP_WAIT_POLICY", "ACTIVE")  # the caller's choice wins
+    assert set_omp_wait_policy(1, cores=2) is None
+    assert os.environ["OMP_WAIT_POLICY"] == "ACTIVE"

@@ -38,14 +38,32 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def set_omp_wait_policy(threads: int | None, cores: int | None = None) -> str | None:
+    """Choose how idle OpenMP threads wait, before torch is imported; returns the policy set, if any.
+
+    A job whose torch threads fill every core it may use (Snakemake's `{threads}` = `--cores`, a SLURM
+    allocation) keeps OpenMP's default short spin: passive waiting costs it ~25 % of training speed
+    (measured, docs/policy.md: 1,550 vs 1,180 samples/s). A job with fewer threads than cores shares
+    them with sibling jobs, and there spinning threads slow torch up to ~5x (133-550 vs 760 samples/s
+    beside one busy core), so its threads wait passively. The caller's own OMP_WAIT_POLICY or
+    GOMP_SPINCOUNT always wins.
+    """
+    if "OMP_WAIT_POLICY" in os.environ or "GOMP_SPINCOUNT" in os.environ:
+        return None
+    if cores is None:
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    if threads is not None and threads < cores:
+        os.environ["OMP_WAIT_POLICY"] = "PASSIVE"
+        return "PASSIVE"
+    return None
+
+
 def main(argv: list[str] | None = None) -> int:
     # Headless rendering: EGL on Mesa's llvmpipe unless the caller chose (osmesa also works).
     os.environ.setdefault("MUJOCO_GL", "egl")
-    # OpenMP threads that spin while waiting make torch ~4x slower whenever another job shares the
-    # cores (measured: 92-109 ms vs 24-47 ms per training step); passive waiting costs nothing idle.
-    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     parser = build_parser()
     args = parser.parse_args(argv)
+    set_omp_wait_policy(getattr(args, "threads", None))
     try:
         result = args.func(args)
     except AlterError as error:
