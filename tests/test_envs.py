@@ -343,3 +343,43 @@ def test_sim_schema_defaults_match_the_code():
         "place_return",
         "wipe_return",
     }
+
+
+def test_first_substep_goal_and_torques_match_robosuites_set_goal(place_wipe, monkeypatch):
+    """ArmTorques.policy_substep (own goal, gripper command, one compiled call) gives robosuite's
+    goal_pos, goal_ori and ctrl on the same state, actions outside [-1, 1] (clipped) included."""
+    from alter.envs.control import ArmTorques
+
+    fast_path = ArmTorques.policy_substep
+    compared = []
+
+    def both(self, action, mass_matrix, ctrl):
+        if not (self.fast_goal and self.osc.new_update):  # robosuite's cached kinematics: its own code
+            compared.append(False)
+            return ArmTorques.policy_substep_reference(self, action, mass_matrix, ctrl)
+        grip_state = np.array(self.gripper.current_action)
+        ref_ctrl = np.array(ctrl)
+        ArmTorques.policy_substep_reference(self, action, mass_matrix, ref_ctrl)
+        ref = (np.array(self.osc.goal_pos), np.array(self.osc.goal_ori), ref_ctrl, self._grip_ctrl.copy())
+        self.gripper.current_action = grip_state
+        fast_path(self, action, mass_matrix, ctrl)
+        got = (self.osc.goal_pos, self.osc.goal_ori, ctrl, self._grip_ctrl)
+        for a, b in zip(ref, got, strict=True):
+            assert np.abs(np.asarray(a) - np.asarray(b)).max() < 1e-9
+        compared.append(True)
+
+    monkeypatch.setattr(ArmTorques, "policy_substep", both)
+    raw = place_wipe.env
+    rng = np.random.default_rng(4)
+    place_wipe.reset(seed=11, mode=0)
+    grips = []
+    for t in range(30):
+        a = rng.uniform(-2.5, 2.5, size=(2, 7))
+        a[:, 6] = 1.0 if t % 10 < 5 else -1.0  # close, then open
+        if t % 7 == 3:
+            a[:, :6] = 0.0  # the zero-rotation case
+        raw.step(a.reshape(-1))
+        grips.append([arm.grip_ctrl.copy() for arm in raw._arms])
+    assert compared.count(True) == 2 * 29  # robosuite's code alone only on the first step after reset
+    grips = np.array(grips)
+    assert np.ptp(grips) > 0.01  # the gripper commands did change

@@ -3,17 +3,22 @@
 robosuite computes a robot's torques at every 2 ms physics substep through ~40 Python calls per arm
 (controller bookkeeping, name lookups, two Jacobian calls per site, a second base-pose lookup, the
 gripper controller). Only the OSC law itself depends on the substep's state; the goal is set once per
-control step. `ArmTorques` runs robosuite's own code on the first substep of a control step (goal
-update, torques, the gripper command, which depends on the goal only) and evaluates the OSC law on
-the other substeps with the same operations in one compiled call (osc_law), reusing robosuite's own numba kernels
-(opspace_matrices, nullspace_torques, orientation_error). tests/test_envs.py checks that trajectories
-agree with robosuite's FixedBaseRobot.control to float rounding.
+control step. `ArmTorques.policy_substep` (the first substep of a control step) computes the goal from
+the delta-pose action as robosuite's OperationalSpaceController.set_goal does (input clipping and
+scaling, base frame, "achieved" goal update) and the gripper command as robosuite's gripper model and
+SimpleGripController do, then the torques, in one compiled call (policy_torques); robosuite's own
+code remains as `policy_substep_reference`. The other substeps evaluate the OSC law with the same
+operations in one compiled call (osc_law), reusing robosuite's own numba kernels (opspace_matrices,
+nullspace_torques, orientation_error, quat2mat). tests/test_envs.py checks that trajectories agree
+with robosuite's FixedBaseRobot.control to float rounding.
 """
-
 import mujoco
 import numba
 import numpy as np
+import robosuite.utils.transform_utils as T
+from robosuite.controllers.composite.composite_controller import CompositeController
 from robosuite.controllers.parts.arm.osc import OperationalSpaceController
+from robosuite.controllers.parts.gripper.simple_grip import SimpleGripController
 from robosuite.utils.control_utils import nullspace_torques, opspace_matrices, orientation_error
 
 
@@ -80,6 +85,74 @@ def clipped_osc_torques(jacp, jacr, cjacp, cjacr, qvel, qpos, qvel_index, qpos_i
         ctrl[grip_act[g]] = grip_ctrl[g]
 
 
+@numba.njit(cache=True)
+def axisangle_matrix(rotvec):
+    """Rotation matrix of an axis-angle vector through robosuite's axisangle2quat and (compiled)
+    quat2mat, whose float32 arithmetic it inherits."""
+    angle = np.linalg.norm(rotvec)
+    quat = np.zeros(4)  # x, y, z, w
+    if angle == 0.0:
+        quat[3] = 1.0
+    else:
+        for i in range(3):
+            quat[i] = rotvec[i] / angle * np.sin(angle / 2.0)
+        quat[3] = np.cos(angle / 2.0)
+    return T.quat2mat(quat)
+
+
+@numba.njit(cache=True)
+def delta_pose_goal(action, in_min, in_max, scale, in_mid, out_mid, origin_pos, origin_ori, ref_pos, ref_ori):
+    """OSC goal (position, orientation) in the base frame from a 6-D delta-pose action: clip to the
+    input range, map linearly to the output range, add to the achieved pose seen from the base."""
+    delta = np.empty(6)
+    for i in range(6):
+        delta[i] = (min(max(action[i], in_min[i]), in_max[i]) - in_mid[i]) * scale[i] + out_mid[i]
+    # inverse base pose applied to the site pose (4x4 homogeneous product, as robosuite forms it)
+    base_inv = np.eye(4)
+    base_inv[:3, :3] = origin_ori.T
+    base_inv[:3, 3] = -np.dot(origin_ori.T, origin_pos)
+    site = np.eye(4)
+    site[:3, :3] = ref_ori
+    site[:3, 3] = ref_pos
+    in_base = np.dot(base_inv, site)
+    goal_pos = in_base[:3, 3] + delta[0:3]
+    goal_ori = np.dot(axisangle_matrix(delta[3:6]), np.ascontiguousarray(in_base[:3, :3]))
+    return goal_pos, goal_ori
+
+
+@numba.njit(cache=True)
+def policy_torques(jacp, jacr, cjacp, cjacr, qvel, qpos, qvel_index, qpos_index, mass_matrix_full,
+                   site_xpos, site_xmat, center_site, ref_site, arm_action, in_min, in_max, scale, in_mid,
+                   out_mid, kp, kd, initial_joint, qfrc_bias, uncoupling, low, high, ctrl, arm_act,
+                   grip_cmd, grip_in_min, grip_in_max, grip_scale, grip_in_mid, grip_out_mid, grip_bias,
+                   grip_weight, grip_low, grip_high, grip_act, grip_ctrl):  # fmt: skip
+    """First substep of a control step in one compiled call: the OSC goal (delta_pose_goal), the
+    gripper command (SimpleGripController's scaling of the gripper model's command, clipped to the
+    actuator range, written into `grip_ctrl`) and clipped_osc_torques. Returns the goal."""
+    goal_pos, goal_ori = delta_pose_goal(
+        arm_action, in_min, in_max, scale, in_mid, out_mid, site_xpos[center_site],
+        site_xmat[center_site].reshape(3, 3), site_xpos[ref_site], site_xmat[ref_site].reshape(3, 3),
+    )  # fmt: skip
+    for g in range(grip_ctrl.shape[0]):
+        c = (min(max(grip_cmd[g], grip_in_min[g]), grip_in_max[g]) - grip_in_mid[g]) * grip_scale[g]
+        v = grip_bias[g] + grip_weight[g] * (c + grip_out_mid[g])
+        grip_ctrl[g] = min(max(v, grip_low[g]), grip_high[g])
+    clipped_osc_torques(jacp, jacr, cjacp, cjacr, qvel, qpos, qvel_index, qpos_index, mass_matrix_full,
+                        site_xpos, site_xmat, center_site, ref_site, goal_pos, goal_ori, kp, kd, initial_joint,
+                        qfrc_bias, uncoupling, low, high, ctrl, arm_act, grip_act, grip_ctrl)  # fmt: skip
+    return goal_pos, goal_ori
+
+
+def _scaling(ctrl):
+    """A robosuite controller's input clip range and linear map to its output range, as arrays."""
+    in_min = np.asarray(ctrl.input_min, dtype=np.float64)
+    in_max = np.asarray(ctrl.input_max, dtype=np.float64)
+    out_min = np.asarray(ctrl.output_min, dtype=np.float64)
+    out_max = np.asarray(ctrl.output_max, dtype=np.float64)
+    scale = np.abs(out_max - out_min) / np.abs(in_max - in_min)
+    return in_min, in_max, scale, (in_max + in_min) / 2.0, (out_max + out_min) / 2.0
+
+
 class ArmTorques:
     """Per-substep torques of one single-arm robot under robosuite's OSC (fixed impedance, no
     interpolator, input frame "base") plus its gripper command."""
@@ -114,10 +187,73 @@ class ArmTorques:
         self._cjacp = np.zeros((3, nv))
         self._cjacr = np.zeros((3, nv))
         self.grip_ctrl = None
+        self._kp = np.asarray(self.osc.kp, dtype=np.float64)
+        self._kd = np.asarray(self.osc.kd, dtype=np.float64)
+        self._initial_joint = np.asarray(self.osc.initial_joint, dtype=np.float64)
+        self._uncoupling = bool(self.osc.uncoupling)
+        self.gripper = robot.gripper[self.arm]
+        self.grip_controller = cc.part_controllers[self.gripper_name]
+        self.arm_slice = slice(*cc._action_split_indexes[self.arm])
+        self.grip_slice = slice(*cc._action_split_indexes[self.gripper_name])
+        osc, gc = self.osc, self.grip_controller
+        # the configurations policy_substep mirrors; any other runs robosuite's code
+        self.fast_goal = (
+            type(cc) is CompositeController
+            and osc.impedance_mode == "fixed"
+            and osc.input_type == "delta"
+            and osc.use_ori
+            and osc.position_limits is None
+            and not np.array(osc.orientation_limits).any()
+            and type(gc) is SimpleGripController
+            and gc.interpolator is None
+            and gc.use_action_scaling
+        )
+        if self.fast_goal:
+            self._osc_scaling = _scaling(osc)
+            self._grip_scaling = _scaling(gc)
+            g_min = np.asarray(gc.actuator_min, dtype=np.float64)
+            g_max = np.asarray(gc.actuator_max, dtype=np.float64)
+            self._grip_bias = 0.5 * (g_max + g_min)
+            self._grip_weight = 0.5 * (g_max - g_min)
 
-    def policy_substep(self, action, ctrl) -> None:
+    def policy_substep(self, action, mass_matrix_full, ctrl) -> None:
+        """First substep of a control step: robosuite's set_goal + run_controller for this arm and
+        its gripper (FixedBaseRobot.control(policy_step=True)) in one compiled call (policy_torques).
+        Leaves the goal in the OSC and gripper controllers as robosuite would."""
+        osc = self.osc
+        # robosuite reuses the kinematics it cached at construction on the first control step
+        # after a reset (its update flag is clear until run_controller sets it): run its code there
+        if not (self.fast_goal and osc.new_update and osc._goal_update_mode == "achieved"):
+            self.policy_substep_reference(action, mass_matrix_full, ctrl)
+            return
+        action = np.asarray(action, dtype=np.float64)
+        grip_cmd = np.asarray(self.gripper.format_action(action[self.grip_slice]), dtype=np.float64)
+        grip_cmd = np.broadcast_to(grip_cmd, self.grip_act.shape)
+        self._grip_ctrl = np.empty(self.grip_act.shape)
+        data = self.sim.data._data
+        model = self.sim.model._model
+        mujoco.mj_jacSite(model, data, self._jacp, self._jacr, self.ref_site)
+        mujoco.mj_jacSite(model, data, self._cjacp, self._cjacr, self.center_site)
+        in_min, in_max, scale, in_mid, out_mid = self._osc_scaling
+        g_min, g_max, g_scale, g_in_mid, g_out_mid = self._grip_scaling
+        goal_pos, goal_ori = policy_torques(
+            self._jacp, self._jacr, self._cjacp, self._cjacr, data.qvel, data.qpos, self.qvel_index,
+            self.qpos_index, mass_matrix_full, data.site_xpos, data.site_xmat, self.center_site, self.ref_site,
+            np.ascontiguousarray(action[self.arm_slice]), in_min, in_max, scale, in_mid, out_mid, self._kp,
+            self._kd, self._initial_joint, data.qfrc_bias, self._uncoupling, self.arm_low, self.arm_high,
+            ctrl, self.arm_act_i, grip_cmd, g_min, g_max, g_scale, g_in_mid, g_out_mid, self._grip_bias,
+            self._grip_weight, self.grip_low, self.grip_high, self.grip_act_i, self._grip_ctrl,
+        )  # fmt: skip
+        self._goal_pos, self._goal_ori = goal_pos, goal_ori
+        self.grip_ctrl = self._grip_ctrl
+        # what robosuite's set_goal leaves behind (apply_reference and the reference path read it)
+        osc.goal_pos, osc.goal_ori = goal_pos, goal_ori
+        self.grip_controller.goal_qvel = (np.clip(grip_cmd, g_min, g_max) - g_in_mid) * g_scale + g_out_mid
+
+    def policy_substep_reference(self, action, mass_matrix_full, ctrl) -> None:
         """First substep of a control step: exactly robosuite's FixedBaseRobot.control(policy_step=True)
-        (minus its proprio buffers), which sets the goal and may use state cached before this substep."""
+        (minus its proprio buffers), which sets the goal and may use state cached before this substep.
+        `mass_matrix_full` is unused (robosuite forms its own)."""
         cc = self.robot.composite_controller
         cc.update_state()
         cc.set_goal(action)

@@ -186,13 +186,14 @@ class AlterScene:
         ctrl = self.sim.data.ctrl
         for k in range(n_substeps):
             self.sim.step1()
-            if self.fast_control and k > 0:
+            if self.fast_control:
                 mass_matrix = full_mass_matrix(self.sim, self._mass_matrix)
-                for arm in self._arms:
-                    arm.apply(mass_matrix, ctrl)
-            elif self.fast_control:
-                for arm, a in zip(self._arms, split, strict=True):
-                    arm.policy_substep(a, ctrl)
+                if k > 0:
+                    for arm in self._arms:
+                        arm.apply(mass_matrix, ctrl)
+                else:
+                    for arm, a in zip(self._arms, split, strict=True):
+                        arm.policy_substep(a, mass_matrix, ctrl)
             else:
                 for robot, ranges, a in zip(self.robots, self._ctrl_ranges, split, strict=True):
                     self._control(robot, ranges, a, k == 0)
