@@ -12,6 +12,7 @@ operations in one compiled call (osc_law), reusing robosuite's own numba kernels
 nullspace_torques, orientation_error, quat2mat). tests/test_envs.py checks that trajectories agree
 with robosuite's FixedBaseRobot.control to float rounding.
 """
+
 import mujoco
 import numba
 import numpy as np
