@@ -8,9 +8,11 @@ the delta-pose action as robosuite's OperationalSpaceController.set_goal does (i
 scaling, base frame, "achieved" goal update) and the gripper command as robosuite's gripper model and
 SimpleGripController do, then the torques, in one compiled call (policy_torques); robosuite's own
 code remains as `policy_substep_reference`. The other substeps evaluate the OSC law with the same
-operations in one compiled call (osc_law), reusing robosuite's own numba kernels (opspace_matrices,
-nullspace_torques, orientation_error, quat2mat). tests/test_envs.py checks that trajectories agree
-with robosuite's FixedBaseRobot.control to float rounding.
+operations in one compiled call (osc_law), reusing robosuite's orientation_error; the operational-space
+matrices come from fast_opspace_matrices (Cholesky solves, plain SPD inverses while well conditioned,
+robosuite's pinv-based opspace_matrices otherwise), and apply_reference keeps robosuite's kernels.
+tests/test_envs.py checks that trajectories agree with robosuite's FixedBaseRobot.control to float
+rounding.
 """
 
 import mujoco
@@ -22,12 +24,159 @@ from robosuite.controllers.parts.arm.osc import OperationalSpaceController
 from robosuite.controllers.parts.gripper.simple_grip import SimpleGripController
 from robosuite.utils.control_utils import nullspace_torques, opspace_matrices, orientation_error
 
+# Above this 1-norm condition number of J M^-1 J^T the fast kernel hands over to robosuite's pinv path:
+# below it no singular value is near pinv's rcond cut-off (1e-15) and the plain inverse agrees with
+# pinv to about cond * eps.
+OPSPACE_COND_MAX = 1e6
+
+
+@numba.njit(cache=True)
+def _cholesky(a):
+    """Lower Cholesky factor of a symmetric matrix (its lower triangle is read); ok is False when a
+    pivot is not positive (not numerically positive definite)."""
+    n = a.shape[0]
+    low = np.zeros((n, n))
+    for j in range(n):
+        d = a[j, j]
+        for k in range(j):
+            d -= low[j, k] * low[j, k]
+        if not d > 0.0:
+            return low, False
+        d = np.sqrt(d)
+        low[j, j] = d
+        for i in range(j + 1, n):
+            s = a[i, j]
+            for k in range(j):
+                s -= low[i, k] * low[j, k]
+            low[i, j] = s / d
+    return low, True
+
+
+@numba.njit(cache=True)
+def _cholesky_solve(low, b):
+    """x with (L L^T) x = b for each column of b, in place of a copy of b."""
+    n = low.shape[0]
+    x = b.copy()
+    for c in range(x.shape[1]):
+        for i in range(n):
+            s = x[i, c]
+            for k in range(i):
+                s -= low[i, k] * x[k, c]
+            x[i, c] = s / low[i, i]
+        for i in range(n - 1, -1, -1):
+            s = x[i, c]
+            for k in range(i + 1, n):
+                s -= low[k, i] * x[k, c]
+            x[i, c] = s / low[i, i]
+    return x
+
+
+@numba.njit(cache=True)
+def _spd_inverse(a):
+    """Inverse of a symmetric positive definite matrix and its 1-norm condition number (inf when
+    the Cholesky factorisation fails)."""
+    n = a.shape[0]
+    low, ok = _cholesky(a)
+    if not ok:
+        return np.zeros((n, n)), np.inf
+    inv = _cholesky_solve(low, np.eye(n))
+    norm_a = 0.0
+    norm_inv = 0.0
+    for c in range(n):
+        sa = 0.0
+        si = 0.0
+        for r in range(n):
+            sa += abs(a[r, c])
+            si += abs(inv[r, c])
+        norm_a = max(norm_a, sa)
+        norm_inv = max(norm_inv, si)
+    return inv, norm_a * norm_inv
+
+
+@numba.njit(cache=True)
+def fast_opspace_matrices(mass_matrix, j_full, split):
+    """robosuite's opspace_matrices(mass_matrix, j_full, j_full[:3], j_full[3:]) via Cholesky
+    solves: M^-1 J^T from a factorisation of M, the lambdas as SPD inverses of J M^-1 J^T and its
+    3x3 diagonal blocks (which are exactly robosuite's J_pos/J_ori products). lambda_pos and
+    lambda_ori are only formed when `split` (the uncoupled law); otherwise they are zeros. When M or
+    J M^-1 J^T is not safely positive definite (condition above OPSPACE_COND_MAX) it returns
+    robosuite's kernel's result. The last value says whether the fast path was taken."""
+    n = mass_matrix.shape[0]
+    m = j_full.shape[0]
+    low, ok = _cholesky(mass_matrix)
+    if ok:
+        minv_jt = _cholesky_solve(low, np.ascontiguousarray(j_full.T))  # M^-1 J^T, n x m
+        a = np.zeros((m, m))
+        for r in range(m):
+            for c in range(r + 1):
+                s = 0.0
+                for k in range(n):
+                    s += j_full[r, k] * minv_jt[k, c]
+                a[r, c] = s
+                a[c, r] = s
+        lambda_full, cond = _spd_inverse(a)
+        ok = cond < OPSPACE_COND_MAX
+    if not ok:
+        lf, lp, lo, ns = opspace_matrices(
+            mass_matrix, j_full, np.ascontiguousarray(j_full[:3]), np.ascontiguousarray(j_full[3:])
+        )
+        return lf, lp, lo, ns, False
+    if split:
+        # principal blocks of an SPD matrix are no worse conditioned than the matrix
+        lambda_pos = _spd_inverse(np.ascontiguousarray(a[:3, :3]))[0]
+        lambda_ori = _spd_inverse(np.ascontiguousarray(a[3:, 3:]))[0]
+    else:
+        lambda_pos = np.zeros((3, 3))
+        lambda_ori = np.zeros((3, 3))
+    # nullspace matrix I - (M^-1 J^T lambda) J
+    jbar = np.zeros((n, m))
+    for r in range(n):
+        for c in range(m):
+            s = 0.0
+            for k in range(m):
+                s += minv_jt[r, k] * lambda_full[k, c]
+            jbar[r, c] = s
+    nullspace = np.eye(n)
+    for r in range(n):
+        for c in range(n):
+            s = 0.0
+            for k in range(m):
+                s += jbar[r, k] * j_full[k, c]
+            nullspace[r, c] -= s
+    return lambda_full, lambda_pos, lambda_ori, nullspace, True
+
+
+@numba.njit(cache=True)
+def fast_nullspace_torques(mass_matrix, nullspace_matrix, initial_joint, joint_pos, joint_vel):
+    """robosuite's nullspace_torques (joint_kp 10, critically damped) as plain loops."""
+    n = mass_matrix.shape[0]
+    kp = 10.0
+    kv = np.sqrt(kp) * 2
+    err = np.empty(n)
+    for i in range(n):
+        err[i] = kp * (initial_joint[i] - joint_pos[i]) - kv * joint_vel[i]
+    pose = np.zeros(n)
+    for r in range(n):
+        s = 0.0
+        for c in range(n):
+            s += mass_matrix[r, c] * err[c]
+        pose[r] = s
+    out = np.zeros(n)
+    for c in range(n):
+        s = 0.0
+        for r in range(n):
+            s += nullspace_matrix[r, c] * pose[r]
+        out[c] = s
+    return out
+
 
 @numba.njit(cache=True)
 def osc_law(jacp, jacr, cjacp, cjacr, qvel, qpos, qvel_index, qpos_index, mass_matrix_full, origin_pos,
-            origin_ori, ref_pos, ref_ori, goal_pos, goal_ori, kp, kd, initial_joint, bias, uncoupling):  # fmt: skip
+            origin_ori, ref_pos, ref_ori, goal_pos, goal_ori, kp, kd, initial_joint, bias, uncoupling,
+            reference=False):  # fmt: skip
     """robosuite's OperationalSpaceController.run_controller (fixed impedance, base input frame, no
-    interpolator) on the current substep's kinematics, in one compiled call."""
+    interpolator) on the current substep's kinematics, in one compiled call. The operational-space
+    matrices come from fast_opspace_matrices, or from robosuite's own kernels when `reference`."""
     n = qvel_index.shape[0]
     j_pos = np.empty((3, n))
     j_ori = np.empty((3, n))
@@ -54,15 +203,23 @@ def osc_law(jacp, jacr, cjacp, cjacr, qvel, qpos, qvel_index, qpos_index, mass_m
     desired_force = position_error * kp[0:3] + vel_pos_error * kd[0:3]
     vel_ori_error = -(ref_ori_vel - np.dot(cjacr, qvel))
     desired_torque = ori_error * kp[3:6] + vel_ori_error * kd[3:6]
-    lambda_full, lambda_pos, lambda_ori, nullspace_matrix = opspace_matrices(
-        mass_matrix, j_full, j_pos, j_ori
-    )
+    if reference:
+        lambda_full, lambda_pos, lambda_ori, nullspace_matrix = opspace_matrices(
+            mass_matrix, j_full, j_pos, j_ori
+        )
+    else:
+        lambda_full, lambda_pos, lambda_ori, nullspace_matrix, _ = fast_opspace_matrices(
+            mass_matrix, j_full, uncoupling
+        )
     if uncoupling:
         wrench = np.concatenate((np.dot(lambda_pos, desired_force), np.dot(lambda_ori, desired_torque)))
     else:
         wrench = np.dot(lambda_full, np.concatenate((desired_force, desired_torque)))
     torques = np.dot(j_full.T, wrench) + bias
-    torques += nullspace_torques(mass_matrix, nullspace_matrix, initial_joint, joint_pos, joint_vel)
+    if reference:
+        torques += nullspace_torques(mass_matrix, nullspace_matrix, initial_joint, joint_pos, joint_vel)
+    else:
+        torques += fast_nullspace_torques(mass_matrix, nullspace_matrix, initial_joint, joint_pos, joint_vel)
     return torques
 
 
@@ -291,7 +448,8 @@ class ArmTorques:
         )  # fmt: skip
 
     def apply_reference(self, mass_matrix_full, ctrl) -> None:
-        """`apply` step by step in Python around osc_law (the previous hot path; tests compare them)."""
+        """`apply` step by step in Python around osc_law with robosuite's own opspace kernels (the
+        previous hot path; tests compare them)."""
         data = self.sim.data._data
         model = self.sim.model._model
         osc = self.osc
@@ -318,6 +476,7 @@ class ArmTorques:
             self._initial_joint,
             data.qfrc_bias[self.qvel_index],
             bool(osc.uncoupling),
+            True,
         )
         ctrl[self.arm_act] = np.clip(torques, self.arm_low, self.arm_high)
         ctrl[self.grip_act] = self.grip_ctrl
