@@ -120,7 +120,9 @@ def fast_opspace_matrices(mass_matrix, j_full, split):
         lf, lp, lo, ns = opspace_matrices(
             mass_matrix, j_full, np.ascontiguousarray(j_full[:3]), np.ascontiguousarray(j_full[3:])
         )
-        return lf, lp, lo, ns, False
+        # C-ordered copies, so both branches return one array type (robosuite's may be Fortran-ordered)
+        return (np.ascontiguousarray(lf), np.ascontiguousarray(lp), np.ascontiguousarray(lo),
+                np.ascontiguousarray(ns), False)  # fmt: skip
     if split:
         # principal blocks of an SPD matrix are no worse conditioned than the matrix
         lambda_pos = _spd_inverse(np.ascontiguousarray(a[:3, :3]))[0]
@@ -204,9 +206,10 @@ def osc_law(jacp, jacr, cjacp, cjacr, qvel, qpos, qvel_index, qpos_index, mass_m
     vel_ori_error = -(ref_ori_vel - np.dot(cjacr, qvel))
     desired_torque = ori_error * kp[3:6] + vel_ori_error * kd[3:6]
     if reference:
-        lambda_full, lambda_pos, lambda_ori, nullspace_matrix = opspace_matrices(
-            mass_matrix, j_full, j_pos, j_ori
-        )
+        # C-ordered (value-exact) copies, so both branches give np.dot one array type
+        lf, lp, lo, ns = opspace_matrices(mass_matrix, j_full, j_pos, j_ori)
+        lambda_full, lambda_pos = np.ascontiguousarray(lf), np.ascontiguousarray(lp)
+        lambda_ori, nullspace_matrix = np.ascontiguousarray(lo), np.ascontiguousarray(ns)
     else:
         lambda_full, lambda_pos, lambda_ori, nullspace_matrix, _ = fast_opspace_matrices(
             mass_matrix, j_full, uncoupling
