@@ -179,6 +179,12 @@ def test_select_picks_the_best_checkpoint_ties_to_the_later_and_exports(files, t
     selection = rollout.select_checkpoint(run, 3, 1000, task="duo", make_env=make_wide_env, progress=False)
     rates = {c["step"]: c["success_rate"] for c in selection["checkpoints"]}
     assert len(set(rates.values())) == 1 and selection["chosen"]["step"] == 6  # env decides: a tie -> later
+    batched = rollout.select_checkpoint(run, 3, 1000, task="duo", make_env=make_wide_env, progress=False,
+                                        batch_episodes=2)  # fmt: skip
+    assert batched["batch_episodes"] == 2 and selection["batch_episodes"] == 1
+    assert [c["per_episode"] for c in batched["checkpoints"]] == [
+        c["per_episode"] for c in selection["checkpoints"]
+    ]
 
     real = rollout.evaluate_panel
     scores = {"ema_0000002": 2, "ema_0000004": 3, "ema_0000006": 1}

@@ -649,6 +649,7 @@ def select_checkpoint(
     make_env: EnvFactory | None = None,
     load_policy: PolicyLoader | None = None,
     progress: bool = True,
+    batch_episodes: int = 1,
 ) -> dict[str, Any]:
     """Evaluate every EMA checkpoint RUN/checkpoints/ema_*.safetensors on one panel of `task` and
     choose the highest success rate (ties: the later step). Returns (and writes, if `out`) the JSON."""
@@ -667,7 +668,7 @@ def select_checkpoint(
         step = int(path.stem.split("_")[-1])
         report = evaluate_panel(
             path, task, episodes, panel_seed, workers=workers, sampling=sampling, robot=robot,
-            make_env=make_env, load_policy=load_policy, progress=progress,
+            make_env=make_env, load_policy=load_policy, progress=progress, batch_episodes=batch_episodes,
         )  # fmt: skip
         results.append(
             {"step": step, "path": str(path), "sha256": report["policy_sha256"], "successes": report["successes"],
@@ -681,6 +682,7 @@ def select_checkpoint(
         "task": task,
         "episodes": episodes,
         "panel_seed": panel_seed,
+        "batch_episodes": batch_episodes,
         "eval": report["eval"],
         "checkpoints": results,
         "chosen": {k: chosen[k] for k in ("step", "path", "sha256", "successes", "success_rate")},

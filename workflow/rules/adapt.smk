@@ -82,10 +82,12 @@ rule select_checkpoint:
         seed=config["panels"]["selection_seed"],
         robot=config["sim"]["robot"],
         workers=config["panels"]["workers"],
+        batch=config["panels"]["selection_batch_episodes"],
         max_steps=episode_cap("place_wipe"),
     shell:
         "alter select --run {params.run} --episodes {params.episodes} --seed {params.seed}"
         " --robot {params.robot} --workers {params.workers} --max-steps {params.max_steps}"
+        " --batch-episodes {params.batch}"
         " --export {params.export} --out {output.selection} > {log} 2>&1"
 
 
@@ -106,10 +108,12 @@ rule eval_coord:
         seed=config["panels"]["coordination_seed"],
         robot=config["sim"]["robot"],
         workers=config["panels"]["workers"],
+        batch=config["panels"]["batch_episodes"],
         max_steps=episode_cap("place_wipe"),
     shell:
         "alter evaluate --policy {params.policy} --task place_wipe --episodes {params.episodes}"
         " --seed {params.seed} --robot {params.robot} --workers {params.workers}"
+        " --batch-episodes {params.batch}"
         " --max-steps {params.max_steps} --out {output} > {log} 2>&1"
 
 
@@ -132,8 +136,10 @@ rule eval_source:
         seed=config["panels"]["source_seed"],
         robot=config["sim"]["robot"],
         workers=config["panels"]["workers"],
+        batch=config["panels"]["batch_episodes"],
         max_steps=lambda wildcards: episode_cap(wildcards.task),
     shell:
         "alter evaluate --policy {params.policy} --task {wildcards.task} --episodes {params.episodes}"
         " --seed {params.seed} --robot {params.robot} --workers {params.workers}"
+        " --batch-episodes {params.batch}"
         " --max-steps {params.max_steps} --out {output} > {log} 2>&1"

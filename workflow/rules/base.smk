@@ -39,8 +39,10 @@ rule eval_base:
         seed=config["panels"]["source_seed"],
         robot=config["sim"]["robot"],
         workers=config["panels"]["workers"],
+        batch=config["panels"]["batch_episodes"],
         max_steps=lambda wildcards: episode_cap(wildcards.task),
     shell:
         "alter evaluate --policy {params.policy} --task {wildcards.task} --episodes {params.episodes}"
         " --seed {params.seed} --robot {params.robot} --workers {params.workers}"
+        " --batch-episodes {params.batch}"
         " --max-steps {params.max_steps} --out {output} > {log} 2>&1"

@@ -115,6 +115,18 @@ $defs:
         type: integer
         minimum: 1
         default: 4
+      batch_episodes:
+        description: >-
+          Episodes of a coordination or source panel run in lockstep with one batched policy call per
+          round (alter evaluate --batch-episodes; 1 = one at a time). Part of a panel's identity.
+        type: integer
+        minimum: 1
+        default: 1
+      selection_batch_episodes:
+        description: The same for the selection panels (alter select --batch-episodes).
+        type: integer
+        minimum: 1
+        default: 1
       selection_seed:
         description: Panel seed of checkpoint selection.
         type: integer

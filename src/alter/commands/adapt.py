@@ -96,6 +96,7 @@ def select(args: argparse.Namespace) -> int:
         workers=args.workers,
         sampling=sampling,
         robot=args.robot,
+        batch_episodes=args.batch_episodes,
     )
     chosen = selection["chosen"]
     if args.export:
@@ -187,6 +188,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--robot", default="Kinova3", choices=robots)
     parser.add_argument("--max-steps", type=int, help="override the episode cap")
     parser.add_argument("--sampler-steps", type=int, help="override eval.steps")
+    parser.add_argument(
+        "--batch-episodes",
+        type=int,
+        default=1,
+        metavar="K",
+        help="episodes run in lockstep per batched policy call (alter evaluate's option)",
+    )
     parser.set_defaults(func=select)
 
     bench = bench_group(subparsers)
