@@ -40,16 +40,19 @@ def test_check_render_draws_a_frame(capsys):
     assert "rendering ok" in capsys.readouterr().out
 
 
-def test_omp_wait_policy_passive_only_when_sharing_cores(monkeypatch):
-    from alter.cli import set_omp_wait_policy
+def test_omp_wait_policy_passive_when_sharing_cores_short_spin_otherwise(monkeypatch):
+    from alter.cli import SPIN_COUNT, set_omp_wait_policy
 
     for name in ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT"):
         monkeypatch.delenv(name, raising=False)
-    assert set_omp_wait_policy(2, cores=2) is None  # the job owns the cores: keep the default spin
-    assert set_omp_wait_policy(None, cores=2) is None
-    assert "OMP_WAIT_POLICY" not in os.environ
-    assert set_omp_wait_policy(1, cores=2) == "PASSIVE"  # siblings share the cores
-    assert os.environ["OMP_WAIT_POLICY"] == "PASSIVE"
+    assert set_omp_wait_policy(1, cores=2) == "OMP_WAIT_POLICY=PASSIVE"  # siblings share the cores
+    assert os.environ["OMP_WAIT_POLICY"] == "PASSIVE" and "GOMP_SPINCOUNT" not in os.environ
+    monkeypatch.delenv("OMP_WAIT_POLICY")
+    for threads in (2, None):  # the job owns its cores: a short spin
+        monkeypatch.delenv("GOMP_SPINCOUNT", raising=False)
+        assert set_omp_wait_policy(threads, cores=2) == f"GOMP_SPINCOUNT={SPIN_COUNT}"
+        assert os.environ["GOMP_SPINCOUNT"] == str(SPIN_COUNT) and "OMP_WAIT_POLICY" not in os.environ
+    monkeypatch.delenv("GOMP_SPINCOUNT")
     monkeypatch.setenv("OMP_WAIT_POLICY", "ACTIVE")  # the caller's choice wins
     assert set_omp_wait_policy(1, cores=2) is None
-    assert os.environ["OMP_WAIT_POLICY"] == "ACTIVE"
+    assert os.environ["OMP_WAIT_POLICY"] == "ACTIVE" and "GOMP_SPINCOUNT" not in os.environ

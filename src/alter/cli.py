@@ -39,13 +39,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def set_omp_wait_policy(threads: int | None, cores: int | None = None) -> str | None:
-    """Choose how idle OpenMP threads wait, before torch is imported; returns the policy set, if any.
+    """Choose how idle OpenMP threads wait, before torch is imported; returns what was set, if anything.
 
-    A job whose torch threads fill every core it may use (Snakemake's `{threads}` = `--cores`, a SLURM
-    allocation) keeps OpenMP's default short spin: passive waiting costs it ~25 % of training speed
-    (measured, docs/policy.md: 1,550 vs 1,180 samples/s). A job with fewer threads than cores shares
-    them with sibling jobs, and there spinning threads slow torch up to ~5x (133-550 vs 760 samples/s
-    beside one busy core), so its threads wait passively. The caller's own OMP_WAIT_POLICY or
+    Measured on 2 cores with the default-scale training loop (docs/policy.md, "OpenMP threads"): with
+    the cores to itself, OpenMP's default spin gives 1,550 samples/s and passive waiting 1,180; with one
+    other busy process, spinning collapses to 64-530 and passive gives 760. A job whose threads fill
+    its cores (Snakemake's `{threads}` = `--cores`, a SLURM allocation) therefore spins briefly
+    (GOMP_SPINCOUNT 10,000: 1,430 idle, 550 beside a busy process); a job with fewer threads than
+    cores shares them with sibling jobs and waits passively. The caller's own OMP_WAIT_POLICY or
     GOMP_SPINCOUNT always wins.
     """
     if "OMP_WAIT_POLICY" in os.environ or "GOMP_SPINCOUNT" in os.environ:
@@ -54,8 +55,12 @@ def set_omp_wait_policy(threads: int | None, cores: int | None = None) -> str | 
         cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
     if threads is not None and threads < cores:
         os.environ["OMP_WAIT_POLICY"] = "PASSIVE"
-        return "PASSIVE"
-    return None
+        return "OMP_WAIT_POLICY=PASSIVE"
+    os.environ["GOMP_SPINCOUNT"] = str(SPIN_COUNT)
+    return f"GOMP_SPINCOUNT={SPIN_COUNT}"
+
+
+SPIN_COUNT = 10_000  # OpenMP busy-wait iterations before a thread sleeps (libgomp's default: 300,000)
 
 
 def main(argv: list[str] | None = None) -> int:
