@@ -69,3 +69,5 @@ panels:  # small panels: their 95 % intervals are wide (tables show them)
   source_episodes: 8
   source_seed: 101
   workers: 2
+  batch_episodes: 4  # 4 episodes per batched policy call (docs/policy.md: rates as at 1, ~1.2x faster)
+  selection_batch_episodes: 2  # selection panels hold 4 episodes: one group per worker

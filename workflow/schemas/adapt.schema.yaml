@@ -106,7 +106,7 @@ $defs:
     default: {}
     properties:
       workers:
-        description: Parallel episode processes per evaluation job (1 at default - Snakemake runs jobs side by side).
+        description: Parallel episode processes per evaluation job (the default scale uses 2; Snakemake gives the job as many cores).
         type: integer
         minimum: 1
         default: 1
