@@ -28,8 +28,8 @@ model:  # low-dimensional `state` view + proprioception, a small DiT trunk (1.36
   ff_dim: 512
   horizon: 20
 
-train:  # CPU run: peak lr 1e-3 with cosine decay, noise levels centred higher; 7,000 steps ~21 min (docs/policy.md)
-  steps: 7000
+train:  # CPU run: peak lr 1e-3 with cosine decay, noise levels centred higher; 5,000 steps (docs/policy.md)
+  steps: 5000
   batch_size: 256
   lr: 0.001
   lr_schedule: cosine
