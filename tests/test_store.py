@@ -183,3 +183,22 @@ def test_video_replays_a_stored_demo(tmp_path):
     assert len(frames) == len(range(0, length, 20))
     assert frames[0].shape[:2] == (32, 64)  # one shoulder view + the front view
     assert main(["video", "--demo", str(demos), "--out", str(tmp_path / "x.avi")]) == 2
+
+
+def test_data_version_follows_the_layout():
+    """The demo and replay rules rerun when DATA_VERSION changes; its fingerprint must be the
+    layout the code writes now (change a field of `state` and this fails with the new value)."""
+    import subprocess
+    import sys
+
+    from alter.data import layout
+
+    now = layout.layout_fingerprint()
+    assert now == layout.LAYOUT_FINGERPRINT, (
+        f"the data layout changed: set LAYOUT_FINGERPRINT = {now!r} in src/alter/data/layout.py"
+    )
+    assert f"r{layout.DATA_REVISION}-{now}" == layout.DATA_VERSION
+    # the Snakefile imports it while building the DAG: it must stay free of heavy imports
+    code = "import sys, alter.data.layout; print(sorted({'torch', 'robosuite', 'h5py'} & set(sys.modules)))"
+    loaded = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert loaded.stdout.strip() == "[]"

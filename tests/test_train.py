@@ -86,8 +86,44 @@ def test_a_killed_run_resumes_from_its_checkpoint_to_the_same_weights(demos, tmp
 
 def test_resume_with_another_config_is_refused(demos, tmp_path):
     run(demos, tmp_path / "out", train_config=TINY_TRAIN.replace(steps=5))
-    with pytest.raises(AlterError, match="different config or seed"):
+    with pytest.raises(AlterError, match="different config, seed or data"):
         run(demos, tmp_path / "out", train_config=TINY_TRAIN.replace(steps=5), seed=1)
+    with pytest.raises(AlterError, match=r"already at step 5 > train.steps = 3"):
+        run(demos, tmp_path / "out", train_config=TINY_TRAIN.replace(steps=3))
+    (tmp_path / "out" / "train_state.pt").unlink()
+    with pytest.raises(AlterError, match="checkpoints without a resume state"):
+        run(demos, tmp_path / "out", train_config=TINY_TRAIN.replace(steps=5))
+
+
+def test_restart_changed_trains_anew_on_changed_data(tmp_path, caplog):
+    """What a rerun of the workflow does after its demos changed: the old run's resume state and
+    checkpoints go, and the result equals a run in an empty folder."""
+    old = write_demo_file(tmp_path / "old.hdf5", episodes=[("m0", 30), ("m1", 25)])
+    new = write_demo_file(tmp_path / "new.hdf5", episodes=[("m0", 22), ("m1", 28), ("m0", 26)])
+    out, clean = tmp_path / "run", tmp_path / "clean"
+    longer = TINY_TRAIN.replace(steps=18)  # its checkpoint at step 18 must not outlive it
+    pretrain_base([old], out, TINY, longer, SAMPLING, threads=1, progress=False)
+    assert (out / "checkpoints" / "ema_0000018.safetensors").exists()
+    import shutil
+
+    shutil.copy(new, old)  # same path, new content: the run hash follows the data
+    with pytest.raises(AlterError, match="different config, seed or data"):
+        run(old, out)
+    with caplog.at_level("WARNING", logger="alter"):
+        result = pretrain_base([old], out, TINY, TINY_TRAIN, SAMPLING, threads=1, progress=False,
+                               restart_changed=True)  # fmt: skip
+    assert "starting over" in caplog.text and result.resumed_from == 0 and result.step == 14
+    reference = run(old, clean)
+    assert (
+        sorted(p.name for p in (out / "checkpoints").iterdir())
+        == sorted(p.name for p in (clean / "checkpoints").iterdir())
+        == ["ema_0000006.safetensors", "ema_0000012.safetensors", "ema_0000014.safetensors"]
+    )
+    a, b = weights(out / "model.safetensors"), weights(clean / "model.safetensors")
+    assert all(torch.equal(a[k], b[k]) for k in a) and result.final_loss == reference.final_loss
+    again = pretrain_base([old], out, TINY, TINY_TRAIN, SAMPLING, threads=1, progress=False,
+                          restart_changed=True)  # fmt: skip
+    assert again.resumed_from == 14  # an unchanged run is still resumed, not redone
 
 
 def test_checkpoint_reloads_to_bit_identical_actions(demos, tmp_path):

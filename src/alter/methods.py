@@ -371,9 +371,11 @@ def adapt(
     device: str = "cpu",
     progress: bool = True,
     config: AdaptConfig | None = None,
+    restart_changed: bool = False,
 ):
     """Train one method on one budget; EMA checkpoints every adapt.checkpoint_every steps (for
-    `alter select`). Returns alter.train's TrainResult."""
+    `alter select`). Returns alter.train's TrainResult. `restart_changed`: a run of another config,
+    seed, base or data in out_dir is deleted, not refused."""
     from alter.logs import stage
     from alter.models.config import get_scale
     from alter.train import train
@@ -422,6 +424,7 @@ def adapt(
             progress=progress,
             description=f"adapt {method.name}",
             checkpoint_tensors=built.checkpoint_tensors,
+            restart_changed=restart_changed,
         )
 
 

@@ -510,8 +510,11 @@ def pretrain_base(
     device: str = "cpu",
     progress: bool = True,
     scale: str | None = None,
+    restart_changed: bool = False,
 ):
-    """Read demos, fit normalisers, train the base policy with the EDM loss; returns the TrainResult."""
+    """Read demos, fit normalisers, train the base policy with the EDM loss; returns the TrainResult.
+
+    `restart_changed`: a run of another config, seed or data in out_dir is deleted, not refused."""
     from alter.data.sampler import ChunkSampler, observation_dims, read_streams
     from alter.logs import stage
     from alter.provenance import input_hashes
@@ -553,6 +556,7 @@ def pretrain_base(
             device=device,
             progress=progress,
             description="pretrain",
+            restart_changed=restart_changed,
         )
 
 

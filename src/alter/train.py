@@ -174,6 +174,15 @@ def _save_state(path: Path, step: int, model, ema, optimizer, run_hash: str) -> 
         torch.save(state, tmp)
 
 
+def clear_run(out: Path) -> None:
+    """Delete what `train` writes into a run folder (resume state, checkpoints, log, summary, weights)."""
+    for name in (STATE_FILE, "loss.csv", "train.json", FINAL_WEIGHTS, "config.json"):
+        (out / name).unlink(missing_ok=True)
+    for file in (out / "checkpoints").glob("*"):
+        if file.is_file():
+            file.unlink()
+
+
 def train(
     model: nn.Module,
     loss_fn: LossFn,
@@ -188,8 +197,14 @@ def train(
     progress: bool = True,
     description: str = "train",
     checkpoint_tensors: Callable[[nn.Module], dict[str, Tensor]] | None = None,
+    restart_changed: bool = False,
 ) -> TrainResult:
-    """Train `model` in place for config.steps steps (resuming from out_dir if a run was killed)."""
+    """Train `model` in place for config.steps steps (resuming from out_dir if a run was killed).
+
+    A resume state left by a run of another config, seed or data is an error, unless
+    `restart_changed`: then that run's files are deleted and training starts over (what a workflow
+    rule wants: it reruns a job because its inputs changed, and removes only its declared outputs).
+    """
     if threads:
         torch.set_num_threads(threads)
     out = Path(out_dir)
@@ -212,20 +227,26 @@ def train(
 
     step, resumed_from = 0, 0
     state_path = out / STATE_FILE
-    if state_path.exists():
-        state = torch.load(state_path, map_location=device, weights_only=True)
-        if state["run_hash"] != run_hash:
-            raise AlterError(
-                f"{state_path}: left by a run with a different config or seed; "
-                f"delete {out} or choose another output folder"
-            )
+    state = torch.load(state_path, map_location=device, weights_only=True) if state_path.exists() else None
+    stale = None  # why the folder's files cannot be resumed from
+    if state is not None and state["run_hash"] != run_hash:
+        stale = f"{state_path}: left by a run with a different config, seed or data"
+    elif state is not None and int(state["step"]) > config.steps:
+        stale = f"{state_path}: already at step {int(state['step'])} > train.steps = {config.steps}"
+    elif state is None and any((out / "checkpoints").iterdir()):
+        stale = f"{out / 'checkpoints'}: checkpoints without a resume state (another run's)"
+    if stale and not restart_changed:
+        raise AlterError(f"{stale}; delete {out} or choose another output folder")
+    if stale:
+        LOG.warning("%s; deleting that run's files and starting over", stale)
+        clear_run(out)
+        state = None
+    if state is not None:
         model.load_state_dict(state["model"])
         ema.load_state_dict(state["ema"])
         optimizer.load_state_dict(state["optimizer"])
         torch.set_rng_state(state["torch_rng"].cpu())
         step = resumed_from = int(state["step"])
-        if step > config.steps:
-            raise AlterError(f"{state_path}: already at step {step} > train.steps = {config.steps}")
         LOG.info("%s: resuming %s at step %d of %d", description, out, step, config.steps)
     rows = _read_loss_rows(out / "loss.csv", step)
     summary_path = out / "train.json"

@@ -28,11 +28,11 @@ pytestmark = pytest.mark.skipif(
 )
 
 
-def planned_jobs(workdir: Path) -> list[tuple[str, str]]:
+def planned_jobs(workdir: Path, env: dict[str, str] | None = None) -> list[tuple[str, str]]:
     """(rule, wildcards) of every job `snakemake -n` would run in workdir."""
     run = subprocess.run(
         [SNAKEMAKE, "-n", "--cores", "2", "--config", "scale=smoke"],
-        cwd=workdir, capture_output=True, text=True, check=True,
+        cwd=workdir, capture_output=True, text=True, check=True, env=env,
     )  # fmt: skip
     jobs, rule = [], None
     for line in run.stdout.splitlines():
@@ -84,3 +84,21 @@ def test_changing_one_methods_setting_reruns_only_that_method(copy):
     assert {"select_checkpoint", "eval_coord", "tables"} <= rules
     evaluated = {w for rule, w in jobs if rule in ("select_checkpoint", "eval_coord", "eval_source")}
     assert all("method=ALTER" in w for w in evaluated)
+
+
+def test_a_new_data_version_remakes_the_demos_and_what_learns_from_them(copy):
+    """Files written by older library code are remade: the demo rules carry DATA_VERSION."""
+    import os
+
+    layout = copy / "src/alter/data/layout.py"
+    original = layout.read_text()
+    assert "DATA_REVISION = " in original
+    layout.write_text(
+        re.sub(r"DATA_REVISION = (\d+)", lambda m: f"DATA_REVISION = {int(m[1]) + 1}", original)
+    )
+    try:  # the copy's library comes first on the path, ahead of the checkout's editable install
+        jobs = planned_jobs(copy, env={**os.environ, "PYTHONPATH": str(copy / "src")})
+    finally:
+        layout.write_text(original)
+    rules = {rule for rule, _ in jobs}
+    assert {"expert_demos", "collab_demos", "pretrain_base", "distill_replay", "adapt", "tables"} <= rules

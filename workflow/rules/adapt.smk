@@ -21,6 +21,7 @@ rule distill_replay:
         robot=config["sim"]["robot"],
         workers=config["panels"]["workers"],
         max_steps=lambda wildcards: episode_cap(wildcards.task),
+        data_version=DATA_VERSION,
     shell:
         "alter distill --policy {params.policy} --task {wildcards.task} --episodes {params.episodes}"
         " --seed {params.seed} --max-attempts {params.attempts} {params.keep_failed} {params.fallback}"
@@ -60,7 +61,7 @@ rule adapt:
     shell:
         "alter adapt --method {wildcards.method} --base {params.base} --collab {input.collab}"
         " --budget {wildcards.budget} {params.replay} {params.size} --scale {params.scale}"
-        " --seed {params.seed} --threads {threads} --out {params.out} > {log} 2>&1"
+        " --seed {params.seed} --threads {threads} --restart-changed --out {params.out} > {log} 2>&1"
 
 
 rule select_checkpoint:

@@ -17,7 +17,7 @@ rule pretrain_base:
         settings=settings("model", "train", "eval"),
     shell:
         "alter pretrain --data {input} --scale {params.scale} --seed {params.seed}"
-        " --threads {threads} --out {params.out} > {log} 2>&1"
+        " --threads {threads} --restart-changed --out {params.out} > {log} 2>&1"
 
 
 rule eval_base:

@@ -1,6 +1,10 @@
 # Names and helpers shared by the rule files.
 import json
 
+from alter.data.layout import (
+    DATA_VERSION,
+)  # in the demo / replay rules' params: a new layout reruns them
+
 SOURCE_TASKS = ["place_return", "wipe_return"]
 
 # Settings an adaptation run of each method does not read (so changing them leaves its runs alone).

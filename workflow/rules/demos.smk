@@ -18,6 +18,7 @@ rule expert_demos:
         image_size=config["sim"]["image_size"],
         robot=config["sim"]["robot"],
         max_steps=lambda wildcards: config["sim"]["max_steps"][wildcards.task],
+        data_version=DATA_VERSION,
     shell:
         "alter demos --task {wildcards.task} --episodes {params.episodes} --seed {params.seed}"
         " --obs {params.obs} --image-size {params.image_size} --robot {params.robot}"
@@ -41,6 +42,7 @@ rule collab_demos:
         image_size=config["sim"]["image_size"],
         robot=config["sim"]["robot"],
         max_steps=config["sim"]["max_steps"]["place_wipe"],
+        data_version=DATA_VERSION,
     shell:
         "alter demos --task place_wipe --episodes {params.episodes} --seed {params.seed}"
         " --obs {params.obs} --image-size {params.image_size} --robot {params.robot}"

@@ -42,6 +42,7 @@ def adapt(args: argparse.Namespace) -> int:
         seed=args.seed,
         threads=args.threads,
         device=args.device,
+        restart_changed=args.restart_changed,
     )
     print(f"adapted {method.name} -> {args.out}: {result.step} steps, final loss {result.final_loss:.4f}, "
           f"{result.samples_per_s:.0f} samples/s")  # fmt: skip
@@ -153,6 +154,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--threads", type=int, default=2, help="torch threads (Snakemake passes {threads})")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--device", default="cpu", help="cpu or cuda")
+    parser.add_argument(
+        "--restart-changed",
+        action="store_true",
+        help="if --out holds a run of another config, seed or data, delete it and start over "
+        "(the workflow's rules pass this; without it such a folder is refused)",
+    )
     parser.set_defaults(func=adapt)
 
     parser = subparsers.add_parser(

@@ -1,0 +1,37 @@
+"""The version of what an episode file holds, for the workflow's rerun triggers.
+
+Snakemake reruns a job when its rule's code, params or inputs change, not when the library that
+writes its output does. The demo and replay rules therefore carry DATA_VERSION among their params:
+a file written under another version is made again by the next `snakemake` run.
+
+DATA_VERSION has two parts:
+- LAYOUT_FINGERPRINT: a hash of the observation and file layout (the `state` and `proprio` fields
+  and their widths, the action width, the store's format version). tests/test_store.py recomputes it
+  and fails with the new value when the layout changes, so it cannot drift.
+- DATA_REVISION: bump it by hand when the experts, the scenes or the controller change what a demo
+  holds without changing its layout (docs/data-format.md, "Versions").
+
+This module imports nothing heavy: the Snakefile reads it when it builds the DAG.
+"""
+
+DATA_REVISION = 1
+LAYOUT_FINGERPRINT = "787e066a"
+DATA_VERSION = f"r{DATA_REVISION}-{LAYOUT_FINGERPRINT}"
+
+
+def layout_fingerprint() -> str:
+    """The fingerprint of the layout the code writes now (imports the env's field tables)."""
+    import hashlib
+    import json
+
+    from alter.data.sampler import ACTION_DIM
+    from alter.data.store import FORMAT_VERSION
+    from alter.envs.observations import PROPRIO_FIELDS, STATE_FIELDS
+
+    layout = {
+        "state": [list(field) for field in STATE_FIELDS],
+        "proprio": [list(field) for field in PROPRIO_FIELDS],
+        "action": ACTION_DIM,
+        "format_version": FORMAT_VERSION,
+    }
+    return hashlib.sha256(json.dumps(layout, sort_keys=True).encode()).hexdigest()[:8]
