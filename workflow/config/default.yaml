@@ -28,16 +28,16 @@ model:  # low-dimensional `state` view + proprioception, a small DiT trunk (1.36
   ff_dim: 512
   horizon: 20
 
-train:  # CPU run: peak lr 1e-3 with cosine decay, noise levels centred higher; 5,000 steps (docs/policy.md)
-  steps: 5000
-  batch_size: 256
+train:  # CPU run: peak lr 1e-3 with cosine decay, noise levels centred higher; 10,000 steps of 128 (docs/policy.md)
+  steps: 10000
+  batch_size: 128
   lr: 0.001
   lr_schedule: cosine
   warmup_steps: 100
   weight_decay: 0.0001
   grad_clip: 10.0
   ema_decay: 0.999
-  checkpoint_every: 500
+  checkpoint_every: 1000
   log_every: 50
   p_mean: 0.0
 
