@@ -15,3 +15,13 @@ def bench_group(subparsers: argparse._SubParsersAction) -> argparse._SubParsersA
         if isinstance(action, argparse._SubParsersAction):
             return action
     raise RuntimeError("the bench command has no sub-commands")
+
+
+def add_restart_flag(parser: argparse.ArgumentParser) -> None:
+    """`--restart-changed` of the training commands (alter.train.train(restart_changed=...))."""
+    parser.add_argument(
+        "--restart-changed",
+        action="store_true",
+        help="if --out holds a run of another config, seed or data, delete it and start over "
+        "(the workflow's rules pass this; without it such a folder is refused)",
+    )

@@ -128,7 +128,7 @@ def bench_adapt(args: argparse.Namespace) -> int:
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    from alter.commands import bench_group
+    from alter.commands import add_restart_flag, bench_group
     from alter.config import SCALES
 
     robots = ("Kinova3", "XArm7")
@@ -154,12 +154,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--threads", type=int, default=2, help="torch threads (Snakemake passes {threads})")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--device", default="cpu", help="cpu or cuda")
-    parser.add_argument(
-        "--restart-changed",
-        action="store_true",
-        help="if --out holds a run of another config, seed or data, delete it and start over "
-        "(the workflow's rules pass this; without it such a folder is refused)",
-    )
+    add_restart_flag(parser)
     parser.set_defaults(func=adapt)
 
     parser = subparsers.add_parser(

@@ -10,7 +10,7 @@ import argparse
 import json
 import sys
 
-from alter.commands import bench_group
+from alter.commands import add_restart_flag, bench_group
 
 
 def _scale_model(scale: str, state_dim: int | None = None, proprio_dim: int | None = None):
@@ -204,12 +204,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--threads", type=int, default=2, help="torch threads (Snakemake passes {threads})")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--device", default="cpu", help="cpu or cuda")
-    parser.add_argument(
-        "--restart-changed",
-        action="store_true",
-        help="if --out holds a run of another config, seed or data, delete it and start over "
-        "(the workflow's rules pass this; without it such a folder is refused)",
-    )
+    add_restart_flag(parser)
     parser.set_defaults(func=pretrain)
 
     parser = subparsers.add_parser("evaluate", help="run an evaluation panel of a policy (JSON)")
