@@ -58,7 +58,7 @@ def closed_loop(args, envs) -> dict:
             seed = episode_seed(args.seed, k)
             episode = run_episode(
                 env, seed, k % len(env.modes), record=False, expert=expert,
-                action_noise=sigma, noise_correlation=args.correlation,
+                action_noise=sigma, noise_correlation=args.correlation, precise_noise=args.precise_noise,
             )  # fmt: skip
             outcomes.append((env.modes[k % len(env.modes)], bool(episode.success)))
         per_mode = {m: sum(ok for mm, ok in outcomes if mm == m) for m in env.modes}
@@ -72,7 +72,13 @@ def closed_loop(args, envs) -> dict:
             f"{args.expert}: sigma={sigma} rho={args.correlation}: {successes}/{args.episodes} succeed closed loop"
         )
     env.close()
-    return {"mode": "closed_loop", "task": args.expert, "correlation": args.correlation, "results": results}
+    return {
+        "mode": "closed_loop",
+        "task": args.expert,
+        "correlation": args.correlation,
+        "precise_noise": args.precise_noise,
+        "results": results,
+    }
 
 
 def main() -> None:
@@ -88,6 +94,9 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=10)
     parser.add_argument("--sigmas", type=float, nargs="+", default=[0.0, 0.02, 0.05])
     parser.add_argument("--correlation", type=float, default=0.0, help="AR(1) coefficient (closed loop)")
+    parser.add_argument(
+        "--precise-noise", type=float, default=1.0, help="noise factor in the precise phases (closed loop)"
+    )
     parser.add_argument("--seed", type=int, default=7, help="episode seeds (closed loop)")
     parser.add_argument("--out", default="results/bench/action_noise.json")
     args = parser.parse_args()

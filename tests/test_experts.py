@@ -120,6 +120,37 @@ def test_action_noise_records_the_experts_action_and_is_reproducible():
         env.close()
 
 
+def test_precise_noise_scales_the_noise_only_while_placing():
+    """`precise_noise` scales the pose noise in the lowering/releasing phases and nowhere else."""
+    env = envs.make("place_return")
+    expert = make_expert(env)
+    act, precise = expert.act, []
+
+    def act_and_note():
+        actions = act()
+        precise.append(expert.arms[0].precise)
+        return actions
+
+    expert.act = act_and_note
+    try:
+        with executed_actions(env) as executed:
+            episode = run_episode(env, seed=7, mode=0, expert=expert, action_noise=0.1, precise_noise=0.0)
+        assert episode.success
+        diff = np.abs(np.array(executed) - np.array(episode.actions))[:, :6].max(axis=1)
+        mask = np.array(precise)
+        assert mask.sum() >= 5 and (~mask).sum() >= 50  # lower + release, and the rest
+        assert np.all(diff[mask] < 1e-6) and np.all(diff[~mask] > 1e-4)  # records are float32
+        names = {p.name for p in expert.arms[0].phases if p.precise}
+        assert names == {"lower_tray", "release_tray"}
+        # factor 1 is the plain noise, bit for bit (the noise stream does not depend on the factor)
+        precise.clear()
+        a = run_episode(env, seed=7, mode=0, expert=expert, action_noise=0.1)
+        b = run_episode(env, seed=7, mode=0, expert=expert, action_noise=0.1, precise_noise=1.0)
+        assert all(np.array_equal(x, y) for x, y in zip(a.actions, b.actions, strict=True))
+    finally:
+        env.close()
+
+
 def test_gripper_noise_only_closes_falsely_while_the_expert_holds_open():
     """False closes: executed CLOSE for 2-6 steps where the record says OPEN; never the other way."""
     env = envs.make("place_return")

@@ -15,6 +15,7 @@ demos:  # 60 expert demos per source task for the base; 60 two-arm demos (budget
   action_noise: 0.1  # source demos, DART-style: executed actions drift (AR(1)), recorded ones correct it
   noise_correlation: 0.9
   gripper_noise: 0.03  # and false 2-6 step closes while the expert holds open (docs/simulation.md)
+  precise_noise: 0.3  # a third of that noise while lowering/releasing at the goal (docs/policy.md)
   seed: 0
 
 model:  # low-dimensional `state` view + proprioception, a small DiT trunk (1.36M parameters)

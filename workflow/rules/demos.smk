@@ -14,6 +14,7 @@ rule expert_demos:
         action_noise=config["demos"]["action_noise"],
         noise_correlation=config["demos"]["noise_correlation"],
         gripper_noise=config["demos"]["gripper_noise"],
+        precise_noise=config["demos"]["precise_noise"],
         obs=",".join(config["sim"]["obs"]),
         image_size=config["sim"]["image_size"],
         robot=config["sim"]["robot"],
@@ -24,7 +25,7 @@ rule expert_demos:
         " --obs {params.obs} --image-size {params.image_size} --robot {params.robot}"
         " --max-steps {params.max_steps} --action-noise {params.action_noise}"
         " --noise-correlation {params.noise_correlation} --gripper-noise {params.gripper_noise}"
-        " --out {output} > {log} 2>&1"
+        " --precise-noise {params.precise_noise} --out {output} > {log} 2>&1"
 
 
 rule collab_demos:

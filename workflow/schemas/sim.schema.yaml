@@ -83,6 +83,12 @@ $defs:
         minimum: 0
         maximum: 1
         default: 0.0
+      precise_noise:
+        description: "Factor on the source demos' pose noise while the expert lowers and releases the tray or sponge at its goal (the last centimetres, where the task's 1.5 cm tolerance is decided); 1 = the same noise everywhere (docs/simulation.md)."
+        type: number
+        minimum: 0
+        maximum: 1
+        default: 1.0
       seed:
         description: Base seed of the demos; episode k's seed derives from it and k only.
         type: integer

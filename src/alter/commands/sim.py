@@ -39,6 +39,10 @@ def demos(args: argparse.Namespace) -> int:
         raise AlterError(f"--noise-correlation {args.noise_correlation}: must lie in [0, 1)")
     if not 0.0 <= args.gripper_noise <= 1.0:
         raise AlterError(f"--gripper-noise {args.gripper_noise}: must lie in [0, 1] (a probability per step)")
+    if not 0.0 <= args.precise_noise <= 1.0:
+        raise AlterError(
+            f"--precise-noise {args.precise_noise}: must lie in [0, 1] (a factor on --action-noise)"
+        )
     obs = parse_obs(args.obs)
     env = envs.make(
         args.task, robot=args.robot, obs=obs, image_size=args.image_size, max_steps=args.max_steps
@@ -52,6 +56,7 @@ def demos(args: argparse.Namespace) -> int:
         "action_noise": args.action_noise,
         "noise_correlation": args.noise_correlation,
         "gripper_noise": args.gripper_noise,
+        "precise_noise": args.precise_noise,
         "source": "scripted expert (alter.experts)",
     }
     try:
@@ -70,6 +75,7 @@ def demos(args: argparse.Namespace) -> int:
                         action_noise=args.action_noise,
                         noise_correlation=args.noise_correlation,
                         gripper_noise=args.gripper_noise,
+                        precise_noise=args.precise_noise,
                     )
                     s = stats[env.modes[mode]]
                     s["attempts"] += 1
@@ -222,6 +228,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         type=float,
         default=0.0,
         help="per-step probability of a false 2-6 step close while the expert holds the gripper open",
+    )
+    parser.add_argument(
+        "--precise-noise",
+        type=float,
+        default=1.0,
+        help="factor on the pose noise while lowering and releasing an object at its goal (1 = none)",
     )
     parser.set_defaults(func=demos)
 

@@ -37,6 +37,7 @@ class Phase:
     still: bool = False  # also wait until the grip site has (nearly) stopped moving
     until: Callable[[], bool] | None = None  # replaces the distance test when given
     on_end: Callable[[], None] | None = None
+    precise: bool = False  # a final placing phase: demo noise is scaled by `precise_noise` here
 
 
 def snap_rotation(mat) -> np.ndarray:
@@ -93,6 +94,11 @@ class ArmScript:
     @property
     def phase_name(self) -> str:
         return "done" if self.done else self.phases[self.index].name
+
+    @property
+    def precise(self) -> bool:
+        """Whether the current phase (the one the last `act()` ran) is a precise placing phase."""
+        return not self.done and self.phases[self.index].precise
 
     def _advance(self) -> None:
         phase = self.phases[self.index]

@@ -35,6 +35,7 @@ def run_episode(
     action_noise: float = 0.0,
     noise_correlation: float = 0.0,
     gripper_noise: float = 0.0,
+    precise_noise: float = 1.0,
 ) -> Episode:
     """One expert episode; obs[t] and states[t] are what the agents saw before actions[t].
 
@@ -50,6 +51,11 @@ def run_episode(
     demos then show partly closed fingers away from the object followed by re-opening, so a policy
     cannot learn "fingers closing -> keep closing" from the proprioception alone. It has its own
     stream from `seed`, so p = 0 leaves the pose noise (and existing demos) unchanged.
+
+    `precise_noise` scales the pose noise an arm executes while its script is in a precise phase
+    (`Phase.precise`: lowering and releasing the tray or sponge at its goal), so the demos keep their
+    recoveries while travelling but still end on the marker. 1 = the same noise everywhere. The noise
+    process itself runs on unscaled, so the same seed draws the same stream at any scale.
     """
     expert = expert or make_expert(env)
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0xDA27]))
@@ -69,10 +75,11 @@ def run_episode(
         executed = actions
         if action_noise > 0:
             executed = [a.copy() for a in actions]
-            for a, n in zip(executed, noise, strict=True):
+            for a, n, arm in zip(executed, noise, expert.arms, strict=True):
                 n *= keep
                 n += np.sqrt(1.0 - keep**2) * rng.normal(0.0, action_noise, size=6)
-                a[:6] = np.clip(a[:6] + n, -1.0, 1.0)
+                scale = precise_noise if arm.precise else 1.0
+                a[:6] = np.clip(a[:6] + scale * n, -1.0, 1.0)
         if gripper_noise > 0:
             executed = [a.copy() for a in executed]
             for i, a in enumerate(executed):

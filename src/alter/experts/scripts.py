@@ -71,6 +71,7 @@ class TrayMover:
                 tol=0.004,
                 speed=0.4,
                 timeout=60,
+                precise=True,
             ),
         ]
         if release:
@@ -85,7 +86,7 @@ class TrayMover:
             return hold["p"]
 
         return [
-            Phase(prefix + "release_tray", here, grip=OPEN, tol=0.05, settle=GRASP_STEPS),
+            Phase(prefix + "release_tray", here, grip=OPEN, tol=0.05, settle=GRASP_STEPS, precise=True),
             Phase(prefix + "retreat", lambda: here() + 0.08 * UP, tol=0.03),
         ]
 
@@ -186,6 +187,7 @@ class SpongeMover:
                 tol=0.006,
                 speed=0.5,
                 timeout=60,
+                precise=True,
             ),
             *self.release(),
         ]
@@ -198,7 +200,7 @@ class SpongeMover:
             return hold["p"]
 
         return [
-            Phase("release_sponge", here, grip=OPEN, tol=0.05, settle=GRASP_STEPS),
+            Phase("release_sponge", here, grip=OPEN, tol=0.05, settle=GRASP_STEPS, precise=True),
             Phase("retreat", lambda: here() + 0.08 * UP, tol=0.03),
         ]
 
