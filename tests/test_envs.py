@@ -133,6 +133,41 @@ def test_sponge_tolerance_is_8_by_6_cm(dx, dy, ok):
         assert scene.wipe_success(_sponge_on_pad(side, -dx, -dy), _wiped(40), side) is ok
 
 
+@pytest.mark.parametrize(
+    ("tray_off", "sponge_dx", "tiles", "side"),
+    [(0.0, 0.0, 40, 0), (0.016, 0.0, 40, 1), (0.0, 0.081, 40, 0), (0.0, 0.0, 23, 1), (0.05, 0.09, 10, 0)],
+)
+def test_subgoals_split_the_success_criteria(tray_off, sponge_dx, tiles, side):
+    """Each task's success is exactly the AND of its boolean sub-goals; distances are in cm."""
+    tray = RETURN + np.array((tray_off, 0.0, 0.0))
+    sponge, wiped = _sponge_on_pad(side, sponge_dx), _wiped(tiles)
+    two = scene.two_arm_subgoals(tray, sponge, wiped, side)
+    assert two["tray_home"] is (tray_off < 0.015) and two["sponge_home"] is (sponge_dx < 0.08)
+    assert two["wiped"] is (tiles >= 24) and two["coverage"] == tiles / 40
+    assert two["tray_error_cm"] == pytest.approx(100 * tray_off)
+    assert (two["tray_home"] and two["sponge_home"] and two["wiped"]) is scene.two_arm_success(
+        tray, sponge, wiped, side
+    )
+    wipe = scene.wipe_subgoals(sponge, wiped, side)
+    assert (wipe["wiped"] and wipe["sponge_home"]) is scene.wipe_success(sponge, wiped, side)
+    for mode in range(4):
+        place = scene.place_subgoals(tray, mode)
+        assert place["tray_home"] is scene.place_success(tray, mode)
+    assert scene.place_subgoals(tray, 2)["tray_error_cm"] == pytest.approx(100 * tray_off)
+
+
+def test_env_subgoals_follow_the_live_state(place_wipe, place_return, wipe_return):
+    from alter.data.layout import SUBGOALS
+
+    for env in (place_wipe, place_return, wipe_return):  # the names PANEL_VERSION stands for
+        env.reset(seed=3, mode=0)
+        assert tuple(sorted(env.subgoals())) == SUBGOALS[env.task], env.task
+    place_wipe.reset(seed=3, mode=0)
+    parts = place_wipe.subgoals()
+    assert not parts["wiped"] and parts["coverage"] == 0.0  # nothing wiped yet
+    assert not place_wipe.success()
+
+
 def test_objects_must_rest_on_the_table_and_the_right_pad():
     lifted = RETURN + np.array((0.0, 0.0, 0.02))
     assert not scene.two_arm_success(lifted, _sponge_on_pad(0), _wiped(40), 0)

@@ -19,3 +19,18 @@ def test_summary_in_percent_and_bad_counts():
         wilson_interval(3, 2)
     with pytest.raises(ValueError):
         wilson_interval(0, 0)
+
+
+def test_subgoal_summary_counts_parts_and_takes_medians():
+    from alter.metrics import subgoal_summary
+
+    episodes = [
+        {"subgoals": {"wiped": True, "tray_home": False, "tray_error_cm": 4.0}},
+        {"subgoals": {"wiped": True, "tray_home": True, "tray_error_cm": 1.0}},
+        {"subgoals": {"wiped": False, "tray_home": False, "tray_error_cm": 10.0}},
+        {"success": False},  # an episode journalled by an older alter has none
+    ]
+    summary = subgoal_summary(episodes)
+    assert summary["episodes"] == 3 and summary["wiped"] == 2 and summary["tray_home"] == 1
+    assert summary["tray_error_cm"] == {"median": 4.0, "mean": 5.0}
+    assert subgoal_summary([{"success": True}]) == {}

@@ -58,6 +58,9 @@ class FakeEnv:
     def success(self):
         return self.seed % 2 == 0
 
+    def subgoals(self):
+        return {"even_seed": np.bool_(self.seed % 2 == 0), "steps": np.float32(self.t)}
+
     def close(self):
         pass
 
@@ -166,6 +169,23 @@ def test_evaluate_writes_one_json_with_outcomes_and_provenance(tmp_path):
     assert {"torch", "numpy", "mujoco", "robosuite"} <= set(on_disk["versions"])
     assert len(on_disk["config_hash"]) == 16 and on_disk["wall_time_s"] > 0
     assert all(e["length"] == 23 for e in on_disk["per_episode"])
+    # the fields the eval rules' PANEL_VERSION stands for (change both together)
+    from alter.data.layout import EPISODE_FIELDS, PANEL_FIELDS
+
+    assert tuple(sorted(on_disk)) == PANEL_FIELDS, (
+        "panel fields changed: update alter.data.layout.PANEL_FIELDS"
+    )
+    assert tuple(sorted(on_disk["per_episode"][0])) == EPISODE_FIELDS
+    # the env's sub-goals at each episode's end, as plain JSON types, and their panel totals
+    assert on_disk["per_episode"][0]["subgoals"] == {
+        "even_seed": on_disk["per_episode"][0]["success"],
+        "steps": 23.0,
+    }
+    assert on_disk["subgoals"] == {
+        "episodes": 6,
+        "even_seed": report["successes"],
+        "steps": {"median": 23.0, "mean": 23.0},
+    }
 
 
 def test_an_interrupted_evaluation_resumes_without_counting_an_episode_twice(tmp_path):

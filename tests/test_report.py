@@ -98,6 +98,26 @@ def test_simulation_tables_from_runs(reference):
     assert "Trainable (\\%)" in head and "10.0" in head
 
 
+def test_subgoal_table_shows_each_part_and_refuses_old_panels():
+    from alter.report.tables import subgoal_table
+
+    parts = {"episodes": 10, "wiped": 6, "sponge_home": 5, "tray_home": 1, "tray_error_cm": {"median": 4.25}}
+    coordination = _panel(1, 10) | {"subgoals": parts}
+    runs = {
+        ("ALTER", "L", 20): {"coordination": coordination},
+        ("FT-multi", "full", 20): {"coordination": coordination},
+    }
+    csv = subgoal_table(runs, "L").to_csv("default").splitlines()
+    assert csv[1].startswith("Multi-agent demos,Method,Wiped,Wiped ci95 low")
+    row = next(line for line in csv if ",ALTER," in line).split(",")
+    assert (
+        row[2] == "60.0" and row[6] == "50.0" and row[10] == "10.0" and row[14] == "10.0" and row[-1] == "4.2"
+    )
+    runs[("ALTER", "L", 20)] = {"coordination": _panel(1, 10)}
+    with pytest.raises(ValueError, match="rerun its eval_coord job"):
+        subgoal_table(runs, "L")
+
+
 def test_collect_runs_names_missing_files(tmp_path):
     from alter.report.results import collect_runs
 

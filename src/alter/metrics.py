@@ -27,3 +27,24 @@ def success_summary(successes: int, trials: int) -> dict:
         "rate": 100.0 * successes / trials,
         "ci95": [100.0 * low, 100.0 * high],
     }
+
+
+def subgoal_summary(per_episode: list[dict]) -> dict:
+    """Panel totals of the episodes' `subgoals`: {name: count reached} for the boolean parts and
+    {name: {"median", "mean"}} for the measures (distances, coverage). Episodes without the field
+    (older panels) are left out; an empty dict when none has it."""
+    rows = [e["subgoals"] for e in per_episode if e.get("subgoals")]
+    if not rows:
+        return {}
+    names = sorted(set().union(*rows))
+    out: dict = {"episodes": len(rows)}
+    for name in names:
+        values = [row[name] for row in rows if name in row]
+        if all(isinstance(v, bool) for v in values):
+            out[name] = sum(values)
+        else:
+            ordered = sorted(float(v) for v in values)
+            mid = len(ordered) // 2
+            median = ordered[mid] if len(ordered) % 2 else 0.5 * (ordered[mid - 1] + ordered[mid])
+            out[name] = {"median": median, "mean": sum(ordered) / len(ordered)}
+    return out

@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from alter.metrics import subgoal_summary
 from alter.models.config import EvalConfig
 
 LOG = logging.getLogger("alter")
@@ -122,6 +123,7 @@ def run_episode(
         "success": success,
         "length": steps,
         "plans": plans,
+        "subgoals": env_subgoals(env),
         "wall_s": time.perf_counter() - start,
     }
     if episode is not None:
@@ -184,7 +186,16 @@ def run_episodes(
 def _episode_result(e: dict[str, Any], start: float) -> dict[str, Any]:
     job = e["job"]
     return {"index": job["index"], "seed": job["seed"], "mode": job["mode"], "success": bool(e["env"].success()),
-            "length": e["steps"], "plans": e["plans"], "wall_s": time.perf_counter() - start}  # fmt: skip
+            "length": e["steps"], "plans": e["plans"], "subgoals": env_subgoals(e["env"]),
+            "wall_s": time.perf_counter() - start}  # fmt: skip
+
+
+def env_subgoals(env: Any) -> dict[str, Any]:
+    """The env's `subgoals()` at the end of an episode (plain JSON types); {} for an env without it."""
+    parts = getattr(env, "subgoals", None)
+    if parts is None:
+        return {}
+    return {k: bool(v) if isinstance(v, (bool, np.bool_)) else round(float(v), 4) for k, v in parts().items()}
 
 
 # --- worker processes ------------------------------------------------------------------------
@@ -446,6 +457,7 @@ def evaluate_panel(
     results.sort(key=lambda r: r["index"])
     successes = sum(r["success"] for r in results)
     report = {
+        "subgoals": subgoal_summary(results),
         **{k: described[k] for k in ("task", "episodes", "panel_seed", "eval", "env")},
         "policy_path": policy_path,
         "policy_sha256": policy_sha,

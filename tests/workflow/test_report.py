@@ -43,6 +43,10 @@ def test_every_figure_and_table_is_in_the_report(report, name):
     assert '"mime_type": "text/csv"' in table
 
 
+def test_the_subgoal_table_is_in_the_report(report):
+    assert '"mime_type": "text/csv"' in entry(report, "results/smoke/tables/subgoals.csv")
+
+
 def test_metrics_and_scale_are_in_the_report(report):
     assert '"mime_type": "application/json"' in entry(report, "results/smoke/metrics.json")
     assert "<strong>smoke</strong>" in report  # workflow/report/workflow.rst, rendered with the config

@@ -85,6 +85,7 @@ rule select_checkpoint:
         workers=config["panels"]["workers"],
         batch=config["panels"]["selection_batch_episodes"],
         max_steps=episode_cap("place_wipe"),
+        panel_version=PANEL_VERSION,
     shell:
         "alter select --run {params.run} --episodes {params.episodes} --seed {params.seed}"
         " --robot {params.robot} --workers {params.workers} --max-steps {params.max_steps}"
@@ -111,6 +112,7 @@ rule eval_coord:
         workers=config["panels"]["workers"],
         batch=config["panels"]["batch_episodes"],
         max_steps=episode_cap("place_wipe"),
+        panel_version=PANEL_VERSION,
     shell:
         "alter evaluate --policy {params.policy} --task place_wipe --episodes {params.episodes}"
         " --seed {params.seed} --robot {params.robot} --workers {params.workers}"
@@ -139,6 +141,7 @@ rule eval_source:
         workers=config["panels"]["workers"],
         batch=config["panels"]["batch_episodes"],
         max_steps=lambda wildcards: episode_cap(wildcards.task),
+        panel_version=PANEL_VERSION,
     shell:
         "alter evaluate --policy {params.policy} --task {wildcards.task} --episodes {params.episodes}"
         " --seed {params.seed} --robot {params.robot} --workers {params.workers}"

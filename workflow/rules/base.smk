@@ -41,6 +41,7 @@ rule eval_base:
         workers=config["panels"]["workers"],
         batch=config["panels"]["batch_episodes"],
         max_steps=lambda wildcards: episode_cap(wildcards.task),
+        panel_version=PANEL_VERSION,
     shell:
         "alter evaluate --policy {params.policy} --task {wildcards.task} --episodes {params.episodes}"
         " --seed {params.seed} --robot {params.robot} --workers {params.workers}"

@@ -1,9 +1,8 @@
 # Names and helpers shared by the rule files.
 import json
 
-from alter.data.layout import (
-    DATA_VERSION,
-)  # in the demo / replay rules' params: a new layout reruns them
+# in the demo / replay rules' and the eval rules' params: a new layout or panel format reruns them
+from alter.data.layout import DATA_VERSION, PANEL_VERSION
 
 SOURCE_TASKS = ["place_return", "wipe_return"]
 

@@ -1,6 +1,6 @@
 # `snakemake --report FILE.html` collects the outputs flagged with report() below (captions in
 # workflow/report/); `make report` writes results/SCALE/report.html.
-TABLES = ["hardware", "coordination", "retention", "head_size"]
+TABLES = ["hardware", "coordination", "subgoals", "retention", "head_size"]
 FIGURES = ["hardware", "coordination", "retention", "head_size"]
 
 

@@ -110,6 +110,12 @@ def evaluate(args: argparse.Namespace) -> int:
         batch_episodes=args.batch_episodes,
     )
     print(f"{args.task}: {report['successes']}/{report['episodes']} successes -> {args.out}")
+    parts = report.get("subgoals") or {}
+    reached = [
+        f"{k} {v}/{parts['episodes']}" for k, v in parts.items() if k != "episodes" and isinstance(v, int)
+    ]
+    if reached:
+        print("sub-goals reached at the end: " + ", ".join(reached))
     return 0
 
 

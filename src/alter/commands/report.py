@@ -26,6 +26,7 @@ def tables(args: argparse.Namespace) -> int:
             runs, base = collect_runs(args.results, args.runs)
             made += [
                 t.coordination_table(runs, args.primary_size, reference),
+                t.subgoal_table(runs, args.primary_size),
                 t.retention_table(runs, base, args.primary_size, reference),
                 t.head_size_table(runs, args.ablation_budget, reference),
             ]

@@ -11,12 +11,42 @@ DATA_VERSION has two parts:
 - DATA_REVISION: bump it by hand when the experts, the scenes or the controller change what a demo
   holds without changing its layout (docs/data-format.md, "Versions").
 
+PANEL_VERSION does the same for the evaluation rules (see below).
+
 This module imports nothing heavy: the Snakefile reads it when it builds the DAG.
 """
 
 DATA_REVISION = 1
 LAYOUT_FINGERPRINT = "787e066a"
 DATA_VERSION = f"r{DATA_REVISION}-{LAYOUT_FINGERPRINT}"
+
+# The evaluation panels' JSON (alter.rollout.evaluate_panel): its fields, the per-episode fields and
+# the sub-goals of each task. The eval rules carry PANEL_VERSION among their params, so panels written
+# by an alter whose reports lack a field the tables read are evaluated again. tests/test_policy.py
+# checks these tuples against what evaluate_panel writes and tests/test_envs.py the sub-goal names.
+PANEL_FIELDS = (
+    "batch_episodes", "config_hash", "env", "episodes", "eval", "modes", "panel_seed", "per_episode",
+    "policy_path", "policy_sha256", "resumed_episodes", "subgoals", "success_rate", "successes", "task",
+    "versions", "wall_time_s", "workers",
+)  # fmt: skip
+EPISODE_FIELDS = ("index", "length", "mode", "plans", "seed", "subgoals", "success", "wall_s")
+SUBGOALS = {
+    "place_return": ("tray_error_cm", "tray_home"),
+    "wipe_return": ("coverage", "sponge_home", "wiped"),
+    "place_wipe": ("coverage", "sponge_home", "tray_error_cm", "tray_home", "wiped"),
+}
+PANEL_REVISION = 1  # bump by hand when a panel's numbers change meaning with the same fields
+
+
+def _panel_fingerprint() -> str:
+    import hashlib
+    import json
+
+    fields = {"panel": PANEL_FIELDS, "episode": EPISODE_FIELDS, "subgoals": SUBGOALS}
+    return hashlib.sha256(json.dumps(fields, sort_keys=True).encode()).hexdigest()[:8]
+
+
+PANEL_VERSION = f"p{PANEL_REVISION}-{_panel_fingerprint()}"
 
 
 def layout_fingerprint() -> str:

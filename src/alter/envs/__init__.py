@@ -4,7 +4,7 @@
                           max_steps=None, control_freq=20, fast_render=True)
     obs_list = env.reset(seed=S, mode=M)         # one dict per agent; M: index or name in env.modes
     obs_list, done, info = env.step(actions)      # actions: one float array of shape (7,) per agent
-    env.success(); env.n_agents; env.modes; env.max_steps; env.close()
+    env.success(); env.subgoals(); env.n_agents; env.modes; env.max_steps; env.close()
 
 Tasks ("place_return", "wipe_return": one agent; "place_wipe": two agents):
 - place_return: PlaceReturn, a robot in robot 0's slot moves the tray centre -> pad 0/1 (forward) or

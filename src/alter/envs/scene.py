@@ -167,6 +167,39 @@ def wipe_success(sponge_pos, wiped, sponge_side: int) -> bool:
     )
 
 
+def xy_error_cm(pos, target_xy) -> float:
+    """Table-plane distance (cm) between an object's centre and a target point."""
+    return float(100.0 * np.hypot(pos[0] - target_xy[0], pos[1] - target_xy[1]))
+
+
+def wipe_subgoals(sponge_pos, wiped, sponge_side: int, sponge_tol=SPONGE_PAD_HALF) -> dict:
+    """Where a wipe episode ended: wiped enough, sponge back on its pad, and the coverage itself."""
+    return {
+        "wiped": coverage(wiped) >= COVERAGE_SUCCESS,
+        "sponge_home": sponge_on(sponge_pos, table_point(SPONGE_PAD_OFFSETS[sponge_side]), sponge_tol),
+        "coverage": coverage(wiped),
+    }
+
+
+def place_subgoals(tray_pos, mode: int) -> dict:
+    """Where a place-return episode ended: tray on its target pad, and its distance to the pad centre."""
+    target = DEST_PAD_OFFSETS[mode] if mode < 2 else RETURN_PAD_OFFSET
+    return {
+        "tray_home": place_success(tray_pos, mode),
+        "tray_error_cm": xy_error_cm(tray_pos, table_point(target)),
+    }
+
+
+def two_arm_subgoals(tray_pos, sponge_pos, wiped, sponge_side: int) -> dict:
+    """The three parts of two_arm_success separately, with the tray's distance to the return marker."""
+    home = table_point(RETURN_PAD_OFFSET)
+    return {
+        **wipe_subgoals(sponge_pos, wiped, sponge_side, TWO_ARM_SPONGE_TOL),
+        "tray_home": tray_on(tray_pos, home, TWO_ARM_TRAY_TOL),
+        "tray_error_cm": xy_error_cm(tray_pos, home),
+    }
+
+
 def tray_clear_of_dirt(tray_pos, margin=0.0) -> bool:
     """The tray's base no longer overlaps the dirt patch (plus margin) in the table plane."""
     return not within(

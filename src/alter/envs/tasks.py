@@ -278,6 +278,9 @@ class TwoArmPlaceWipe(AlterScene, TwoArmEnv):
     def _check_success(self):
         return scene.two_arm_success(self.tray_pos(), self.sponge_pos(), self.wiped, self.sponge_side)
 
+    def subgoals(self) -> dict:
+        return scene.two_arm_subgoals(self.tray_pos(), self.sponge_pos(), self.wiped, self.sponge_side)
+
 
 class PlaceReturn(AlterScene, ManipulationEnv):
     """Source task in robot 0's slot: tray from the centre to a pad (forward) or back (backward)."""
@@ -293,6 +296,9 @@ class PlaceReturn(AlterScene, ManipulationEnv):
     def _check_success(self):
         return scene.place_success(self.tray_pos(), self.mode)
 
+    def subgoals(self) -> dict:
+        return scene.place_subgoals(self.tray_pos(), self.mode)
+
 
 class WipeReturn(AlterScene, ManipulationEnv):
     """Source task in robot 1's slot: pick the sponge, wipe the dirt, put the sponge on its pad."""
@@ -304,6 +310,9 @@ class WipeReturn(AlterScene, ManipulationEnv):
 
     def _check_success(self):
         return scene.wipe_success(self.sponge_pos(), self.wiped, self.sponge_side)
+
+    def subgoals(self) -> dict:
+        return scene.wipe_subgoals(self.sponge_pos(), self.wiped, self.sponge_side)
 
 
 ENV_CLASSES = {cls.TASK: cls for cls in (PlaceReturn, WipeReturn, TwoArmPlaceWipe)}

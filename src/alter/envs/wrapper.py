@@ -110,6 +110,11 @@ class AlterEnv:
     def success(self) -> bool:
         return self._success
 
+    def subgoals(self) -> dict:
+        """The task's success split into its parts, for the current state (booleans) plus distances
+        and coverage (floats): which part an unsuccessful episode missed (alter.envs.scene)."""
+        return self.env.subgoals()
+
     @property
     def mode_name(self) -> str:
         return self.modes[self.mode]

@@ -195,6 +195,48 @@ def coordination_table(runs: dict, primary_size: str, reference: dict) -> Table:
     )
 
 
+SUBGOALS = (("wiped", "Wiped"), ("sponge_home", "Sponge on pad"), ("tray_home", "Tray on marker"))
+
+
+def subgoal_table(runs: dict, primary_size: str) -> Table:
+    """Where the coordination episodes ended: each part of the two-arm success criterion on its own
+    (wiped >= 60 %, sponge on its pad, tray within 1.5 cm of the return marker) and the median
+    distance of the tray from that marker. Not in the paper; it shows what a failing method misses."""
+    from alter.metrics import success_summary
+
+    rows, groups = [], []
+    for budget, methods in primary_runs(runs, primary_size).items():
+        for method, run in methods:
+            panel = run["coordination"]
+            parts = panel.get("subgoals") or {}
+            if not parts:
+                raise ValueError(
+                    f"coordination panel of {method} (budget {budget}) has no sub-goals: it was written by "
+                    "an older alter; rerun its eval_coord job"
+                )
+            n = parts["episodes"]
+            row: list = [str(budget), method]
+            row += [Measured.from_summary(success_summary(parts[key], n)) for key, _ in SUBGOALS]
+            row.append(_summary(panel))
+            row.append(f"{parts['tray_error_cm']['median']:.1f}")
+            rows.append(row)
+        groups.append(len(rows) - 1)
+    return Table(
+        name="subgoals",
+        caption="TwoArmPlaceWipe coordination episodes by sub-goal reached at the end (%), and the "
+        "tray's median distance from the return marker.",
+        columns=[
+            "Multi-agent demos",
+            "Method",
+            *[title for _, title in SUBGOALS],
+            "All (success)",
+            "Tray error (cm)",
+        ],
+        rows=rows,
+        groups=groups[:-1],
+    )
+
+
 def retention_table(runs: dict, base: dict, primary_size: str, reference: dict) -> Table:
     """Table II: source-task success after adaptation (head active), beside the base policy."""
     metrics = ("place_return_success", "wipe_success", "combined_source_success")
