@@ -224,7 +224,8 @@ def subgoal_table(runs: dict, primary_size: str) -> Table:
     return Table(
         name="subgoals",
         caption="TwoArmPlaceWipe coordination episodes by sub-goal reached at the end (%), and the "
-        "tray's median distance from the return marker.",
+        "tray's median distance from the return marker (the tray starts on the marker, over the dirt: "
+        "'Wiped' needs it moved away first, 'Tray on marker' alone is no progress).",
         columns=[
             "Multi-agent demos",
             "Method",
