@@ -194,9 +194,11 @@ def bench_sim(args: argparse.Namespace) -> int:
     write_json_atomic(args.out, report)
     print(f"wrote {args.out}", file=sys.stderr)
     if args.frames:
-        from alter.envs.bench import write_sample_frames
+        from alter.envs.bench import write_render_comparison, write_sample_frames
 
         for path in write_sample_frames(args.frames, robot=args.robot):
+            print(f"wrote {path}", file=sys.stderr)
+        for path in write_render_comparison(args.frames, size=args.image_size, robot=args.robot):
             print(f"wrote {path}", file=sys.stderr)
     return 0
 
@@ -265,5 +267,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--tasks", nargs="+", default=list(TASKS), choices=TASKS)
     parser.add_argument("--steps", type=int, default=200, help="env steps timed per measurement")
     parser.add_argument("--image-size", type=int, default=84)
-    parser.add_argument("--frames", default=None, help="also write one sample PNG per task and camera here")
+    parser.add_argument(
+        "--frames",
+        default=None,
+        help="also write one sample PNG per task and camera here, and stock / full-mesh / low-poly frames",
+    )
     parser.set_defaults(func=bench_sim)

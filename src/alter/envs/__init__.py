@@ -1,7 +1,7 @@
 """Simulated tasks of ALTER (robosuite 1.5 + MuJoCo), behind one small multi-agent API.
 
     env = alter.envs.make(task, robot="Kinova3", obs=("state",), image_size=84, seed=None,
-                          max_steps=None, control_freq=20, fast_render=True)
+                          max_steps=None, control_freq=20, fast_render=True, lowpoly=None)
     obs_list = env.reset(seed=S, mode=M)         # one dict per agent; M: index or name in env.modes
     obs_list, done, info = env.step(actions)      # actions: one float array of shape (7,) per agent
     env.success(); env.subgoals(); env.n_agents; env.modes; env.max_steps; env.close()
@@ -51,8 +51,10 @@ def make(
     max_steps: int | None = None,
     control_freq: int = 20,
     fast_render: bool = True,
+    lowpoly: bool | None = None,
 ) -> AlterEnv:
-    """Build the task's environment (see the module docstring)."""
+    """Build the task's environment (see the module docstring); `lowpoly` (default: fast_render)
+    renders the arms from simplified visual meshes (alter.envs.meshes)."""
     return AlterEnv(
         task,
         robot=robot,
@@ -62,6 +64,7 @@ def make(
         max_steps=max_steps,
         control_freq=control_freq,
         fast_render=fast_render,
+        lowpoly=lowpoly,
     )
 
 

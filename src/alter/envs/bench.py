@@ -107,6 +107,12 @@ def benchmark_task(task: str, robot: str, steps: int, image_size: int) -> dict:
         out["steps_per_s_with_images"] = _timed_steps(env, max(steps // 2, 1))
     finally:
         env.close()
+    env = make(task, robot=robot, lowpoly=False)  # fast scene, the arms' full visual meshes
+    try:
+        _timed_steps(env, 20)  # the same kind of state as the timed frames above
+        out["fullmesh_render_ms_per_frame"] = _render_ms(env, image_size)
+    finally:
+        env.close()
     env = make(task, robot=robot, fast_render=False)
     try:
         out["stock_render_ms_per_frame"] = _render_ms(env, image_size)
@@ -164,4 +170,34 @@ def write_sample_frames(out_dir, size: int = 256, robot: str = "Kinova3") -> lis
                 written.append(str(path))
         finally:
             env.close()
+    return written
+
+
+def write_render_comparison(out_dir, size: int = 128, robot: str = "Kinova3") -> list[str]:
+    """One PNG per task: agent 0's shoulder frame from the stock scene, the fast scene with the
+    arms' full meshes, and the fast scene as rendered (low-poly arms), side by side, same state."""
+    from pathlib import Path
+
+    import imageio.v2 as imageio
+
+    from alter.io import atomic_path
+
+    written = []
+    for task, steps in SAMPLE_FRAME_STEPS.items():
+        panels = []
+        for kwargs in ({"fast_render": False}, {"lowpoly": False}, {}):
+            env = make(task, robot=robot, **kwargs)
+            try:
+                expert = make_expert(env)
+                env.reset(seed=0, mode=0)
+                expert.reset()
+                for _ in range(steps):
+                    env.step(expert.act())
+                panels.append(env.render(env.cameras[0], size))
+            finally:
+                env.close()
+        path = Path(out_dir) / f"{task}_render_{size}.png"
+        with atomic_path(path) as tmp:
+            imageio.imwrite(tmp, np.concatenate(panels, axis=1))
+        written.append(str(path))
     return written

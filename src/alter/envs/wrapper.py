@@ -3,7 +3,7 @@
 import mujoco
 import numpy as np
 
-from alter.envs import observations, scene
+from alter.envs import meshes, observations, scene
 from alter.envs.models import shoulder_camera_name
 from alter.envs.tasks import ENV_CLASSES
 from alter.errors import AlterError
@@ -39,6 +39,7 @@ class AlterEnv:
         max_steps: int | None = None,
         control_freq: int = scene.CONTROL_FREQ,
         fast_render: bool = True,
+        lowpoly: bool | None = None,
     ):
         if task not in ENV_CLASSES:
             raise AlterError(f"unknown task {task!r}; use one of {sorted(ENV_CLASSES)}")
@@ -55,6 +56,8 @@ class AlterEnv:
         self.control_freq = int(control_freq)
         self.max_steps = int(max_steps) if max_steps is not None else scene.EPISODE_CAP
         self.fast_render = fast_render
+        self.lowpoly = fast_render if lowpoly is None else bool(lowpoly)  # render with low-poly arms
+        self._lowpoly_view: meshes.LowPolyView | None = None
         self.env = ENV_CLASSES[task](
             robot=robot, control_freq=control_freq, horizon=self.max_steps, fast_render=fast_render
         )
@@ -133,15 +136,25 @@ class AlterEnv:
         return out
 
     def render(self, camera: str, size: int | None = None) -> np.ndarray:
-        """RGB image (uint8, H x W x 3, right side up) from a named camera of the scene."""
+        """RGB image (uint8, H x W x 3, right side up) from a named camera of the scene.
+
+        With `lowpoly` (the default with `fast_render`), the frame comes from a render-only copy of
+        the scene whose robot visual meshes are simplified (alter.envs.meshes), posed like the live
+        one: ~2x faster on llvmpipe; the simulation itself is untouched."""
         size = int(size or self.image_size)
+        model, data = self.env.sim.model._model, self.env.sim.data._data
+        if self.lowpoly:
+            if self._lowpoly_view is None:
+                self._lowpoly_view = meshes.LowPolyView(model, self.env.model.get_xml())
+                apply_fast_render(self._lowpoly_view.model)
+            data = self._lowpoly_view.sync(model, data)
+            model = self._lowpoly_view.model
         renderer = self._renderers.get(size)
         if renderer is None:
-            model = self.env.sim.model._model
             model.vis.global_.offwidth = max(model.vis.global_.offwidth, size)
             model.vis.global_.offheight = max(model.vis.global_.offheight, size)
             renderer = self._renderers[size] = mujoco.Renderer(model, size, size)
-        renderer.update_scene(self.env.sim.data._data, camera=camera, scene_option=self._scene_option)
+        renderer.update_scene(data, camera=camera, scene_option=self._scene_option)
         return renderer.render()
 
     # --- simulator state ---------------------------------------------------------------------------
