@@ -20,6 +20,11 @@ def test_expert_episode_succeeds(task, mode):
     try:
         ep = run_episode(env, seed=100 + mode, mode=mode)
         assert ep.success, f"{task} mode {mode} failed after {ep.length} steps"
+        # a successful episode reaches every sub-goal and milestone of its task
+        parts = env.subgoals()
+        assert all(v for v in parts.values() if isinstance(v, bool)), parts
+        env.reset(seed=100 + mode, mode=mode)  # and at reset none of the milestones
+        assert not any(v for k, v in env.subgoals().items() if k.endswith(("_lifted", "_cleared"))), task
         assert ep.length <= MAX_LENGTH[task]
         assert ep.dones[-1] and not any(ep.dones[:-1])
         assert ep.rewards[-1] == 1.0 and sum(ep.rewards) == 1.0

@@ -99,21 +99,24 @@ def test_simulation_tables_from_runs(reference):
 
 
 def test_subgoal_table_shows_each_part_and_refuses_old_panels():
-    from alter.report.tables import subgoal_table
+    from alter.report.tables import SUBGOALS, subgoal_table
 
-    parts = {"episodes": 10, "wiped": 6, "sponge_home": 5, "tray_home": 1, "tray_error_cm": {"median": 4.25}}
+    parts = {"episodes": 10, "tray_lifted": 9, "tray_cleared": 8, "sponge_lifted": 7, "wiped": 6,
+             "sponge_home": 5, "tray_home": 1, "tray_error_cm": {"median": 4.25}}  # fmt: skip
     coordination = _panel(1, 10) | {"subgoals": parts}
     runs = {
         ("ALTER", "L", 20): {"coordination": coordination},
         ("FT-multi", "full", 20): {"coordination": coordination},
     }
     csv = subgoal_table(runs, "L").to_csv("default").splitlines()
-    assert csv[1].startswith("Multi-agent demos,Method,Wiped,Wiped ci95 low")
-    row = next(line for line in csv if ",ALTER," in line).split(",")
-    assert (
-        row[2] == "60.0" and row[6] == "50.0" and row[10] == "10.0" and row[14] == "10.0" and row[-1] == "4.2"
-    )
-    runs[("ALTER", "L", 20)] = {"coordination": _panel(1, 10)}
+    header = csv[1].split(",")
+    row = dict(zip(header, next(line for line in csv if ",ALTER," in line).split(","), strict=True))
+    for (key, title), expected in zip(
+        SUBGOALS, ("90.0", "80.0", "70.0", "60.0", "50.0", "10.0"), strict=True
+    ):
+        assert row[title] == expected, key
+    assert row["All (success)"] == "10.0" and row["Tray error (cm)"] == "4.2"
+    del parts["tray_cleared"]  # a panel written before that milestone existed
     with pytest.raises(ValueError, match="rerun its eval_coord job"):
         subgoal_table(runs, "L")
 

@@ -85,7 +85,6 @@ rule select_checkpoint:
         workers=config["panels"]["workers"],
         batch=config["panels"]["selection_batch_episodes"],
         max_steps=episode_cap("place_wipe"),
-        panel_version=PANEL_VERSION,
     shell:
         "alter select --run {params.run} --episodes {params.episodes} --seed {params.seed}"
         " --robot {params.robot} --workers {params.workers} --max-steps {params.max_steps}"

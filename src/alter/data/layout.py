@@ -31,10 +31,13 @@ PANEL_FIELDS = (
 )  # fmt: skip
 EPISODE_FIELDS = ("index", "length", "mode", "plans", "seed", "subgoals", "success", "wall_s")
 SUBGOALS = {
-    "place_return": ("tray_error_cm", "tray_home"),
-    "wipe_return": ("coverage", "sponge_home", "wiped"),
-    "place_wipe": ("coverage", "sponge_home", "tray_error_cm", "tray_home", "wiped"),
-}
+    "place_return": ("tray_error_cm", "tray_home", "tray_lifted"),
+    "wipe_return": ("coverage", "sponge_home", "sponge_lifted", "wiped"),
+    "place_wipe": (
+        "coverage", "sponge_home", "sponge_lifted", "tray_cleared", "tray_error_cm", "tray_home", "tray_lifted",
+        "wiped",
+    ),
+}  # fmt: skip
 PANEL_REVISION = 1  # bump by hand when a panel's numbers change meaning with the same fields
 
 

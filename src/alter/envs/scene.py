@@ -200,6 +200,22 @@ def two_arm_subgoals(tray_pos, sponge_pos, wiped, sponge_side: int) -> dict:
     }
 
 
+LIFTED = 0.03  # m above its resting height: an object counts as picked up
+
+
+def milestones(tray_pos=None, sponge_pos=None, two_arm: bool = False) -> dict:
+    """What has happened by now, for the sub-goals an episode reached at any time (AlterEnv keeps the
+    OR over its steps): the tray / sponge lifted, and in the two-arm task the tray off the dirt."""
+    out = {}
+    if tray_pos is not None:
+        out["tray_lifted"] = bool(tray_pos[2] > TRAY_REST_Z + LIFTED)
+        if two_arm:
+            out["tray_cleared"] = tray_clear_of_dirt(tray_pos)
+    if sponge_pos is not None:
+        out["sponge_lifted"] = bool(sponge_pos[2] > SPONGE_REST_Z + LIFTED)
+    return out
+
+
 def tray_clear_of_dirt(tray_pos, margin=0.0) -> bool:
     """The tray's base no longer overlaps the dirt patch (plus margin) in the table plane."""
     return not within(

@@ -248,6 +248,14 @@ class AlterScene:
     def coverage(self):
         return scene.coverage(self.wiped)
 
+    def milestones(self) -> dict:
+        """scene.milestones of the current state (the wrapper ORs them over an episode)."""
+        return scene.milestones(
+            self.tray_pos() if self.HAS_TRAY else None,
+            self.sponge_pos() if self.HAS_SPONGE else None,
+            two_arm=len(self.SLOTS) == 2,
+        )
+
     def set_flat_state(self, flat_state) -> None:
         """Set qpos/qvel from a flattened MuJoCo state and update derived quantities (not the tiles)."""
         self.sim.set_state_from_flattened(np.asarray(flat_state))

@@ -76,6 +76,7 @@ class AlterEnv:
         self.mode = None
         self.t = 0
         self._success = False
+        self._reached: dict[str, bool] = {}
 
     # --- episode ---------------------------------------------------------------------------------
     def reset(self, seed: int | None = None, mode: int | str | None = None) -> list[dict]:
@@ -96,6 +97,7 @@ class AlterEnv:
         self.env.rng = state_rng
         self.env.reset()
         self.env.update_wipe()
+        self._reached = self.env.milestones()
         return self.observe()
 
     def step(self, actions):
@@ -106,6 +108,8 @@ class AlterEnv:
         reward, success = self.env.step(np.clip(flat, -1.0, 1.0))
         self.t += 1
         self._success = bool(success)
+        for name, now in self.env.milestones().items():
+            self._reached[name] = self._reached[name] or now
         done = self._success or self.t >= self.max_steps
         info = {"success": self._success, "reward": reward, "coverage": self.env.coverage(), "t": self.t}
         return self.observe(), done, info
@@ -114,9 +118,10 @@ class AlterEnv:
         return self._success
 
     def subgoals(self) -> dict:
-        """The task's success split into its parts, for the current state (booleans) plus distances
-        and coverage (floats): which part an unsuccessful episode missed (alter.envs.scene)."""
-        return self.env.subgoals()
+        """The task's success split into its parts for the current state (booleans), distances and
+        coverage (floats), and the milestones reached at any step since reset (tray / sponge lifted,
+        tray off the dirt): where an unsuccessful episode stopped making progress (alter.envs.scene)."""
+        return {**self.env.subgoals(), **self._reached}
 
     @property
     def mode_name(self) -> str:

@@ -195,13 +195,21 @@ def coordination_table(runs: dict, primary_size: str, reference: dict) -> Table:
     )
 
 
-SUBGOALS = (("wiped", "Wiped"), ("sponge_home", "Sponge on pad"), ("tray_home", "Tray on marker"))
+SUBGOALS = (
+    ("tray_lifted", "Tray lifted"),
+    ("tray_cleared", "Tray off the dirt"),
+    ("sponge_lifted", "Sponge lifted"),
+    ("wiped", "Wiped"),
+    ("sponge_home", "Sponge on pad"),
+    ("tray_home", "Tray on marker"),
+)  # the first three at any time in the episode, the last three at its end
 
 
 def subgoal_table(runs: dict, primary_size: str) -> Table:
-    """Where the coordination episodes ended: each part of the two-arm success criterion on its own
-    (wiped >= 60 %, sponge on its pad, tray within 1.5 cm of the return marker) and the median
-    distance of the tray from that marker. Not in the paper; it shows what a failing method misses."""
+    """How far the coordination episodes got: milestones reached at any time (tray lifted, tray off
+    the dirt, sponge lifted), each part of the two-arm success criterion at the end (wiped >= 60 %,
+    sponge on its pad, tray within 1.5 cm of the return marker) and the median distance of the tray
+    from that marker. Not in the paper; it shows where a failing method stops."""
     from alter.metrics import success_summary
 
     rows, groups = [], []
@@ -209,7 +217,7 @@ def subgoal_table(runs: dict, primary_size: str) -> Table:
         for method, run in methods:
             panel = run["coordination"]
             parts = panel.get("subgoals") or {}
-            if not parts:
+            if any(key not in parts for key, _ in SUBGOALS):
                 raise ValueError(
                     f"coordination panel of {method} (budget {budget}) has no sub-goals: it was written by "
                     "an older alter; rerun its eval_coord job"
@@ -223,9 +231,9 @@ def subgoal_table(runs: dict, primary_size: str) -> Table:
         groups.append(len(rows) - 1)
     return Table(
         name="subgoals",
-        caption="TwoArmPlaceWipe coordination episodes by sub-goal reached at the end (%), and the "
-        "tray's median distance from the return marker (the tray starts on the marker, over the dirt: "
-        "'Wiped' needs it moved away first, 'Tray on marker' alone is no progress).",
+        caption="TwoArmPlaceWipe coordination episodes by sub-goal (%): lifted / off the dirt at any "
+        "time, wiped / on pad / on marker at the end; and the tray's median distance from the return "
+        "marker (the tray starts on the marker, over the dirt: 'Tray on marker' alone is no progress).",
         columns=[
             "Multi-agent demos",
             "Method",
