@@ -42,11 +42,6 @@ def two_arm_xml():
         env.close()
 
 
-def _visual_mesh_geoms(model):
-    return [g for g in range(model.ngeom) if model.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH
-            and not model.geom_contype[g] and not model.geom_conaffinity[g]]  # fmt: skip
-
-
 def test_copies_compile_to_the_same_place_and_leave_physics_alone(two_arm_xml):
     xml, live = two_arm_xml
     exact = mujoco.MjModel.from_xml_string(meshes.simplify_xml(xml, 1e-9))  # copies, nothing merged
@@ -60,7 +55,7 @@ def test_copies_compile_to_the_same_place_and_leave_physics_alone(two_arm_xml):
         # the bodies' masses and inertias, and every colliding geom, are the same
         assert np.array_equal(model.body_mass, original.body_mass)
         assert np.array_equal(model.body_inertia, original.body_inertia)
-    visual = _visual_mesh_geoms(original)
+    visual = meshes.visual_mesh_geoms(original)
     assert np.abs(poses[1][0][visual] - poses[0][0][visual]).max() < 1e-6
     assert np.abs(poses[1][1][visual] - poses[0][1][visual]).max() < 1e-5
     colliding = [g for g in range(original.ngeom) if g not in set(visual)]

@@ -146,6 +146,17 @@ def benchmark(
 SAMPLE_FRAME_STEPS = {"place_return": 20, "wipe_return": 20, "place_wipe": 110}
 
 
+def _expert_mid_episode(task: str, steps: int, robot: str, **make_kwargs):
+    """A new env of `task` after `steps` expert steps from seed 0, mode 0 (the caller closes it)."""
+    env = make(task, robot=robot, **make_kwargs)
+    expert = make_expert(env)
+    env.reset(seed=0, mode=0)
+    expert.reset()
+    for _ in range(steps):
+        env.step(expert.act())
+    return env
+
+
 def write_sample_frames(out_dir, size: int = 256, robot: str = "Kinova3") -> list[str]:
     """One PNG per task and shoulder camera, mid-episode (expert driving): docs/frames/."""
     from pathlib import Path
@@ -156,13 +167,8 @@ def write_sample_frames(out_dir, size: int = 256, robot: str = "Kinova3") -> lis
 
     written = []
     for task, steps in SAMPLE_FRAME_STEPS.items():
-        env = make(task, robot=robot)
+        env = _expert_mid_episode(task, steps, robot)
         try:
-            expert = make_expert(env)
-            env.reset(seed=0, mode=0)
-            expert.reset()
-            for _ in range(steps):
-                env.step(expert.act())
             for agent, camera in enumerate(env.cameras):
                 path = Path(out_dir) / f"{task}_agent{agent}.png"
                 with atomic_path(path) as tmp:
@@ -186,13 +192,8 @@ def write_render_comparison(out_dir, size: int = 128, robot: str = "Kinova3") ->
     for task, steps in SAMPLE_FRAME_STEPS.items():
         panels = []
         for kwargs in ({"fast_render": False}, {"lowpoly": False}, {}):
-            env = make(task, robot=robot, **kwargs)
+            env = _expert_mid_episode(task, steps, robot, **kwargs)
             try:
-                expert = make_expert(env)
-                env.reset(seed=0, mode=0)
-                expert.reset()
-                for _ in range(steps):
-                    env.step(expert.act())
                 panels.append(env.render(env.cameras[0], size))
             finally:
                 env.close()

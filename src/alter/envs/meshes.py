@@ -89,11 +89,7 @@ def _simplify(xml: str, cell: float) -> str:
         return xml
     geoms = {g.get("name"): g for g in root.iter("geom") if g.get("name") and g.get("mesh")}
     copies: dict[int, str] = {}
-    for geom_id in range(model.ngeom):
-        if model.geom_type[geom_id] != mujoco.mjtGeom.mjGEOM_MESH:
-            continue
-        if model.geom_contype[geom_id] or model.geom_conaffinity[geom_id]:
-            continue  # it collides: its mesh is physics
+    for geom_id in visual_mesh_geoms(model):  # a geom that collides keeps its mesh: that is physics
         name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, geom_id)
         element = geoms.get(name)
         mesh_id = int(model.geom_dataid[geom_id])
@@ -148,13 +144,17 @@ class LowPolyView:
         return self.data
 
 
-def triangle_count(model: mujoco.MjModel, visual_only: bool = True) -> int:
-    """Triangles of the mesh geoms (the visual-only ones by default) that a frame draws."""
-    total = 0
-    for geom_id in range(model.ngeom):
-        if model.geom_type[geom_id] != mujoco.mjtGeom.mjGEOM_MESH:
-            continue
-        if visual_only and (model.geom_contype[geom_id] or model.geom_conaffinity[geom_id]):
-            continue
-        total += int(model.mesh_facenum[model.geom_dataid[geom_id]])
-    return total
+def visual_mesh_geoms(model: mujoco.MjModel) -> list[int]:
+    """Ids of the mesh geoms that take part in no collision (contype = conaffinity = 0)."""
+    return [
+        g
+        for g in range(model.ngeom)
+        if model.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH
+        and not model.geom_contype[g]
+        and not model.geom_conaffinity[g]
+    ]
+
+
+def triangle_count(model: mujoco.MjModel) -> int:
+    """Triangles of the visual-only mesh geoms (what the low-poly copies reduce)."""
+    return sum(int(model.mesh_facenum[model.geom_dataid[g]]) for g in visual_mesh_geoms(model))

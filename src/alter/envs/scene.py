@@ -174,10 +174,11 @@ def xy_error_cm(pos, target_xy) -> float:
 
 def wipe_subgoals(sponge_pos, wiped, sponge_side: int, sponge_tol=SPONGE_PAD_HALF) -> dict:
     """Where a wipe episode ended: wiped enough, sponge back on its pad, and the coverage itself."""
+    covered = coverage(wiped)
     return {
-        "wiped": coverage(wiped) >= COVERAGE_SUCCESS,
+        "wiped": covered >= COVERAGE_SUCCESS,
         "sponge_home": sponge_on(sponge_pos, table_point(SPONGE_PAD_OFFSETS[sponge_side]), sponge_tol),
-        "coverage": coverage(wiped),
+        "coverage": covered,
     }
 
 

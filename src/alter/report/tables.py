@@ -210,8 +210,6 @@ def subgoal_table(runs: dict, primary_size: str) -> Table:
     the dirt, sponge lifted), each part of the two-arm success criterion at the end (wiped >= 60 %,
     sponge on its pad, tray within 1.5 cm of the return marker) and the median distance of the tray
     from that marker. Not in the paper; it shows where a failing method stops."""
-    from alter.metrics import success_summary
-
     rows, groups = [], []
     for budget, methods in primary_runs(runs, primary_size).items():
         for method, run in methods:
@@ -224,7 +222,7 @@ def subgoal_table(runs: dict, primary_size: str) -> Table:
                 )
             n = parts["episodes"]
             row: list = [str(budget), method]
-            row += [Measured.from_summary(success_summary(parts[key], n)) for key, _ in SUBGOALS]
+            row += [_summary({"successes": parts[key], "episodes": n}) for key, _ in SUBGOALS]
             row.append(_summary(panel))
             row.append(f"{parts['tray_error_cm']['median']:.1f}")
             rows.append(row)
