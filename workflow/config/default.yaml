@@ -29,8 +29,8 @@ model:  # low-dimensional `state` view + proprioception, a small DiT trunk (1.36
   ff_dim: 512
   horizon: 20
 
-train:  # CPU run: peak lr 1e-3 with cosine decay, noise levels centred higher; 10,000 steps of 128 (docs/policy.md)
-  steps: 10000
+train:  # CPU run: peak lr 1e-3 with cosine decay, noise levels centred higher; 12,000 steps of 128 (docs/policy.md)
+  steps: 12000
   batch_size: 128
   lr: 0.001
   lr_schedule: cosine
@@ -69,6 +69,8 @@ panels:  # small panels: their 95 % intervals are wide (tables show them)
   coordination_seed: 301
   source_episodes: 8
   source_seed: 101
-  workers: 2
-  batch_episodes: 4  # 4 episodes per batched policy call (docs/policy.md: rates as at 1, ~1.2x faster)
-  selection_batch_episodes: 2  # selection panels hold 4 episodes: one group per worker
+  # one process per evaluation job, so Snakemake runs two panels (or a panel beside an adaptation)
+  # at once; each panel runs its episodes in lockstep, one batched policy call per round
+  workers: 1
+  batch_episodes: 16  # a whole coordination panel (16) or source panel (8) in one group (docs/policy.md)
+  selection_batch_episodes: 4  # a selection panel (4 episodes) in one group

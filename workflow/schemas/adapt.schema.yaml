@@ -106,7 +106,7 @@ $defs:
     default: {}
     properties:
       workers:
-        description: Parallel episode processes per evaluation job (the default scale uses 2; Snakemake gives the job as many cores).
+        description: Parallel episode processes per evaluation job (Snakemake gives the job as many cores; the default scale uses 1 and runs two jobs at once).
         type: integer
         minimum: 1
         default: 1
