@@ -222,3 +222,28 @@ def test_distill_in_the_real_env_writes_a_valid_store_file(tmp_path):
     assert meta["n_demos"] == 2 and meta["max_steps"] == 20 and "success_rate" in meta
     demo = read_demo(tmp_path / "replay.hdf5", 1)
     assert demo["attrs"]["mode"] == "forward_pad1" and demo["obs"]["agent0_state"].shape == (20, STATE_DIM)
+
+
+def test_real_env_panel_on_two_workers_matches_one_process(tmp_path, monkeypatch):
+    """With workers the parent takes the task's modes and cap from alter.envs.scene and builds no env
+    (nor imports robosuite's env code for it); the panel is the one a single process runs."""
+    from alter.envs import ENV_CLASSES, PROPRIO_DIM, STATE_DIM, scene
+    from alter.models.config import EvalConfig
+
+    assert {task: cls.MODES for task, cls in ENV_CLASSES.items()} == scene.TASK_MODES
+    model = TINY.replace(state_dim=STATE_DIM, proprio_dim=PROPRIO_DIM, horizon=20)
+    torch.manual_seed(0)
+    DiffusionPolicy(model, EvalConfig(steps=2, max_steps=12)).save(tmp_path / "base")
+    import alter.envs
+
+    built = []
+    real = alter.envs.make
+    monkeypatch.setattr(alter.envs, "make", lambda *a, **k: built.append(a) or real(*a, **k))
+    one = rollout.evaluate_panel(tmp_path / "base", "place_return", 2, 7, progress=False)
+    assert built == [("place_return",)]  # one process: its env
+    built.clear()
+    two = rollout.evaluate_panel(tmp_path / "base", "place_return", 2, 7, workers=2, progress=False)
+    assert built == []  # two workers: the parent built none (spawned workers use the real factory)
+    strip = lambda r: [{k: v for k, v in e.items() if k != "wall_s"} for e in r["per_episode"]]  # noqa: E731
+    assert strip(one) == strip(two) and one["config_hash"] == two["config_hash"]
+    assert one["modes"] == two["modes"] == list(scene.PLACE_MODES) and one["eval"]["max_steps"] == 12

@@ -203,10 +203,18 @@ def env_subgoals(env: Any) -> dict[str, Any]:
 _WORKER: dict[str, Any] = {}
 
 
-def _default_env_factory() -> EnvFactory:
+def _make_env(task: str, **kwargs: Any) -> Any:
+    """alter.envs.make, imported on first use (robosuite is only loaded where an env is built)."""
     from alter.envs import make
 
-    return make
+    return make(task, **kwargs)
+
+
+_DEFAULT_ENV_FACTORY: EnvFactory = _make_env
+
+
+def _default_env_factory() -> EnvFactory:
+    return _DEFAULT_ENV_FACTORY
 
 
 def _default_policy_loader() -> PolicyLoader:
@@ -354,7 +362,9 @@ def evaluate_panel(
             "each must be at least 1"
         )
     start = time.perf_counter()
-    make_env = make_env or _default_env_factory()
+    from alter.envs import scene
+
+    make_env = make_env or _DEFAULT_ENV_FACTORY
     load_policy_fn = load_policy or _default_policy_loader()
     policy_path = str(policy_path)
     policy = load_policy_fn(policy_path)
@@ -364,8 +374,13 @@ def evaluate_panel(
     env_kwargs = {"robot": robot, "obs": ("state", "rgb") if "rgb" in model.obs_keys else ("state",)}
     if "rgb" in model.obs_keys:
         env_kwargs["image_size"] = model.image_size
-    env = make_env(task, **env_kwargs)
-    modes, env_cap = list(env.modes), int(env.max_steps)
+    if workers > 1 and make_env is _DEFAULT_ENV_FACTORY and task in scene.TASK_MODES:
+        # the workers build their own envs: this process needs only the task's modes and cap, so it
+        # skips robosuite and an env build (~1.2 s before the workers could start)
+        env, modes, env_cap = None, list(scene.TASK_MODES[task]), scene.EPISODE_CAP
+    else:
+        env = make_env(task, **env_kwargs)
+        modes, env_cap = list(env.modes), int(env.max_steps)
     max_steps = min(sampling.max_steps or env_cap, env_cap)
     panel = make_panel(n_episodes, panel_seed, modes)
     jobs = [
@@ -414,7 +429,8 @@ def evaluate_panel(
         total=n_episodes, initial=resumed, desc=f"evaluate {task}", disable=not progress, dynamic_ncols=True
     )
     if not jobs:
-        env.close()
+        if env is not None:
+            env.close()
     elif batch_episodes > 1:
         if workers <= 1:  # in this process: the policy and env already loaded, K - 1 more envs
             policy.eval_config = sampling
@@ -428,7 +444,8 @@ def evaluate_panel(
                 for e in envs:
                     e.close()
         else:
-            env.close()
+            if env is not None:
+                env.close()
             init_args = (make_env, load_policy, task, env_kwargs, policy_path, sampling, threads_per_worker,
                          batch_episodes)  # fmt: skip
             with _worker_pool(min(workers, len(groups)), init_args) as pool:
@@ -448,7 +465,8 @@ def evaluate_panel(
         finally:
             env.close()
     else:
-        env.close()
+        if env is not None:
+            env.close()
         init_args = (make_env, load_policy, task, env_kwargs, policy_path, sampling, threads_per_worker)
         with _worker_pool(min(workers, len(jobs)), init_args) as pool:
             for result in pool.imap_unordered(_run_panel_episode, jobs):
@@ -560,14 +578,21 @@ def distill_replay(
         raise AlterError(
             f"episodes = {episodes}, workers = {workers}, max_attempts = {max_attempts}: all must be >= 1"
         )
-    make_env = make_env or _default_env_factory()
+    from alter.envs import scene
+
+    make_env = make_env or _DEFAULT_ENV_FACTORY
     load_policy_fn = load_policy or _default_policy_loader()
     policy_path = str(policy_path)
     policy = load_policy_fn(policy_path)
     sampling = policy.eval_config
     env_kwargs = policy_env_kwargs(policy.model_config, robot, max_steps)
-    env = make_env(task, **env_kwargs)
-    modes, env_cap = list(env.modes), int(env.max_steps)
+    if workers > 1 and make_env is _DEFAULT_ENV_FACTORY and task in scene.TASK_MODES:
+        # the workers build their own envs: this process needs only the task's modes and cap, so it
+        # skips robosuite and an env build (~1.2 s before the workers could start)
+        env, modes, env_cap = None, list(scene.TASK_MODES[task]), scene.EPISODE_CAP
+    else:
+        env = make_env(task, **env_kwargs)
+        modes, env_cap = list(env.modes), int(env.max_steps)
     cap = min(sampling.max_steps or env_cap, env_cap)
     meta = env_metadata(env)
     jobs = [

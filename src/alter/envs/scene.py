@@ -88,6 +88,8 @@ IMAGE_SIZE = 84
 TWO_ARM_MODES = ("pad0_side0", "pad0_side1", "pad1_side0", "pad1_side1")
 PLACE_MODES = ("forward_pad0", "forward_pad1", "backward_pad0", "backward_pad1")
 WIPE_MODES = ("side0", "side1")
+# each task's modes (the env classes' MODES, tests/test_envs.py), readable without robosuite
+TASK_MODES = {"place_wipe": TWO_ARM_MODES, "place_return": PLACE_MODES, "wipe_return": WIPE_MODES}
 
 
 def table_point(offset_xy, z=TABLE_TOP_Z) -> np.ndarray:
