@@ -225,8 +225,8 @@ def test_distill_in_the_real_env_writes_a_valid_store_file(tmp_path):
 
 
 def test_real_env_panel_on_two_workers_matches_one_process(tmp_path, monkeypatch):
-    """With workers the parent takes the task's modes and cap from alter.envs.scene and builds no env
-    (nor imports robosuite's env code for it); the panel is the one a single process runs."""
+    """With workers the parent takes the task's modes and cap from alter.envs.scene and builds no env;
+    the panel is the one a single process runs."""
     from alter.envs import ENV_CLASSES, PROPRIO_DIM, STATE_DIM, scene
     from alter.models.config import EvalConfig
 

@@ -213,10 +213,6 @@ def _make_env(task: str, **kwargs: Any) -> Any:
 _DEFAULT_ENV_FACTORY: EnvFactory = _make_env
 
 
-def _default_env_factory() -> EnvFactory:
-    return _DEFAULT_ENV_FACTORY
-
-
 def _default_policy_loader() -> PolicyLoader:
     from alter.policy import load_policy
 
@@ -234,7 +230,7 @@ def _init_worker(
     batch_episodes: int = 1,
 ) -> None:
     torch.set_num_threads(threads)
-    make_env = make_env or _default_env_factory()
+    make_env = make_env or _DEFAULT_ENV_FACTORY
     load_policy = load_policy or _default_policy_loader()
     policy = load_policy(policy_path)
     policy.eval_config = sampling
@@ -374,13 +370,17 @@ def evaluate_panel(
     env_kwargs = {"robot": robot, "obs": ("state", "rgb") if "rgb" in model.obs_keys else ("state",)}
     if "rgb" in model.obs_keys:
         env_kwargs["image_size"] = model.image_size
+    env = None  # this process's env, only where it runs the episodes itself (workers <= 1)
     if workers > 1 and make_env is _DEFAULT_ENV_FACTORY and task in scene.TASK_MODES:
         # the workers build their own envs: this process needs only the task's modes and cap, so it
         # skips robosuite and an env build (~1.2 s before the workers could start)
-        env, modes, env_cap = None, list(scene.TASK_MODES[task]), scene.EPISODE_CAP
+        modes, env_cap = list(scene.TASK_MODES[task]), scene.EPISODE_CAP
     else:
         env = make_env(task, **env_kwargs)
         modes, env_cap = list(env.modes), int(env.max_steps)
+        if workers > 1:
+            env.close()
+            env = None
     max_steps = min(sampling.max_steps or env_cap, env_cap)
     panel = make_panel(n_episodes, panel_seed, modes)
     jobs = [
@@ -444,8 +444,6 @@ def evaluate_panel(
                 for e in envs:
                     e.close()
         else:
-            if env is not None:
-                env.close()
             init_args = (make_env, load_policy, task, env_kwargs, policy_path, sampling, threads_per_worker,
                          batch_episodes)  # fmt: skip
             with _worker_pool(min(workers, len(groups)), init_args) as pool:
@@ -465,8 +463,6 @@ def evaluate_panel(
         finally:
             env.close()
     else:
-        if env is not None:
-            env.close()
         init_args = (make_env, load_policy, task, env_kwargs, policy_path, sampling, threads_per_worker)
         with _worker_pool(min(workers, len(jobs)), init_args) as pool:
             for result in pool.imap_unordered(_run_panel_episode, jobs):
@@ -578,21 +574,14 @@ def distill_replay(
         raise AlterError(
             f"episodes = {episodes}, workers = {workers}, max_attempts = {max_attempts}: all must be >= 1"
         )
-    from alter.envs import scene
-
     make_env = make_env or _DEFAULT_ENV_FACTORY
     load_policy_fn = load_policy or _default_policy_loader()
     policy_path = str(policy_path)
     policy = load_policy_fn(policy_path)
     sampling = policy.eval_config
     env_kwargs = policy_env_kwargs(policy.model_config, robot, max_steps)
-    if workers > 1 and make_env is _DEFAULT_ENV_FACTORY and task in scene.TASK_MODES:
-        # the workers build their own envs: this process needs only the task's modes and cap, so it
-        # skips robosuite and an env build (~1.2 s before the workers could start)
-        env, modes, env_cap = None, list(scene.TASK_MODES[task]), scene.EPISODE_CAP
-    else:
-        env = make_env(task, **env_kwargs)
-        modes, env_cap = list(env.modes), int(env.max_steps)
+    env = make_env(task, **env_kwargs)
+    modes, env_cap = list(env.modes), int(env.max_steps)
     cap = min(sampling.max_steps or env_cap, env_cap)
     meta = env_metadata(env)
     jobs = [
