@@ -47,9 +47,11 @@ def main() -> None:
     from alter.config import load_config
     from alter.errors import AlterError
     from alter.io import write_json_atomic
+    from alter.policy import load_policy
     from alter.provenance import package_versions
 
     max_steps = args.max_steps or load_config("default")["sim"]["max_steps"][args.task]
+    sampling = load_policy(args.policy).eval_config.replace(max_steps=max_steps)  # outside the timing
     if args.jobs > 1 and max(args.workers) > 1:
         raise AlterError("--jobs > 1 runs one process per panel: use --workers 1")
     runs: dict[str, dict] = {}
@@ -57,7 +59,7 @@ def main() -> None:
         for workers in args.workers:
             walls, successes = [], set()
             for _ in range(args.repeats):
-                panel = (args.policy, args.task, args.episodes, args.seed, workers, batch, max_steps)
+                panel = (args.policy, args.task, args.episodes, args.seed, workers, batch, sampling)
                 start = time.perf_counter()
                 if args.jobs > 1:
                     context = multiprocessing.get_context("spawn")
@@ -91,11 +93,9 @@ def main() -> None:
 
 def run_panel(panel: tuple) -> dict:
     """One fresh panel (its journal in a new temporary folder, so nothing is resumed)."""
-    from alter.policy import load_policy
     from alter.rollout import evaluate_panel
 
-    policy, task, episodes, seed, workers, batch, max_steps = panel
-    sampling = load_policy(policy).eval_config.replace(max_steps=max_steps)
+    policy, task, episodes, seed, workers, batch, sampling = panel
     with tempfile.TemporaryDirectory() as scratch:
         return evaluate_panel(
             policy, task, episodes, seed, out=Path(scratch) / "panel.json", workers=workers,
