@@ -29,8 +29,8 @@ model:  # low-dimensional `state` view + proprioception, a small DiT trunk (1.36
   ff_dim: 512
   horizon: 20
 
-train:  # CPU run: peak lr 1e-3 with cosine decay, noise levels centred higher; 12,000 steps of 128 (docs/policy.md)
-  steps: 12000
+train:  # CPU run: peak lr 1e-3 with cosine decay, noise levels centred higher; 10,000 steps of 128 (docs/policy.md)
+  steps: 10000
   batch_size: 128
   lr: 0.001
   lr_schedule: cosine
