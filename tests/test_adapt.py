@@ -168,6 +168,33 @@ def test_adapt_runs_every_method_and_leaves_the_base_bit_identical(files, tmp_pa
     assert fs["adapt"]["fs_match"]["head_size"] == "XS" and fs["model"]["d_model"] >= TINY.d_model
 
 
+def test_adapt_cli_takes_config_overrides_and_records_them(files, tmp_path, capsys):  # noqa: F811
+    common = ["adapt", "--method", "FT-mixed", "--base", str(files["base"]), "--collab", str(files["collab"]),
+              "--budget", "4", "--replay", *map(str, files["replay"]), "--steps", "2", "--threads", "1"]  # fmt: skip
+    out = tmp_path / "run"
+    overrides = ["--override", "train.lr=0.003", "adapt.collab_batch=6"]
+    assert main([*common, "--scale", "smoke", "--out", str(out), *overrides]) == 0
+    config = json.loads((out / "config.json").read_text())
+    assert config["train"]["lr"] == 0.003 and config["adapt"]["collab_batch"] == 6
+    assert config["train"]["batch_size"] == 6 + config["adapt"]["replay_batch"]
+    assert config["overrides"] == ["train.lr=0.003", "adapt.collab_batch=6"]
+    # a scale file works like a scale name; a misspelt key is refused with its name, before any training
+    import yaml
+
+    from alter.config import CONFIG_DIR
+
+    mine = yaml.safe_load((CONFIG_DIR / "smoke.yaml").read_text())
+    mine.setdefault("train", {})["lr"] = 0.002
+    scale_file = tmp_path / "mine.yaml"
+    scale_file.write_text(yaml.safe_dump(mine))
+    assert main([*common, "--scale", str(scale_file), "--out", str(tmp_path / "file")]) == 0
+    assert json.loads((tmp_path / "file" / "config.json").read_text())["train"]["lr"] == 0.002
+    capsys.readouterr()
+    bad = tmp_path / "bad"
+    assert main([*common, "--scale", "smoke", "--out", str(bad), "--override", "adapt.colab_batch=6"]) == 2
+    assert "colab_batch" in capsys.readouterr().err and not bad.exists()
+
+
 def test_select_picks_the_best_checkpoint_ties_to_the_later_and_exports(files, tmp_path, monkeypatch):  # noqa: F811
     run = tmp_path / "run"
     config = AdaptConfig(steps=6, collab_batch=8, replay_batch=8, checkpoint_every=2, log_every=1, size="XS")

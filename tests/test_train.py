@@ -217,10 +217,13 @@ def test_alter_pretrain_cli_trains_the_smoke_scale_with_images(tmp_path, capsys)
         "4",
         "--threads",
         "1",
+        "--override",
+        "train.weight_decay=0.001",
     ]
     assert main(argv) == 0
     assert "pretrained" in capsys.readouterr().out
     config = json.loads((out / "config.json").read_text())
+    assert config["train"]["weight_decay"] == 0.001 and config["overrides"] == ["train.weight_decay=0.001"]
     assert (
         config["scale"] == "smoke"
         and config["train"]["steps"] == 4

@@ -139,11 +139,12 @@ def _schema_section(values: dict[str, Any], name: str) -> dict[str, Any]:
     return values
 
 
-def adapt_config(scale: str) -> AdaptConfig:
-    """The AdaptConfig of a scale (its `adapt` section; schema defaults where the scale has none)."""
+def adapt_config(scale: str, overrides: Sequence[str] = ()) -> AdaptConfig:
+    """The AdaptConfig of a scale (its `adapt` section; schema defaults where the scale has none), with
+    dotted KEY=VALUE overrides."""
     from alter.config import load_config
 
-    section = adapt_section(load_config(scale))
+    section = adapt_section(load_config(scale, tuple(overrides)))
     return AdaptConfig.from_dict({k: v for k, v in section.items() if k in ADAPT_TRAIN_KEYS}, "adapt")
 
 
@@ -372,10 +373,12 @@ def adapt(
     progress: bool = True,
     config: AdaptConfig | None = None,
     restart_changed: bool = False,
+    overrides: Sequence[str] = (),
 ):
     """Train one method on one budget; EMA checkpoints every adapt.checkpoint_every steps (for
     `alter select`). Returns alter.train's TrainResult. `restart_changed`: a run of another config,
-    seed, base or data in out_dir is deleted, not refused."""
+    seed, base or data in out_dir is deleted, not refused. `overrides`: dotted KEY=VALUE changes of
+    the scale's config (e.g. train.lr=0.003, adapt.collab_batch=32), recorded in the checkpoint."""
     from alter.logs import stage
     from alter.models.config import get_scale
     from alter.train import train
@@ -383,9 +386,9 @@ def adapt(
     if threads:
         torch.set_num_threads(threads)
     method = get_method(method_name)
-    config = config or adapt_config(scale)
+    config = config or adapt_config(scale, overrides)
     size = size or config.size
-    train_config = config.train_config(get_scale(scale).train, method, steps)
+    train_config = config.train_config(get_scale(scale, overrides).train, method, steps)
     base_model = _base_model(base_dir)
     with stage(
         f"read {budget} two-arm demos" + (f" + {budget} replay episodes" if method.uses_replay else "")
@@ -396,6 +399,7 @@ def adapt(
     extra = {
         "kind": method.name,
         "scale": scale,
+        **({"overrides": list(overrides)} if overrides else {}),
         "adapt": {
             "method": method.name,
             "budget": budget,

@@ -511,10 +511,12 @@ def pretrain_base(
     progress: bool = True,
     scale: str | None = None,
     restart_changed: bool = False,
+    overrides: Sequence[str] = (),
 ):
     """Read demos, fit normalisers, train the base policy with the EDM loss; returns the TrainResult.
 
-    `restart_changed`: a run of another config, seed or data in out_dir is deleted, not refused."""
+    `restart_changed`: a run of another config, seed or data in out_dir is deleted, not refused.
+    `overrides`: the KEY=VALUE changes that made model/train_config/sampling from `scale` (recorded)."""
     from alter.data.sampler import ChunkSampler, observation_dims, read_streams
     from alter.logs import stage
     from alter.provenance import input_hashes
@@ -536,6 +538,7 @@ def pretrain_base(
     extra = {
         "data": {"files": input_hashes(list(data)), "streams": len(streams), "samples": sampler.n_samples},
         "scale": scale,
+        **({"overrides": list(overrides)} if overrides else {}),
     }
     batch_size = train_config.batch_size
 

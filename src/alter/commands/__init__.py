@@ -25,3 +25,19 @@ def add_restart_flag(parser: argparse.ArgumentParser) -> None:
         help="if --out holds a run of another config, seed or data, delete it and start over "
         "(the workflow's rules pass this; without it such a folder is refused)",
     )
+
+
+def add_scale_arguments(parser: argparse.ArgumentParser) -> None:
+    """`--scale NAME|FILE.yaml` and `--override KEY=VALUE ...` of the training commands
+    (alter.config.load_config: the result is validated against the schemas)."""
+    parser.add_argument(
+        "--scale", default="default", help="smoke, default or paper, or a scale YAML file (default: default)"
+    )
+    parser.add_argument(
+        "--override",
+        nargs="+",
+        default=[],
+        metavar="KEY=VALUE",
+        help="dotted changes of the scale's config, e.g. train.lr=0.003 adapt.collab_batch=32 "
+        "(recorded in the run's checkpoint config)",
+    )

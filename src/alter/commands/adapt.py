@@ -43,6 +43,7 @@ def adapt(args: argparse.Namespace) -> int:
         threads=args.threads,
         device=args.device,
         restart_changed=args.restart_changed,
+        overrides=args.override,
     )
     print(f"adapted {method.name} -> {args.out}: {result.step} steps, final loss {result.final_loss:.4f}, "
           f"{result.samples_per_s:.0f} samples/s")  # fmt: skip
@@ -128,7 +129,7 @@ def bench_adapt(args: argparse.Namespace) -> int:
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    from alter.commands import add_restart_flag, bench_group
+    from alter.commands import add_restart_flag, add_scale_arguments, bench_group
     from alter.config import SCALES
 
     robots = ("Kinova3", "XArm7")
@@ -148,7 +149,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--size", choices=SIZE_NAMES, help="head size (ALTER; FS is matched to it); default adapt.size"
     )
-    parser.add_argument("--scale", default="default", choices=list(SCALES))
+    add_scale_arguments(parser)
     parser.add_argument("--out", required=True, metavar="DIR")
     parser.add_argument("--steps", type=int, help="override adapt.steps")
     parser.add_argument("--threads", type=int, default=2, help="torch threads (Snakemake passes {threads})")

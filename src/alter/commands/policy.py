@@ -10,7 +10,7 @@ import argparse
 import json
 import sys
 
-from alter.commands import add_restart_flag, bench_group
+from alter.commands import add_restart_flag, add_scale_arguments, bench_group
 
 
 def _scale_model(scale: str, state_dim: int | None = None, proprio_dim: int | None = None):
@@ -56,7 +56,7 @@ def pretrain(args: argparse.Namespace) -> int:
     from alter.models.config import get_scale
     from alter.policy import pretrain_base
 
-    scale = get_scale(args.scale)
+    scale = get_scale(args.scale, args.override)
     train_config = scale.train
     if args.steps is not None:
         if args.steps < 1:
@@ -78,6 +78,7 @@ def pretrain(args: argparse.Namespace) -> int:
         device=args.device,
         scale=args.scale,
         restart_changed=args.restart_changed,
+        overrides=args.override,
     )
     print(f"pretrained {args.out}: {result.step} steps, final loss {result.final_loss:.4f}, "
           f"{result.samples_per_s:.0f} samples/s")  # fmt: skip
@@ -204,7 +205,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser("pretrain", help="train the base diffusion policy on single-arm demos")
     parser.add_argument("--data", nargs="+", required=True, metavar="FILE.hdf5")
     parser.add_argument("--out", required=True, metavar="DIR")
-    parser.add_argument("--scale", default="default", choices=scales)
+    add_scale_arguments(parser)
     parser.add_argument("--steps", type=int, help="override train.steps")
     parser.add_argument("--batch-size", type=int, help="override train.batch_size")
     parser.add_argument("--threads", type=int, default=2, help="torch threads (Snakemake passes {threads})")

@@ -8,6 +8,7 @@ evaluation: `ModelConfig.from_dict(json.load(...))`.
 """
 
 import dataclasses
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, Self
 
@@ -130,11 +131,12 @@ class Scale:
         return {"model": self.model.to_dict(), "train": self.train.to_dict(), "eval": self.eval.to_dict()}
 
 
-def get_scale(name: str) -> Scale:
-    """The model, train and eval settings of a scale (a name or a YAML file), from its config file."""
+def get_scale(name: str, overrides: Sequence[str] = ()) -> Scale:
+    """The model, train and eval settings of a scale (a name or a YAML file), from its config file,
+    with dotted KEY=VALUE overrides (alter.config.load_config)."""
     from alter.config import load_config
 
-    config = load_config(name)
+    config = load_config(name, tuple(overrides))
     return Scale(
         model=ModelConfig.from_dict(config["model"], "model"),
         train=TrainConfig.from_dict(config["train"], "train"),
