@@ -43,9 +43,10 @@ def main() -> None:
     one_step = {}
     with torch.no_grad():
         context = policy.encode(obs)
+        denoise = policy.denoise_fn(context)  # the adapted denoiser D_base + Delta for ALTER policies
         for sigma in args.sigmas:
             s = torch.full((args.rows,), sigma)
-            denoised = policy.denoiser(x + sigma * noise, s, context)
+            denoised = denoise(x + sigma * noise, s)
             one_step[str(sigma)] = float(((denoised - x) ** 2).mean())
     sampled = policy.sample_normalised(obs, torch.Generator().manual_seed(1))
     report = {
