@@ -17,7 +17,7 @@ This module imports nothing heavy: the Snakefile reads it when it builds the DAG
 """
 
 DATA_REVISION = 1
-LAYOUT_FINGERPRINT = "652bf2d6"
+LAYOUT_FINGERPRINT = "787e066a"
 DATA_VERSION = f"r{DATA_REVISION}-{LAYOUT_FINGERPRINT}"
 
 # The evaluation panels' JSON (alter.rollout.evaluate_panel): its fields, the per-episode fields and

@@ -123,11 +123,6 @@ class AlterScene:
         return self.mode % 2 if self.TASK == "place_return" else self.mode // 2
 
     @property
-    def tray_returns(self) -> bool:
-        """The tray's goal in this mode is the return pad (place-return's backward modes), not a pad."""
-        return self.TASK == "place_return" and self.mode >= 2
-
-    @property
     def sponge_side(self) -> int:
         return self.mode % 2
 
@@ -142,8 +137,7 @@ class AlterScene:
                 [centre - self.tray.base_offset, (1.0, 0.0, 0.0, 0.0)]
             )
             for i, gid in enumerate(self.dest_pad_geom_ids):
-                target = i == self.target_pad and not self.tray_returns  # the tray's goal only
-                m.geom_rgba[gid] = models.TARGET_PAD_RGBA if target else models.OTHER_PAD_RGBA
+                m.geom_rgba[gid] = models.TARGET_PAD_RGBA if i == self.target_pad else models.OTHER_PAD_RGBA
         if self.HAS_SPONGE:
             jitter = self.rng.uniform(-scene.SPONGE_SPAWN_JITTER, scene.SPONGE_SPAWN_JITTER, size=2)
             centre = scene.table_point(
