@@ -225,6 +225,44 @@ def test_state_is_in_the_agents_own_base_frame(place_wipe):
     assert t0[0] + t1[0] == pytest.approx(2 * scene.BASE_DISTANCE, abs=1e-6)
 
 
+def test_the_state_and_the_pad_colours_name_the_trays_goal(place_return, place_wipe):
+    """Forward and backward place-return look alike once the tray is held (at the centre: just lifted
+    or about to be set down?), so the goal is marked: the target pad, or the return pad when returning."""
+    from alter.envs import models
+
+    def flags(state):
+        return [float(state[O.STATE_SLICES[k]][0]) for k in ("dest_pad0_target", "dest_pad1_target", "return_pad_target")]  # fmt: skip
+
+    def green(env):
+        rgba = env.env.sim.model.geom_rgba[env.env.dest_pad_geom_ids]
+        return [bool(np.allclose(c, models.TARGET_PAD_RGBA)) for c in rgba]
+
+    expected = {"forward_pad0": [1, 0, 0], "forward_pad1": [0, 1, 0], "backward_pad0": [0, 0, 1], "backward_pad1": [0, 0, 1]}  # fmt: skip
+    for mode, want in expected.items():
+        state = place_return.reset(seed=3, mode=mode)[0]["state"]
+        assert flags(state) == want, mode
+        assert green(place_return) == [bool(w) for w in want[:2]], mode  # nothing green when returning
+    for mode in range(4):  # the two-arm task: robot 0 takes the tray to its waiting pad first
+        states = [o["state"] for o in place_wipe.reset(seed=3, mode=mode)]
+        pad = mode // 2
+        assert flags(states[0]) == flags(states[1]) == [float(pad == 0), float(pad == 1), 0.0]
+        assert green(place_wipe) == [pad == 0, pad == 1]
+    # once the tray rests on its waiting pad the goal is the return pad, and stays so when it is lifted
+    raw = place_wipe.env
+    place_wipe.reset(seed=3, mode=2)
+    qpos = raw.sim.data.qpos[raw.tray_qpos_addr : raw.tray_qpos_addr + 3]
+    qpos[:] = scene.table_point(scene.DEST_PAD_OFFSETS[1], scene.TRAY_REST_Z) - raw.tray.base_offset
+    raw.sim.forward()
+    raw.update_tray_goal()
+    assert flags(place_wipe.observe()[0]["state"]) == [0.0, 0.0, 1.0] and green(place_wipe) == [False, False]
+    qpos[2] += 0.1
+    raw.sim.forward()
+    raw.update_tray_goal()
+    assert flags(place_wipe.observe()[0]["state"]) == [0.0, 0.0, 1.0]
+    place_wipe.reset(seed=3, mode=2)  # and a reset starts the episode over
+    assert flags(place_wipe.observe()[0]["state"]) == [0.0, 1.0, 0.0] and green(place_wipe) == [False, True]
+
+
 def test_partner_joints_do_not_change_an_agents_state(place_wipe):
     raw = place_wipe.env
     for partner in (1, 0):

@@ -46,8 +46,13 @@ def test_two_arm_expert_coordinates():
         wiping_while_covered = 0
         coverage_when_tray_returns = None
         done = False
+        flag = envs.observations.STATE_SLICES["return_pad_target"]
+        returning, parked, states = [], [], [env.flat_state()]
         while not done:
-            _, done, _ = env.step(expert.act())
+            obs, done, _ = env.step(expert.act())
+            states.append(env.flat_state())
+            returning.append(float(obs[0]["state"][flag][0]))
+            parked.append(expert.arms[0].phase_name == "hold_tray")
             tray = raw.tray_pos()
             if raw.sponge_pos()[
                 2
@@ -58,6 +63,16 @@ def test_two_arm_expert_coordinates():
         assert env.success()
         assert wiping_while_covered == 0
         assert coverage_when_tray_returns >= scene.COVERAGE_SUCCESS
+        # the return pad becomes the tray's goal when the tray is first set down on its waiting pad
+        first = returning.index(1.0)
+        assert all(returning[first:]) and first <= parked.index(True)
+        # and replaying the recorded states from reset marks it at the same step
+        env.reset(seed=3, mode=0)
+        replayed = []
+        for flat in states[1:]:
+            env.replay_state(flat)
+            replayed.append(float(env.observe()[0]["state"][flag][0]))
+        assert replayed == returning
     finally:
         env.close()
 

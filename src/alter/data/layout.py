@@ -16,8 +16,8 @@ PANEL_VERSION does the same for the evaluation rules (see below).
 This module imports nothing heavy: the Snakefile reads it when it builds the DAG.
 """
 
-DATA_REVISION = 1
-LAYOUT_FINGERPRINT = "787e066a"
+DATA_REVISION = 2
+LAYOUT_FINGERPRINT = "652bf2d6"
 DATA_VERSION = f"r{DATA_REVISION}-{LAYOUT_FINGERPRINT}"
 
 # The evaluation panels' JSON (alter.rollout.evaluate_panel): its fields, the per-episode fields and

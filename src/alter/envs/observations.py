@@ -23,12 +23,13 @@ STATE_FIELDS = (
     ("sponge_pos", 3),
     ("sponge_quat", 4),
     ("dest_pad0_present", 1),
-    ("dest_pad0_target", 1),  # 1 on the pad the tray visits in this mode (it is drawn green)
+    ("dest_pad0_target", 1),  # 1 on the pad the tray is to be taken to now (it is drawn green)
     ("dest_pad0_pos", 3),
     ("dest_pad1_present", 1),
     ("dest_pad1_target", 1),
     ("dest_pad1_pos", 3),
     ("return_pad_present", 1),
+    ("return_pad_target", 1),  # 1 while the tray is to be taken to the return pad (no pad is green)
     ("return_pad_pos", 3),
     ("sponge_pad_present", 1),
     ("sponge_pad_pos", 3),
@@ -147,9 +148,10 @@ def agent_state(env, agent: int) -> np.ndarray:
         put("tray_quat", frame.quat(env.tray_quat()))
         for i, offset in enumerate(scene.DEST_PAD_OFFSETS):
             put(f"dest_pad{i}_present", 1.0)
-            put(f"dest_pad{i}_target", float(i == env.target_pad))
+            put(f"dest_pad{i}_target", float(i == env.target_pad and not env.tray_returns))
             put(f"dest_pad{i}_pos", frame.point(scene.table_point(offset)))
         put("return_pad_present", 1.0)
+        put("return_pad_target", float(env.tray_returns))
         put("return_pad_pos", frame.point(scene.table_point(scene.RETURN_PAD_OFFSET)))
     if env.HAS_SPONGE:
         sponge = env.sponge_pos()

@@ -46,6 +46,7 @@ class AlterScene:
         self.fast_render = fast_render
         self.fast_control = fast_control
         self.mode = 0
+        self.tray_parked = False  # two-arm task: the tray has rested on its waiting pad this episode
         self.wiped = np.zeros(scene.N_TILES, dtype=bool)
         self.base_rot = [models.yaw_matrix(scene.BASE_YAW[s]) for s in self.SLOTS]
         self.base_pos = [scene.BASE_POS[s].copy() for s in self.SLOTS]
@@ -123,6 +124,27 @@ class AlterScene:
         return self.mode % 2 if self.TASK == "place_return" else self.mode // 2
 
     @property
+    def tray_returns(self) -> bool:
+        """The tray's goal is now the return pad: place-return's backward modes from the start; the
+        two-arm task once robot 0 has set the tray down on its waiting pad (update_tray_goal)."""
+        if self.TASK == "place_return":
+            return self.mode >= 2
+        return self.HAS_TRAY and self.tray_parked
+
+    def update_tray_goal(self) -> None:
+        """Latch `tray_parked` when the two-arm task's tray first rests on its waiting pad, and draw the
+        pad that is the tray's goal green (none while it returns). Called after every step and reset."""
+        if not self.HAS_TRAY:
+            return
+        if self.TASK == "place_wipe" and not self.tray_parked:
+            pad = scene.table_point(scene.DEST_PAD_OFFSETS[self.target_pad])
+            self.tray_parked = scene.tray_on(self.tray_pos(), pad, scene.DEST_PAD_HALF)
+        returning = self.tray_returns
+        for i, gid in enumerate(self.dest_pad_geom_ids):
+            target = i == self.target_pad and not returning
+            self.sim.model.geom_rgba[gid] = models.TARGET_PAD_RGBA if target else models.OTHER_PAD_RGBA
+
+    @property
     def sponge_side(self) -> int:
         return self.mode % 2
 
@@ -136,8 +158,7 @@ class AlterScene:
             data.qpos[self.tray_qpos_addr : self.tray_qpos_addr + 7] = np.concatenate(
                 [centre - self.tray.base_offset, (1.0, 0.0, 0.0, 0.0)]
             )
-            for i, gid in enumerate(self.dest_pad_geom_ids):
-                m.geom_rgba[gid] = models.TARGET_PAD_RGBA if i == self.target_pad else models.OTHER_PAD_RGBA
+            self.tray_parked = False
         if self.HAS_SPONGE:
             jitter = self.rng.uniform(-scene.SPONGE_SPAWN_JITTER, scene.SPONGE_SPAWN_JITTER, size=2)
             centre = scene.table_point(
@@ -200,6 +221,7 @@ class AlterScene:
             self.sim.step2()
         self.cur_time += self.control_timestep
         self.update_wipe()
+        self.update_tray_goal()
         success = self._check_success()
         return float(success), success
 
