@@ -3,6 +3,11 @@ each sub-goal was first reached, per episode and as counts of how the failures e
 
     .venv/bin/python bench/episode_ends.py --policy results/default/models/base --task wipe_return \
         --episodes 50 --seed 101 --out results/bench/episode_ends_wipe_return.json
+    .venv/bin/python bench/episode_ends.py --expert --task wipe_return --episodes 40 --seed 101 \
+        --action-noise 0.1 --noise-correlation 0.9 --gripper-noise 0.03 --precise-noise 0.3
+
+With --expert the scripted expert runs the same episodes instead, with the demos' noise settings
+(`alter demos --action-noise ...`; the default scale's are the ones above), so the two can be compared.
 
 The episodes are those of `alter evaluate --episodes N --seed S [--max-steps C]` (same panel, same sampler noise, one
 episode at a time). Each is rolled out with `alter.rollout.run_episode(record=True)` and then replayed
@@ -22,6 +27,7 @@ import time
 import numpy as np
 import torch
 
+NOISE_ARGS = ("action_noise", "noise_correlation", "gripper_noise", "precise_noise")
 TIPPED_DEG = 30.0
 HELD_ABOVE = 0.01  # m above the resting height, with the fingers on it (not wide open)
 OPEN_GAP = 0.08  # m: the Panda gripper's finger pads are ~8.6 cm apart when open
@@ -56,13 +62,20 @@ def main() -> None:
     from tqdm import tqdm
 
     from alter.envs import make, scene
+    from alter.experts import run_episode as run_expert
     from alter.io import write_json_atomic
     from alter.policy import load_policy
     from alter.provenance import package_versions
-    from alter.rollout import make_panel, noise_seed, policy_env_kwargs, run_episode
+    from alter.rollout import env_subgoals, make_panel, noise_seed, policy_env_kwargs, run_episode
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--policy", required=True, help="policy folder or .safetensors")
+    who = parser.add_mutually_exclusive_group(required=True)
+    who.add_argument("--policy", help="policy folder or .safetensors")
+    who.add_argument("--expert", action="store_true", help="the scripted expert, with the noise below")
+    parser.add_argument("--action-noise", type=float, default=0.0, help="expert only (as `alter demos`)")
+    parser.add_argument("--noise-correlation", type=float, default=0.0, help="expert only")
+    parser.add_argument("--gripper-noise", type=float, default=0.0, help="expert only")
+    parser.add_argument("--precise-noise", type=float, default=1.0, help="expert only")
     parser.add_argument("--task", required=True, choices=("place_return", "wipe_return"))
     parser.add_argument("--episodes", type=int, default=50)
     parser.add_argument("--seed", type=int, default=101, help="panel seed (as `alter evaluate --seed`)")
@@ -76,16 +89,28 @@ def main() -> None:
     out_path = args.out or f"results/bench/episode_ends_{args.task}.json"
 
     start = time.perf_counter()
-    policy = load_policy(args.policy)
-    sampling = policy.eval_config
-    env = make(args.task, **policy_env_kwargs(policy.model_config, "Kinova3"))
-    max_steps = min(args.max_steps or sampling.max_steps or env.max_steps, env.max_steps)
+    if args.expert:
+        sampling = None
+        env = make(args.task, **({"max_steps": args.max_steps} if args.max_steps else {}))
+        max_steps = env.max_steps
+    else:
+        policy = load_policy(args.policy)
+        sampling = policy.eval_config
+        env = make(args.task, **policy_env_kwargs(policy.model_config, "Kinova3"))
+        max_steps = min(args.max_steps or sampling.max_steps or env.max_steps, env.max_steps)
     raw = env.env
     rows = []
     for job in tqdm(make_panel(args.episodes, args.seed, list(env.modes)), desc=f"episodes {args.task}"):
-        generator = torch.Generator().manual_seed(noise_seed(args.seed, job["seed"]))
-        result = run_episode(env, policy, job["seed"], job["mode"], sampling.replan_every, max_steps,
-                             generator, record=True)  # fmt: skip
+        if args.expert:
+            episode = run_expert(env, job["seed"], env.modes.index(job["mode"]), record=True,
+                                 action_noise=args.action_noise, noise_correlation=args.noise_correlation,
+                                 gripper_noise=args.gripper_noise, precise_noise=args.precise_noise)  # fmt: skip
+            result = {"success": bool(episode.success), "length": episode.length,
+                      "subgoals": env_subgoals(env), "episode": episode}  # fmt: skip
+        else:
+            generator = torch.Generator().manual_seed(noise_seed(args.seed, job["seed"]))
+            result = run_episode(env, policy, job["seed"], job["mode"], sampling.replan_every, max_steps,
+                                 generator, record=True)  # fmt: skip
         # the env is at the episode's final state now: read it before the replay moves it
         if raw.HAS_SPONGE:
             pos, quat, rest = raw.sponge_pos(), raw.sponge_quat(), scene.SPONGE_REST_Z
@@ -131,11 +156,12 @@ def main() -> None:
         r["end"] = "success" if r["success"] else failure_class(r)
     counts = collections.Counter(r["end"] for r in rows)
     report = {
-        "policy": args.policy,
+        "policy": args.policy or "expert",
+        "expert_noise": {k: getattr(args, k) for k in NOISE_ARGS} if args.expert else None,
         "task": args.task,
         "episodes": args.episodes,
         "panel_seed": args.seed,
-        "eval": sampling.to_dict() | {"max_steps": max_steps},
+        "eval": (sampling.to_dict() if sampling else {}) | {"max_steps": max_steps},
         "successes": counts["success"],
         "ends": dict(sorted(counts.items())),
         "wall_s": round(time.perf_counter() - start, 1),
