@@ -129,16 +129,20 @@ class AlterScene:
         two-arm task once robot 0 has set the tray down on its waiting pad (update_tray_goal)."""
         if self.TASK == "place_return":
             return self.mode >= 2
-        return self.HAS_TRAY and self.tray_parked
+        return self.tray_parked
 
     def update_tray_goal(self) -> None:
-        """Latch `tray_parked` when the two-arm task's tray first rests on its waiting pad, and draw the
-        pad that is the tray's goal green (none while it returns). Called after every step and reset."""
-        if not self.HAS_TRAY:
+        """Latch `tray_parked` when the two-arm task's tray first rests on its waiting pad, and redraw
+        the pads then (called after every step and by AlterEnv.replay_state)."""
+        if self.TASK != "place_wipe" or self.tray_parked:
             return
-        if self.TASK == "place_wipe" and not self.tray_parked:
-            pad = scene.table_point(scene.DEST_PAD_OFFSETS[self.target_pad])
-            self.tray_parked = scene.tray_on(self.tray_pos(), pad, scene.DEST_PAD_HALF)
+        pad = scene.table_point(scene.DEST_PAD_OFFSETS[self.target_pad])
+        if scene.tray_on(self.tray_pos(), pad, scene.DEST_PAD_HALF):
+            self.tray_parked = True
+            self._draw_pads()
+
+    def _draw_pads(self) -> None:
+        """The pad that is the tray's goal now is green, the other grey; none is green while it returns."""
         returning = self.tray_returns
         for i, gid in enumerate(self.dest_pad_geom_ids):
             target = i == self.target_pad and not returning
@@ -159,6 +163,7 @@ class AlterScene:
                 [centre - self.tray.base_offset, (1.0, 0.0, 0.0, 0.0)]
             )
             self.tray_parked = False
+            self._draw_pads()
         if self.HAS_SPONGE:
             jitter = self.rng.uniform(-scene.SPONGE_SPAWN_JITTER, scene.SPONGE_SPAWN_JITTER, size=2)
             centre = scene.table_point(

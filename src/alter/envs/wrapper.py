@@ -97,7 +97,6 @@ class AlterEnv:
         self.env.rng = state_rng
         self.env.reset()
         self.env.update_wipe()
-        self.env.update_tray_goal()
         self._reached = self.env.milestones()
         return self.observe()
 
@@ -169,8 +168,8 @@ class AlterEnv:
         return self.env.sim.get_state().flatten()
 
     def replay_state(self, flat_state) -> None:
-        """Set a stored state and advance the dirt mask and the tray's goal as the live episode did (call in order from t=0,
-        after reset with the episode's seed and mode)."""
+        """Set a stored state and advance the dirt mask and the tray's goal as the live episode did
+        (call in order from t=0, after reset with the episode's seed and mode)."""
         self.env.set_flat_state(flat_state)
         self.env.update_wipe()
         self.env.update_tray_goal()
