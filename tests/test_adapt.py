@@ -274,3 +274,40 @@ def test_real_env_panel_on_two_workers_matches_one_process(tmp_path, monkeypatch
     strip = lambda r: [{k: v for k, v in e.items() if k != "wall_s"} for e in r["per_episode"]]  # noqa: E731
     assert strip(one) == strip(two) and one["config_hash"] == two["config_hash"]
     assert one["modes"] == two["modes"] == list(scene.PLACE_MODES) and one["eval"]["max_steps"] == 12
+
+
+def test_ceiling_panels_hand_arms_to_the_scripted_expert(tmp_path, monkeypatch, capsys):
+    """`expert_agents`: the scripted experts alone succeed in the two-arm task without calling the
+    policy; beside one scripted arm the policy plans for its own arm only; the panel records who drove."""
+    from alter.envs import PROPRIO_DIM, STATE_DIM
+    from alter.models.config import EvalConfig
+
+    model = TINY.replace(state_dim=STATE_DIM, proprio_dim=PROPRIO_DIM, horizon=20)
+    torch.manual_seed(0)
+    DiffusionPolicy(model, EvalConfig(steps=2)).save(tmp_path / "base")
+    rows = []
+    real_act = DiffusionPolicy.act
+    monkeypatch.setattr(
+        DiffusionPolicy,
+        "act",
+        lambda self, obs, *a, **k: rows.append(len(obs)) or real_act(self, obs, *a, **k),
+    )
+    experts = rollout.evaluate_panel(
+        tmp_path / "base", "place_wipe", 1, 5, progress=False, expert_agents=(1, 0)
+    )
+    assert rows == [] and experts["successes"] == 1 and experts["expert_agents"] == [0, 1]
+    assert experts["per_episode"][0]["subgoals"]["wiped"]
+    partner = rollout.evaluate_panel(
+        tmp_path / "base", "place_wipe", 2, 5, progress=False, expert_agents=[1], batch_episodes=2,
+        sampling=EvalConfig(steps=2, max_steps=30),
+    )  # fmt: skip
+    assert rows and set(rows) == {2}  # one row per episode: robot 0's, never the scripted robot 1's
+    assert partner["expert_agents"] == [1] and partner["per_episode"][0]["length"] == 30
+    plain = rollout.evaluate_panel(tmp_path / "base", "place_wipe", 2, 5, progress=False, batch_episodes=2,
+                                   sampling=EvalConfig(steps=2, max_steps=30))  # fmt: skip
+    assert plain["expert_agents"] == [] and plain["config_hash"] != partner["config_hash"]
+    out = tmp_path / "bad.json"
+    assert main(["evaluate", "--policy", str(tmp_path / "base"), "--task", "place_return", "--episodes", "1",
+                 "--seed", "5", "--expert-agents", "1", "--out", str(out)]) == 2  # fmt: skip
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--expert-agents" in err[0] and not out.exists()

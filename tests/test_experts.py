@@ -1,6 +1,7 @@
 """Scripted experts: one short episode per task, every mode on the slow path."""
 
 import contextlib
+import json
 
 import numpy as np
 import pytest
@@ -192,3 +193,47 @@ def test_gripper_noise_only_closes_falsely_while_the_expert_holds_open():
         assert all(np.array_equal(x, y) for x, y in zip(a.actions, b.actions, strict=True))
     finally:
         env.close()
+
+
+def test_paced_two_arm_demos_show_both_waits(tmp_path, capsys):
+    """`alter demos --pace`: the even demo slows the sponge arm (robot 0 parks the tray over dirty tiles
+    and holds it), the odd one the tray arm (robot 1 waits with the sponge ready); the attributes and
+    the file's summary say so."""
+    import h5py
+
+    from alter.cli import main
+    from alter.commands.sim import HOLD_STEPS, PARK_BEFORE_COVERAGE
+
+    out = tmp_path / "collab.hdf5"
+    assert main(["demos", "--task", "place_wipe", "--episodes", "2", "--seed", "0", "--pace", "0.2", "0.35",
+                 "--out", str(out)]) == 0  # fmt: skip
+    printed = capsys.readouterr().out
+    assert "robot 0's hold on the pad" in printed and "sponge ready >= 30 steps" in printed
+    with h5py.File(out) as f:
+        hold, wait = f["data/demo_0"].attrs, f["data/demo_1"].attrs
+        assert hold["wiped_at_park"] < PARK_BEFORE_COVERAGE and hold["hold_steps"] >= HOLD_STEPS
+        assert hold["wait_steps"] < HOLD_STEPS  # the tray arm was not the slow one
+        assert wait["wait_steps"] >= HOLD_STEPS
+        assert wait["wiped_at_park"] >= PARK_BEFORE_COVERAGE  # the sponge was ready first and wiped
+        stats = json.loads(f.attrs["timing_stats"])
+        assert json.loads(f.attrs["pace"]) == [0.2, 0.35]
+        assert stats["hold_steps_quartiles"][0] == min(hold["hold_steps"], wait["hold_steps"])
+    assert stats["episodes"] == 2 and stats["hold_over_dirt"] == 1 and stats["sponge_wait"] == 1
+
+
+def test_demo_pace_alternates_the_slow_arm_and_is_reproducible():
+    from alter.commands.sim import demo_pace
+
+    paces = [demo_pace(7, index, 0, (0.2, 0.35)) for index in range(6)]
+    assert [set(p) for p in paces] == [{"sponge"}, {"tray"}] * 3  # every nested budget mixes both
+    assert all(0.2 <= next(iter(p.values())) <= 0.35 for p in paces)
+    assert demo_pace(7, 3, 0, (0.2, 0.35)) == paces[3] != demo_pace(7, 3, 1, (0.2, 0.35))
+
+
+def test_pace_is_refused_outside_the_two_arm_task(tmp_path, capsys):
+    from alter.cli import main
+
+    out = tmp_path / "x.hdf5"
+    assert main(["demos", "--task", "wipe_return", "--episodes", "1", "--seed", "0", "--pace", "0.2", "0.3",
+                 "--out", str(out)]) == 2  # fmt: skip
+    assert "--pace" in capsys.readouterr().err and not out.exists()

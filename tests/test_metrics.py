@@ -34,3 +34,17 @@ def test_subgoal_summary_counts_parts_and_takes_medians():
     assert summary["episodes"] == 3 and summary["wiped"] == 2 and summary["tray_home"] == 1
     assert summary["tray_error_cm"] == {"median": 4.0, "mean": 5.0}
     assert subgoal_summary([{"success": True}]) == {}
+
+
+def test_success_by_cap_rereads_a_long_panel_at_shorter_caps():
+    from alter.metrics import success_by_cap
+
+    episodes = [
+        {"success": True, "length": 300},
+        {"success": True, "length": 1100},
+        {"success": False, "length": 1800},
+        {"success": True, "length": 1800},
+    ]
+    curve = success_by_cap(episodes, [200, 300, 1200, 1800])
+    assert [curve[c]["successes"] for c in (200, 300, 1200, 1800)] == [0, 1, 2, 3]
+    assert all(v["trials"] == 4 for v in curve.values())

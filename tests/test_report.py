@@ -126,3 +126,108 @@ def test_collect_runs_names_missing_files(tmp_path):
 
     with pytest.raises(AlterError, match="not found"):
         collect_runs(tmp_path, ["ALTER/L/20"])
+
+
+def _write_json(path: Path, value: dict) -> None:
+    import json
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(value))
+
+
+def _checkpoint(step, successes, tray_cleared=None, wiped=None, subgoal_episodes=4):
+    point = {"step": step, "successes": successes, "success_rate": successes / 4, "per_episode": []}
+    if tray_cleared is not None:
+        point["subgoals"] = {"episodes": subgoal_episodes, "tray_lifted": subgoal_episodes,
+                             "tray_cleared": tray_cleared, "wiped": wiped, "coverage": {"median": 0.1, "mean": 0.2}}  # fmt: skip
+    return point
+
+
+# Selection panels of 4 episodes; ALTER/L/20's checkpoints deliberately out of step order, FT-mixed's
+# file written before selection recorded sub-goals, ALTER/XS/20 a head-size run (not in the curves).
+CURVE_RUNS = {
+    "ALTER/L/20": [_checkpoint(200, 3, 4, 1), _checkpoint(100, 1, 2, 0, subgoal_episodes=3)],
+    "FS/L/20": [_checkpoint(100, 0, 0, 0), _checkpoint(200, 0, 1, 0)],
+    "FT-mixed/full/20": [_checkpoint(100, 2), _checkpoint(200, 2)],
+    "ALTER/L/40": [_checkpoint(100, 4, 4, 4)],
+    "ALTER/XS/20": [_checkpoint(100, 1, 1, 1), _checkpoint(200, 1, 1, 1)],
+}
+
+
+@pytest.fixture
+def curve_results(tmp_path, hardware_summary):
+    """A results folder with every file `alter figures` reads, for the runs of CURVE_RUNS."""
+    results = tmp_path / "results"
+    for task in ("place_return", "wipe_return"):
+        _write_json(results / "eval" / "base" / f"source_{task}.json", _panel(3, 4))
+    for run_id, checkpoints in CURVE_RUNS.items():
+        chosen = max(checkpoints, key=lambda c: (c["successes"], c["step"]))
+        _write_json(results / "eval" / run_id / "selection.json",
+                    {"episodes": 4, "checkpoints": checkpoints, "chosen": {"step": chosen["step"]}})  # fmt: skip
+        _write_json(results / "eval" / run_id / "coordination.json", _panel(chosen["successes"], 4))
+        for task in ("place_return", "wipe_return"):
+            _write_json(results / "eval" / run_id / f"source_{task}.json", _panel(2, 4))
+        _write_json(results / "models" / run_id / "train.json",
+                    {"trainable_parameters": 10, "total_parameters": 100})  # fmt: skip
+    _write_json(tmp_path / "hardware.json", hardware_summary)
+    return results
+
+
+def test_learning_curve_data_from_selection_files(curve_results):
+    from alter.metrics import wilson_interval
+    from alter.report.figures import learning_curve_data
+    from alter.report.results import collect_runs
+
+    runs, _ = collect_runs(curve_results, list(CURVE_RUNS))
+    data = learning_curve_data(runs, "L")
+    assert list(data) == [20, 40]
+    assert [method for method, _ in data[20]] == ["ALTER", "FS", "FT-mixed"]  # no head-size run
+    alter = dict(data[20])["ALTER"]
+    assert alter["steps"] == [100, 200] and alter["chosen"] == 200 and alter["episodes"] == 4
+    assert [s["rate"] for s in alter["success"]] == [25.0, 75.0]
+    low, high = wilson_interval(1, 4)
+    assert alter["success"][0]["ci95"] == pytest.approx([100 * low, 100 * high])
+    # sub-goal rates over the episodes that recorded them (3 at step 100, 4 at step 200)
+    assert [s["rate"] for s in alter["subgoals"]["tray_cleared"]] == pytest.approx([200 / 3, 100.0])
+    assert [s["rate"] for s in alter["subgoals"]["wiped"]] == [0.0, 25.0]
+    assert [s["rate"] for s in dict(data[20])["FS"]["subgoals"]["tray_cleared"]] == [0.0, 25.0]
+    old = dict(data[20])["FT-mixed"]  # no sub-goals in the file: success only
+    assert [s["rate"] for s in old["success"]] == [50.0, 50.0]
+    assert old["subgoals"] == {"tray_cleared": [None, None], "wiped": [None, None]}
+    assert dict(data[40])["ALTER"]["steps"] == [100]
+
+
+def test_alter_figures_writes_the_learning_curves_byte_identical(curve_results, tmp_path):
+    import argparse
+
+    from alter.commands.report import figures
+
+    written = []
+    for out in ("a", "b"):
+        args = argparse.Namespace(
+            scale="smoke", hardware=str(tmp_path / "hardware.json"),
+            reference=str(ROOT / "data/reference/paper.csv"), results=str(curve_results),
+            runs=list(CURVE_RUNS), primary_size="L", ablation_budget=20, out=str(tmp_path / out),
+        )  # fmt: skip
+        assert figures(args) == 0
+        written.append(
+            [(tmp_path / out / f"learning_curves.{suffix}").read_bytes() for suffix in ("pdf", "png")]
+        )
+    assert written[0] == written[1]
+    pdf, png = written[0]
+    assert pdf.startswith(b"%PDF") and b"CreationDate" not in pdf and b"/FontFile2" in pdf
+    assert png.startswith(b"\x89PNG")
+
+
+def test_learning_curves_without_any_subgoals(tmp_path):
+    from alter.report.figures import learning_curves_figure
+
+    selection = {
+        "episodes": 4,
+        "chosen": {"step": 100},
+        "checkpoints": [_checkpoint(100, 2), _checkpoint(50, 1)],
+    }
+    paths = learning_curves_figure(
+        {("FT-multi", "full", 60): {"selection": selection}}, "L", tmp_path / "lc", "smoke"
+    )
+    assert [p.suffix for p in paths] == [".pdf", ".png"] and all(p.stat().st_size > 0 for p in paths)

@@ -119,6 +119,22 @@ def test_sampling_is_hierarchical_not_proportional_to_length(tmp_path):
     assert np.allclose(np.bincount(t_a.astype(int)) / len(t_a), 0.2, atol=0.01)  # timestep level
 
 
+def test_tasks_get_equal_shares_whatever_their_number_of_modes(tmp_path):
+    # place-return with 4 modes, wipe-return with 2 (the source data's shape): each task gets half the
+    # rows, then each of its modes an equal share of that half
+    place = write_demo_file(tmp_path / "p.hdf5", "place_return", 1, [(f"m{k}", 30) for k in range(4)])
+    wipe = write_demo_file(tmp_path / "w.hdf5", "wipe_return", 1, [("left", 30), ("right", 30)], first_id=10)
+    sampler = ChunkSampler(read_streams([place, wipe], ["state"]), horizon=3)
+    assert sampler.tasks == ["place_return", "wipe_return"]
+    episode = sampler.sample(80_000, seed=4)["state"][:, 0].astype(int)
+    in_wipe = episode >= 10
+    assert in_wipe.mean() == pytest.approx(0.5, abs=0.01)  # task level (uniform groups would give 1/3)
+    place_modes = np.bincount(episode[~in_wipe], minlength=4)
+    assert np.allclose(place_modes / place_modes.sum(), 0.25, atol=0.01)  # mode level within the task
+    wipe_modes = np.bincount(episode[in_wipe] - 10, minlength=2)
+    assert np.allclose(wipe_modes / wipe_modes.sum(), 0.5, atol=0.01)
+
+
 def test_same_seed_same_batch_and_mixed_batches(tmp_path, two_arm_file):
     single = write_demo_file(tmp_path / "single.hdf5", first_id=100)
     collab = ChunkSampler(read_streams([two_arm_file], ["state"]), horizon=4)

@@ -78,12 +78,28 @@ def test_meta_device_counts_are_the_real_modules_counts():
         assert sum(p.numel() for p in DiT(fs.model).parameters()) == fs.params
 
 
-def test_smaller_scales_scale_the_family_down():
-    default = get_scale("default").model.replace(state_dim=78, proprio_dim=8)
+def test_smaller_scales_keep_the_papers_trainable_fractions():
+    default = get_scale("default").model.replace(state_dim=103, proprio_dim=8)
     heads = [head_config(default, size) for size in SIZES]
-    assert [(h.d_model, h.depth) for h in heads] == [(16, 4), (32, 9), (48, 9), (64, 11)]
+    assert [(h.d_model, h.depth) for h in heads] == [(16, 3), (32, 4), (48, 4), (64, 5)]
+    base = base_parameters(default)
     counts = [head_parameters(default, h) for h in heads]
-    assert counts == sorted(counts) and counts[-1] < 1.2 * base_parameters(default)
+    assert counts == sorted(counts) and counts[-1] < base
+    for size, count in zip(SIZES, counts, strict=True):
+        paper = PAPER_HEAD_PARAMETERS[size]["trainable"] / PAPER_HEAD_PARAMETERS[size]["total"]
+        assert abs(count / (base + count) - paper) < 0.01, size  # within a percentage point
+    # the depth is the best one for the fraction: one block more or less is further from the paper's
+    for size, head in zip(SIZES, heads, strict=True):
+        paper = PAPER_HEAD_PARAMETERS[size]["trainable"] / PAPER_HEAD_PARAMETERS[size]["total"]
+        error = [
+            abs(n / (base + n) - paper)
+            for n in (
+                head_parameters(default, head.replace(depth=k))
+                for k in (head.depth - 1, head.depth, head.depth + 1)
+                if k >= 1
+            )
+        ]
+        assert min(error) == error[-2], size
 
 
 def test_params_command_reports_heads_and_matched_fs(capsys):

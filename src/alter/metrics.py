@@ -48,3 +48,14 @@ def subgoal_summary(per_episode: list[dict]) -> dict:
             median = ordered[mid] if len(ordered) % 2 else 0.5 * (ordered[mid - 1] + ordered[mid])
             out[name] = {"median": median, "mean": sum(ordered) / len(ordered)}
     return out
+
+
+def success_by_cap(per_episode: list[dict], caps: list[int]) -> dict:
+    """Success of a panel run at a long cap, re-read at shorter caps: an episode ends on the step it
+    succeeds (alter.envs), so it succeeds under cap C exactly when it succeeded within C steps.
+    {cap: success_summary}; a cap above the panel's own cap is refused (its failures might succeed)."""
+    out = {}
+    for cap in caps:
+        successes = sum(bool(e["success"]) and int(e["length"]) <= cap for e in per_episode)
+        out[int(cap)] = success_summary(successes, len(per_episode))
+    return out

@@ -138,6 +138,7 @@ def run_episodes(
     jobs: Sequence[dict[str, Any]],
     replan_every: int,
     max_steps: int,
+    expert_agents: Sequence[int] = (),
 ) -> list[dict[str, Any]]:
     """Several episodes in lockstep, one env each, with one batched `policy.act` per replanning round.
 
@@ -145,6 +146,10 @@ def run_episodes(
     would (same observations per agent, the same noise from its own generator: `row_generators`),
     except that its agents' rows share the call with the other unfinished episodes' rows. Results
     are `run_episode`'s dicts plus the index, in job order; wall_s is measured from the group's start.
+
+    `expert_agents` (the ceiling diagnostic) hands those agents to the task's scripted expert
+    (alter.experts), which acts closed loop every step from the simulator state; the policy plans for
+    the other agents only (with no policy agent left, it is not called).
     """
     start = time.perf_counter()
     if len(envs) < len(jobs):
@@ -154,6 +159,7 @@ def run_episodes(
         live.append({
             "env": env, "job": job, "obs": env.reset(seed=job["seed"], mode=job["mode"]), "steps": 0,
             "plans": 0, "done": False, "generator": torch.Generator().manual_seed(job["noise_seed"]),
+            "expert": _scripted_partner(env, expert_agents),
         })  # fmt: skip
     results: dict[int, dict[str, Any]] = {}
     while True:
@@ -163,24 +169,49 @@ def run_episodes(
                 results[e["job"]["index"]] = _episode_result(e, start)
         if not active:
             break
-        observations = [o for e in active for o in e["obs"]]
-        chunks = policy.act(
-            observations, row_generators=[(e["generator"], e["env"].n_agents) for e in active]
-        )
+        planned = [[a for a in range(e["env"].n_agents) if a not in expert_agents] for e in active]
+        chunks = None
+        if any(planned):
+            observations = [e["obs"][a] for e, agents in zip(active, planned, strict=True) for a in agents]
+            chunks = policy.act(
+                observations,
+                row_generators=[
+                    (e["generator"], len(agents)) for e, agents in zip(active, planned, strict=True)
+                ],
+            )
         row = 0
-        for e in active:
+        for e, agents in zip(active, planned, strict=True):
             env, n = e["env"], e["env"].n_agents
-            own = chunks[row : row + n]
-            row += n
+            own = {agent: chunks[row + i] for i, agent in enumerate(agents)}
+            row += len(agents)
             e["plans"] += 1
-            for k in range(min(replan_every, own.shape[1])):
-                e["obs"], e["done"], _ = env.step([own[agent, k] for agent in range(n)])
+            horizon = chunks.shape[1] if chunks is not None else replan_every
+            for k in range(min(replan_every, horizon)):
+                actions = [
+                    own[agent][k] if agent in own else e["expert"].arms[agent].act() for agent in range(n)
+                ]
+                e["obs"], e["done"], _ = env.step(actions)
                 e["steps"] += 1
                 if e["done"] or e["steps"] >= max_steps:
                     break
             if e["done"] or e["steps"] >= max_steps:
                 results[e["job"]["index"]] = _episode_result(e, start)
     return [results[job["index"]] for job in jobs]
+
+
+def _scripted_partner(env: Any, expert_agents: Sequence[int]) -> Any:
+    """The task's scripted expert, reset on the env's current episode, when some agents are scripted."""
+    if not expert_agents:
+        return None
+    from alter.experts import make_expert
+
+    if max(expert_agents) >= env.n_agents:
+        raise ValueError(
+            f"expert agents {list(expert_agents)}: the {env.task} env has {env.n_agents} agent(s)"
+        )
+    expert = make_expert(env)
+    expert.reset()
+    return expert
 
 
 def _episode_result(e: dict[str, Any], start: float) -> dict[str, Any]:
@@ -334,6 +365,7 @@ def evaluate_panel(
     load_policy: PolicyLoader | None = None,
     progress: bool = True,
     batch_episodes: int = 1,
+    expert_agents: Sequence[int] = (),
 ) -> dict[str, Any]:
     """Run the panel of (task, n_episodes, panel_seed) and return (and write, if `out`) its JSON.
 
@@ -345,6 +377,10 @@ def evaluate_panel(
     noise, but its rows share a batch, so float rounding may differ from K = 1; the groups do not
     depend on `workers`, so neither do the results. K is part of the panel's identity, and a group
     reaches the journal only once all its episodes have finished.
+
+    `expert_agents` gives those agents to the scripted expert instead of the policy (`run_episodes`):
+    the ceiling diagnostic of the frozen skills with a perfect partner. Such a panel runs in this
+    process, in groups of K, and records the agents in its identity.
     """
     from tqdm import tqdm
 
@@ -356,6 +392,11 @@ def evaluate_panel(
         raise AlterError(
             f"episodes = {n_episodes}, workers = {workers}, batch_episodes = {batch_episodes}: "
             "each must be at least 1"
+        )
+    expert_agents = tuple(sorted({int(a) for a in expert_agents}))
+    if expert_agents and workers > 1:
+        raise AlterError(
+            f"--expert-agents {list(expert_agents)}: such a panel runs in one process (--workers 1)"
         )
     start = time.perf_counter()
     from alter.envs import scene
@@ -382,6 +423,13 @@ def evaluate_panel(
             env.close()
             env = None
     max_steps = min(sampling.max_steps or env_cap, env_cap)
+    bad = [a for a in expert_agents if not 0 <= int(a) < (env.n_agents if env is not None else 1)]
+    if bad:
+        if env is not None:
+            env.close()
+        raise AlterError(
+            f"--expert-agents {bad}: the {task} task has agents 0..{env.n_agents - 1 if env else 0}"
+        )
     panel = make_panel(n_episodes, panel_seed, modes)
     jobs = [
         {**episode, "noise_seed": noise_seed(panel_seed, episode["seed"]), "replan_every": sampling.replan_every,
@@ -398,6 +446,8 @@ def evaluate_panel(
     }
     if batch_episodes > 1:  # K = 1 keeps the identity (and hash) panels had before K existed
         described["batch_episodes"] = batch_episodes
+    if expert_agents:
+        described["expert_agents"] = list(expert_agents)
     panel_hash = config_hash(described)
     policy_sha = policy_weights_sha256(policy_path)
     # finished episodes go to a journal beside `out`, so a killed panel resumes where it stopped and
@@ -431,14 +481,18 @@ def evaluate_panel(
     if not jobs:
         if env is not None:
             env.close()
-    elif batch_episodes > 1:
+    elif batch_episodes > 1 or expert_agents:
         if workers <= 1:  # in this process: the policy and env already loaded, K - 1 more envs
             policy.eval_config = sampling
             torch.set_num_threads(threads_per_worker)
             envs = [env] + [make_env(task, **env_kwargs) for _ in range(batch_episodes - 1)]
             try:
+                if batch_episodes == 1:  # expert agents: one episode at a time
+                    groups = [[job] for job in jobs]
                 for group in groups:
-                    for result in run_episodes(envs, policy, group, sampling.replan_every, max_steps):
+                    for result in run_episodes(
+                        envs, policy, group, sampling.replan_every, max_steps, expert_agents=expert_agents
+                    ):
                         finished(result)
             finally:
                 for e in envs:
@@ -483,6 +537,7 @@ def evaluate_panel(
         "versions": package_versions(),
         "workers": workers,
         "batch_episodes": batch_episodes,
+        "expert_agents": list(expert_agents),
         "resumed_episodes": resumed,
         "wall_time_s": time.perf_counter() - start,
     }
@@ -698,7 +753,7 @@ def select_checkpoint(
         )  # fmt: skip
         results.append(
             {"step": step, "path": str(path), "sha256": report["policy_sha256"], "successes": report["successes"],
-             "success_rate": report["success_rate"],
+             "success_rate": report["success_rate"], "subgoals": report["subgoals"],
              "per_episode": [{k: e[k] for k in ("index", "seed", "mode", "success", "length")}
                              for e in report["per_episode"]]}
         )  # fmt: skip

@@ -43,8 +43,14 @@ def test_every_figure_and_table_is_in_the_report(report, name):
     assert '"mime_type": "text/csv"' in table
 
 
-def test_the_subgoal_table_is_in_the_report(report):
-    assert '"mime_type": "text/csv"' in entry(report, "results/smoke/tables/subgoals.csv")
+@pytest.mark.parametrize("name", ["subgoals", "ceiling"])
+def test_the_tables_without_a_figure_are_in_the_report(report, name):
+    assert '"mime_type": "text/csv"' in entry(report, f"results/smoke/tables/{name}.csv")
+
+
+def test_the_learning_curves_are_in_the_report(report):
+    figure = entry(report, "results/smoke/figures/learning_curves.png")
+    assert '"mime_type": "image/png"' in figure and '"caption": "<p>' in figure
 
 
 def test_metrics_and_scale_are_in_the_report(report):

@@ -7,7 +7,7 @@ threads: 2
 sim:
   robot: Kinova3
   obs: [state]
-  max_steps: {place_return: 450, wipe_return: 600, place_wipe: 700}
+  max_steps: {place_return: 1800, wipe_return: 1800, place_wipe: 1800}  # the paper's cap
 
 demos:  # 60 expert demos per source task for the base; 60 two-arm demos (budgets 20/40/60 are prefixes)
   source_episodes: {place_return: 60, wipe_return: 60}
@@ -16,6 +16,7 @@ demos:  # 60 expert demos per source task for the base; 60 two-arm demos (budget
   noise_correlation: 0.9
   gripper_noise: 0.03  # and false 2-6 step closes while the expert holds open (docs/simulation.md)
   precise_noise: 0.3  # a third of that noise while lowering/releasing at the goal (docs/policy.md)
+  collab_pace: [0.2, 0.35]  # two-arm demos: one arm's approach slowed per demo, so each arm waits for the other
   seed: 0
 
 model:  # low-dimensional `state` view + proprioception, a small DiT trunk (1.36M parameters)
@@ -67,7 +68,7 @@ panels:  # small panels: their 95 % intervals are wide (tables show them)
   selection_seed: 201
   coordination_episodes: 16
   coordination_seed: 301
-  source_episodes: 8
+  source_episodes: 24
   source_seed: 101
   # one process per evaluation job, so Snakemake runs two panels (or a panel beside an adaptation)
   # at once; each panel runs its episodes in lockstep, one batched policy call per round

@@ -47,3 +47,31 @@ rule eval_base:
         " --seed {params.seed} --robot {params.robot} --workers {params.workers}"
         " --batch-episodes {params.batch}"
         " --max-steps {params.max_steps} --out {output} > {log} 2>&1"
+
+
+rule eval_ceiling:
+    """The ceiling diagnostic: the frozen base in the two-arm scene, beside itself or the scripted expert."""
+    input:
+        rules.pretrain_base.output.model,
+    output:
+        f"{RESULTS}/eval/ceiling/{{partner}}.json",
+    log:
+        f"{LOGS}/eval_ceiling_{{partner}}.log",
+    wildcard_constraints:
+        partner="|".join(CEILING_PARTNERS),
+    conda:
+        "../envs/alter.yaml"
+    threads: 1
+    params:
+        policy=lambda wildcards, input: os.path.dirname(input[0]),
+        experts=lambda wildcards: CEILING_PARTNERS[wildcards.partner],
+        episodes=config["panels"]["coordination_episodes"],
+        seed=config["panels"]["coordination_seed"],
+        robot=config["sim"]["robot"],
+        batch=config["panels"]["batch_episodes"],
+        max_steps=episode_cap("place_wipe"),
+        panel_version=PANEL_VERSION,
+    shell:
+        "alter evaluate --policy {params.policy} --task place_wipe --episodes {params.episodes}"
+        " --seed {params.seed} --robot {params.robot} --workers 1 --batch-episodes {params.batch}"
+        " --max-steps {params.max_steps} {params.experts} --out {output} > {log} 2>&1"

@@ -5,6 +5,14 @@ import json
 from alter.data.layout import DATA_VERSION, PANEL_VERSION
 
 SOURCE_TASKS = ["place_return", "wipe_return"]
+# The ceiling diagnostic's panels: the `alter evaluate` option that hands arms to the scripted expert
+# (names as in alter.report.tables.CEILING_PANELS).
+CEILING_PARTNERS = {
+    "base": "",
+    "expert1": "--expert-agents 1",
+    "expert0": "--expert-agents 0",
+    "experts": "--expert-agents 0 1",
+}
 
 # Settings an adaptation run of each method does not read (so changing them leaves its runs alone).
 IGNORED_BY = {

@@ -43,8 +43,13 @@ rule collab_demos:
         image_size=config["sim"]["image_size"],
         robot=config["sim"]["robot"],
         max_steps=config["sim"]["max_steps"]["place_wipe"],
+        pace=(
+            f"--pace {config['demos']['collab_pace'][0]} {config['demos']['collab_pace'][1]}"
+            if config["demos"]["collab_pace"]
+            else ""
+        ),
         data_version=DATA_VERSION,
     shell:
         "alter demos --task place_wipe --episodes {params.episodes} --seed {params.seed}"
         " --obs {params.obs} --image-size {params.image_size} --robot {params.robot}"
-        " --max-steps {params.max_steps} --out {output} > {log} 2>&1"
+        " --max-steps {params.max_steps} {params.pace} --out {output} > {log} 2>&1"

@@ -1,7 +1,7 @@
 # `snakemake --report FILE.html` collects the outputs flagged with report() below (captions in
 # workflow/report/); `make report` writes results/SCALE/report.html.
-TABLES = ["hardware", "coordination", "subgoals", "retention", "head_size"]
-FIGURES = ["hardware", "coordination", "retention", "head_size"]
+TABLES = ["hardware", "coordination", "subgoals", "retention", "head_size", "ceiling"]
+FIGURES = ["hardware", "coordination", "retention", "head_size", "learning_curves"]
 
 
 rule tables:
@@ -20,6 +20,9 @@ rule tables:
             ],
         ),
         base=expand(f"{RESULTS}/eval/base/source_{{task}}.json", task=SOURCE_TASKS),
+        ceiling=expand(
+            f"{RESULTS}/eval/ceiling/{{partner}}.json", partner=CEILING_PARTNERS
+        ),
     output:
         report(
             expand(f"{RESULTS}/tables/{{table}}.csv", table=TABLES),
@@ -43,7 +46,7 @@ rule tables:
     shell:
         "alter tables --scale {params.scale} --hardware {input.hardware} --reference {input.reference}"
         " --results {params.results} --runs {params.runs} --primary-size {params.size}"
-        " --ablation-budget {params.budget} --out {params.out} > {log} 2>&1"
+        " --ablation-budget {params.budget} --ceiling {input.ceiling} --out {params.out} > {log} 2>&1"
 
 
 rule figures:

@@ -89,6 +89,13 @@ $defs:
         minimum: 0
         maximum: 1
         default: 1.0
+      collab_pace:
+        description: "Two-arm demos: [LO, HI] speed factor of one arm's approach per demo (even demos the sponge arm, odd the tray arm), drawn uniformly, so that the demos show robot 0 holding a parked tray over dirty tiles and robot 1 waiting with the sponge ready (alter demos --pace; null = both arms at the scripted pace)."
+        type: ["array", "null"]
+        items: {type: number, exclusiveMinimum: 0, maximum: 1}
+        minItems: 2
+        maxItems: 2
+        default: null
       seed:
         description: Base seed of the demos; episode k's seed derives from it and k only.
         type: integer

@@ -109,6 +109,7 @@ def evaluate(args: argparse.Namespace) -> int:
         robot=args.robot,
         threads_per_worker=args.threads_per_worker,
         batch_episodes=args.batch_episodes,
+        expert_agents=args.expert_agents,
     )
     print(f"{args.task}: {report['successes']}/{report['episodes']} successes -> {args.out}")
     parts = report.get("subgoals") or {}
@@ -186,6 +187,34 @@ def bench_policy(args: argparse.Namespace) -> int:
     return 0
 
 
+def bench_caps(args: argparse.Namespace) -> int:
+    """Success against the episode cap, re-read from panels run at a long cap (alter.metrics.success_by_cap)."""
+    from pathlib import Path
+
+    from alter.errors import AlterError
+    from alter.io import write_json_atomic
+    from alter.metrics import success_by_cap
+    from alter.report.results import read_result
+
+    report = {"caps": sorted(args.caps), "panels": {}}
+    for path in args.panels:
+        panel = read_result(Path(path))
+        cap = int(panel["eval"]["max_steps"])
+        if max(args.caps) > cap:
+            raise AlterError(f"{path}: run at a cap of {cap} steps; ask for caps up to {cap} only")
+        report["panels"][path] = {
+            "task": panel["task"], "episodes": panel["episodes"], "panel_cap": cap,
+            "policy_path": panel.get("policy_path"), "expert_agents": panel.get("expert_agents", []),
+            "by_cap": success_by_cap(panel["per_episode"], sorted(args.caps)),
+        }  # fmt: skip
+    write_json_atomic(args.out, report)
+    for path, entry in report["panels"].items():
+        cells = ", ".join(f"{c}: {v['successes']}/{v['trials']}" for c, v in entry["by_cap"].items())
+        print(f"{path} ({entry['task']}): {cells}")
+    print(f"wrote {args.out}", file=sys.stderr)
+    return 0
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
     from alter.config import SCALES
 
@@ -234,9 +263,26 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--replan-every", type=int, help="override eval.replan_every")
     parser.add_argument("--noise-scale", type=float, help="override eval.noise_scale (sampler temperature)")
     parser.add_argument("--max-steps", type=int, help="override the episode cap")
+    parser.add_argument(
+        "--expert-agents",
+        type=int,
+        nargs="+",
+        default=[],
+        metavar="AGENT",
+        help="agents driven by the task's scripted expert instead of the policy (the ceiling diagnostic: "
+        "e.g. --expert-agents 1 puts the policy on robot 0 beside a scripted robot 1)",
+    )
     parser.set_defaults(func=evaluate)
 
     bench = bench_group(subparsers)
+    parser = bench.add_parser("caps", help="success against the episode cap, from panels run at a long cap")
+    parser.add_argument(
+        "--panels", nargs="+", required=True, metavar="PANEL.json", help="alter evaluate outputs"
+    )
+    parser.add_argument("--caps", nargs="+", type=int, default=[450, 600, 900, 1200, 1500, 1800])
+    parser.add_argument("--out", default="results/bench/caps.json")
+    parser.set_defaults(func=bench_caps)
+
     parser = bench.add_parser("policy", help="training samples/s and inference ms of the diffusion policy")
     parser.add_argument("--out", default="results/bench/policy.json")
     parser.add_argument("--scales", nargs="+", default=["default", "paper"], choices=scales)

@@ -11,6 +11,7 @@ def _load_json(path: str) -> dict:
 
 
 def tables(args: argparse.Namespace) -> int:
+    from alter.errors import AlterError
     from alter.io import write_text_atomic
     from alter.logs import stage
     from alter.report import tables as t
@@ -30,6 +31,15 @@ def tables(args: argparse.Namespace) -> int:
                 t.retention_table(runs, base, args.primary_size, reference),
                 t.head_size_table(runs, args.ablation_budget, reference),
             ]
+        if args.ceiling:
+            ceiling = {Path(path).stem: _load_json(path) for path in args.ceiling}
+            unknown = sorted(set(ceiling) - {name for name, _, _ in t.CEILING_PANELS})
+            if unknown:
+                raise AlterError(
+                    f"--ceiling {', '.join(unknown)}: name the panels "
+                    + ", ".join(f"{name}.json" for name, _, _ in t.CEILING_PANELS)
+                )
+            made.append(t.ceiling_table(ceiling))
         for table in made:
             write_text_atomic(out / f"{table.name}.tex", table.to_tex(args.scale))
             write_text_atomic(out / f"{table.name}.csv", table.to_csv(args.scale))
@@ -54,7 +64,8 @@ def figures(args: argparse.Namespace) -> int:
             f.coordination_figure(runs, args.primary_size, reference, out / "coordination", args.scale)
             f.retention_figure(runs, base, args.primary_size, out / "retention", args.scale)
             f.head_size_figure(runs, args.ablation_budget, out / "head_size", args.scale)
-            made += ["coordination", "retention", "head_size"]
+            f.learning_curves_figure(runs, args.primary_size, out / "learning_curves", args.scale)
+            made += ["coordination", "retention", "head_size", "learning_curves"]
     print(f"figures: {', '.join(made)} -> {out}")
     return 0
 
@@ -105,6 +116,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         parser.add_argument("--primary-size", default="L", help="head size of the main study")
         parser.add_argument("--ablation-budget", type=int, default=20, help="budget of the head-size study")
         parser.add_argument("--out", required=True, help="output folder")
+        if name == "tables":
+            parser.add_argument("--ceiling", nargs="*", default=[], metavar="NAME.json",
+                                help="ceiling-diagnostic panels (base, expert0, expert1, experts .json)")  # fmt: skip
         parser.set_defaults(func=func)
 
     parser = subparsers.add_parser("metrics", help="key success rates as one flat JSON (DVC metrics)")

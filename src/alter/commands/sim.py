@@ -43,6 +43,14 @@ def demos(args: argparse.Namespace) -> int:
         raise AlterError(
             f"--precise-noise {args.precise_noise}: must lie in [0, 1] (a factor on --action-noise)"
         )
+    pace = args.pace
+    if pace is not None:
+        if args.task != "place_wipe":
+            raise AlterError(
+                f"--pace: only the two-arm task (place_wipe) has arms that wait, not {args.task}"
+            )
+        if not 0.0 < pace[0] <= pace[1] <= 1.0:
+            raise AlterError(f"--pace {pace[0]} {pace[1]}: give LO HI with 0 < LO <= HI <= 1")
     obs = parse_obs(args.obs)
     env = envs.make(
         args.task, robot=args.robot, obs=obs, image_size=args.image_size, max_steps=args.max_steps
@@ -57,8 +65,10 @@ def demos(args: argparse.Namespace) -> int:
         "noise_correlation": args.noise_correlation,
         "gripper_noise": args.gripper_noise,
         "precise_noise": args.precise_noise,
+        "pace": list(pace) if pace is not None else [1.0, 1.0],
         "source": "scripted expert (alter.experts)",
     }
+    timings = []
     try:
         with (
             stage(f"demos {args.task}: {args.episodes} expert episodes -> {args.out}"),
@@ -67,6 +77,8 @@ def demos(args: argparse.Namespace) -> int:
             for index in tqdm(range(args.episodes), desc=f"demos {args.task}", unit="ep", file=sys.stderr):
                 mode = index % len(env.modes)  # round robin over modes
                 for attempt in range(MAX_ATTEMPTS):
+                    if pace is not None:
+                        expert.set_pace(**demo_pace(args.seed, index, attempt, pace))
                     episode = run_episode(
                         env,
                         episode_seed(args.seed, index, attempt),
@@ -83,6 +95,8 @@ def demos(args: argparse.Namespace) -> int:
                         s["successes"] += 1
                         s["lengths"].append(episode.length)
                         writer.add(episode)
+                        if episode.timing:
+                            timings.append(episode.timing)
                         break
                 else:
                     raise AlterError(
@@ -100,12 +114,74 @@ def demos(args: argparse.Namespace) -> int:
             }
             attempts = sum(s["attempts"] for s in stats.values())
             writer.extra.update({"attempts": attempts, "expert_stats": summary})
+            if timings:
+                timing = timing_summary(timings)
+                writer.extra["timing_stats"] = timing
     finally:
         env.close()
     print(f"wrote {args.episodes} successful {args.task} episodes to {args.out} after {attempts} attempts")
     json.dump(summary, sys.stdout, indent=2, sort_keys=True)
     print()
+    if timings:
+        print(format_timing(timing))
     return 0
+
+
+# A two-arm demo "needs the hold" when robot 0 parks the tray while less than this share of the dirt
+# is wiped and holds it at least HOLD_STEPS; robot 1 "waits" when it holds the sponge ready that long.
+PARK_BEFORE_COVERAGE = 0.6
+HOLD_STEPS = 30
+
+
+def demo_pace(seed: int, index: int, attempt: int, pace) -> dict:
+    """Speed factors of demo slot `index`: even slots slow the sponge arm (robot 0 then holds a parked
+    tray over dirty tiles), odd slots the tray arm (robot 1 then waits with the sponge ready), by a
+    factor drawn uniformly from [LO, HI]. Alternating keeps both kinds in every nested budget."""
+    import numpy as np
+
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), int(index), int(attempt), 0x9ACE]))
+    factor = float(rng.uniform(pace[0], pace[1]))
+    return {"sponge": factor} if index % 2 == 0 else {"tray": factor}
+
+
+def timing_summary(timings: list[dict]) -> dict:
+    """Distribution of the two-arm demos' waits (alter.experts.rollout.CoordinationTimer fields)."""
+    import numpy as np
+
+    wiped = np.array([t["wiped_at_park"] for t in timings], dtype=float)
+    hold = np.array([t["hold_steps"] for t in timings], dtype=float)
+    wait = np.array([t["wait_steps"] for t in timings], dtype=float)
+
+    def quartiles(x):
+        x = x[np.isfinite(x)]
+        return [float(v) for v in np.percentile(x, [0, 25, 50, 75, 100])] if len(x) else None
+
+    needs_hold = (wiped < PARK_BEFORE_COVERAGE) & (hold >= HOLD_STEPS)
+    return {
+        "episodes": len(timings),
+        "wiped_at_park_quartiles": quartiles(wiped),
+        "hold_steps_quartiles": quartiles(hold),
+        "wait_steps_quartiles": quartiles(wait),
+        "hold_over_dirt": int(needs_hold.sum()),  # parked with < 60 % wiped and held >= 30 steps
+        "sponge_wait": int((wait >= HOLD_STEPS).sum()),  # sponge held ready >= 30 steps
+        "thresholds": {"park_before_coverage": PARK_BEFORE_COVERAGE, "steps": HOLD_STEPS},
+    }
+
+
+def format_timing(t: dict) -> str:
+    def q(values):
+        return "n/a" if values is None else " / ".join(f"{v:.3g}" for v in values)
+
+    n = t["episodes"]
+    return (
+        f"two-arm timing over {n} demos (min / 25 % / median / 75 % / max):\n"
+        f"  dirt wiped when the tray first rests on its pad: {q(t['wiped_at_park_quartiles'])}\n"
+        f"  robot 0's hold on the pad (steps): {q(t['hold_steps_quartiles'])}\n"
+        f"  robot 1's wait with the sponge ready (steps): {q(t['wait_steps_quartiles'])}\n"
+        f"  parked over < {PARK_BEFORE_COVERAGE:.0%} wiped and held >= {HOLD_STEPS} steps: "
+        f"{t['hold_over_dirt']}/{n}; sponge ready >= {HOLD_STEPS} steps before the tray clears: "
+        f"{t['sponge_wait']}/{n}"
+    )
 
 
 def experts(args: argparse.Namespace) -> int:
@@ -236,6 +312,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         type=float,
         default=1.0,
         help="factor on the pose noise while lowering and releasing an object at its goal (1 = none)",
+    )
+    parser.add_argument(
+        "--pace",
+        type=float,
+        nargs=2,
+        metavar=("LO", "HI"),
+        default=None,
+        help="place_wipe: slow one arm per demo by a factor in [LO, HI] (even demos the sponge arm, odd "
+        "the tray arm), so that the demos show each arm waiting for the other (default: both at full pace)",
     )
     parser.set_defaults(func=demos)
 

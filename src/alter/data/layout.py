@@ -16,7 +16,7 @@ PANEL_VERSION does the same for the evaluation rules (see below).
 This module imports nothing heavy: the Snakefile reads it when it builds the DAG.
 """
 
-DATA_REVISION = 2
+DATA_REVISION = 3
 LAYOUT_FINGERPRINT = "652bf2d6"
 DATA_VERSION = f"r{DATA_REVISION}-{LAYOUT_FINGERPRINT}"
 
@@ -25,7 +25,7 @@ DATA_VERSION = f"r{DATA_REVISION}-{LAYOUT_FINGERPRINT}"
 # by an alter whose reports lack a field the tables read are evaluated again. tests/test_policy.py
 # checks these tuples against what evaluate_panel writes and tests/test_envs.py the sub-goal names.
 PANEL_FIELDS = (
-    "batch_episodes", "config_hash", "env", "episodes", "eval", "modes", "panel_seed", "per_episode",
+    "batch_episodes", "config_hash", "env", "episodes", "eval", "expert_agents", "modes", "panel_seed", "per_episode",
     "policy_path", "policy_sha256", "resumed_episodes", "subgoals", "success_rate", "successes", "task",
     "versions", "wall_time_s", "workers",
 )  # fmt: skip

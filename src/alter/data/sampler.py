@@ -10,8 +10,10 @@ Episodes are read once from HDF5 files in the robomimic layout into flat in-memo
     data/demo_K attrs: task, mode, seed, length, success, n_agents
 
 Each agent of each episode is one *stream*. `ChunkSampler` draws samples hierarchically,
-task/mode -> episode -> agent -> timestep, each level uniform, and pads action chunks at the
-episode end by repeating the last action. A sample holds exactly one stream's observation and
+task -> mode -> episode -> agent -> timestep, each level uniform, and pads action chunks at the
+episode end by repeating the last action. Drawing the task first gives every task the same share of
+rows whatever its number of modes (place-return has 4, wipe-return 2: uniform (task, mode) groups
+would give place-return two thirds). A sample holds exactly one stream's observation and
 that same stream's actions, so no sample contains another agent's observation.
 
 Sampling is a few numpy gathers on the in-memory arrays, driven by a seed per batch
@@ -153,6 +155,11 @@ class ChunkSampler:
         for index, stream in enumerate(self.streams):
             episodes[(stream.task, stream.mode)].setdefault(stream.episode, []).append(index)
         self.groups = sorted(episodes)
+        self.tasks = sorted({task for task, _ in self.groups})
+        group_task = np.array([self.tasks.index(task) for task, _ in self.groups], dtype=np.int64)
+        self.task_groups = np.array([np.sum(group_task == k) for k in range(len(self.tasks))], dtype=np.int64)
+        # groups are sorted by task, so a task's groups are consecutive
+        self.task_first_group = np.concatenate([[0], np.cumsum(self.task_groups)[:-1]]).astype(np.int64)
         episode_streams = [streams for g in self.groups for streams in episodes[g].values()]
         n_episodes = [len(episodes[g]) for g in self.groups]
         self.group_first_episode = np.concatenate([[0], np.cumsum(n_episodes)[:-1]]).astype(np.int64)
@@ -167,8 +174,12 @@ class ChunkSampler:
         return len(self.actions)
 
     def sample_streams(self, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-        """(stream index, timestep) of n samples: task/mode -> episode -> agent -> timestep, uniform."""
-        group = rng.integers(len(self.groups), size=n)
+        """(stream index, timestep) of n samples: task -> mode -> episode -> agent -> timestep, uniform."""
+        if len(self.tasks) == 1:
+            group = rng.integers(len(self.groups), size=n)
+        else:
+            task = rng.integers(len(self.tasks), size=n)
+            group = self.task_first_group[task] + (rng.random(n) * self.task_groups[task]).astype(np.int64)
         episode = self.group_first_episode[group] + (rng.random(n) * self.group_episodes[group]).astype(
             np.int64
         )

@@ -133,6 +133,7 @@ class EpisodeWriter:
             "num_samples": length,  # robomimic's name
             "success": bool(episode.success),
             "n_agents": self.n_agents,
+            **getattr(episode, "timing", {}),  # two-arm demos: how the arms waited (CoordinationTimer)
         }
         for key, value in attrs.items():
             group.attrs[key] = _to_attr(value)

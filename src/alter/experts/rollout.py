@@ -4,8 +4,55 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from alter.envs import scene
 from alter.experts.motion import CLOSE, OPEN
-from alter.experts.scripts import make_expert
+from alter.experts.scripts import SPONGE_CLEAR, make_expert
+
+
+class CoordinationTimer:
+    """How the two arms of a TwoArmPlaceWipe episode waited for each other, read from the scene.
+
+    - `wiped_at_park`: dirt coverage on the step the tray first rests on its waiting pad (NaN if never);
+    - `hold_steps`: steps from then until the tray first leaves that pad again, i.e. is lifted more than
+      LEFT_PAD above its rest height or moved off the pad (robot 0's hold);
+    - `wait_steps`: steps robot 1 held the sponge lifted (ready) while the tray still covered the dirt,
+      up to the tray first clearing it (robot 1's wait).
+    Pure functions of the simulator state after each step, so they apply to any episode, scripted or not.
+    """
+
+    FIELDS = ("wiped_at_park", "hold_steps", "wait_steps")
+    LEFT_PAD = 0.015  # m: a tray held a few mm above its pad is still holding there
+
+    def __init__(self):
+        self.wiped_at_park = float("nan")
+        self.hold_steps = 0
+        self.wait_steps = 0
+        self._parked = self._left_pad = self._cleared = False
+
+    def update(self, raw) -> None:
+        """Call after every env step with the robosuite-level env."""
+        tray = raw.tray_pos()
+        if not self._cleared:
+            if scene.tray_clear_of_dirt(tray):
+                self._cleared = True
+            elif raw.sponge_pos()[2] > scene.SPONGE_REST_Z + SPONGE_CLEAR:
+                self.wait_steps += 1
+        pad = scene.table_point(scene.DEST_PAD_OFFSETS[raw.target_pad])
+        on_pad = scene.tray_on(tray, pad, scene.DEST_PAD_HALF)
+        if not self._parked and on_pad:
+            self._parked = True
+            self.wiped_at_park = float(raw.coverage())
+        elif self._parked and not self._left_pad:
+            near = (
+                scene.within(tray, pad, scene.DEST_PAD_HALF) and tray[2] < scene.TRAY_REST_Z + self.LEFT_PAD
+            )
+            if near:
+                self.hold_steps += 1
+            else:
+                self._left_pad = True
+
+    def summary(self) -> dict:
+        return {name: getattr(self, name) for name in self.FIELDS}
 
 
 @dataclass
@@ -20,6 +67,7 @@ class Episode:
     rewards: list[float] = field(default_factory=list)
     dones: list[bool] = field(default_factory=list)
     states: list[np.ndarray] = field(default_factory=list)  # [t] -> flattened MuJoCo state before action t
+    timing: dict = field(default_factory=dict)  # two-arm episodes: CoordinationTimer.summary()
 
     @property
     def length(self) -> int:
@@ -66,6 +114,7 @@ def run_episode(
     obs = env.reset(seed=seed, mode=mode)
     expert.reset()
     ep = Episode(task=env.task, mode=env.mode, mode_name=env.mode_name, seed=env.seed, success=False)
+    timer = CoordinationTimer() if env.task == "place_wipe" else None
     done = False
     while not done:
         actions = expert.act()
@@ -92,6 +141,8 @@ def run_episode(
                     a[6] = CLOSE
                     false_close[i] -= 1
         obs, done, info = env.step(executed)
+        if timer is not None:
+            timer.update(env.env)
         if record:
             ep.actions.append(np.concatenate(actions).astype(np.float32))
             ep.rewards.append(info["reward"])
@@ -102,6 +153,8 @@ def run_episode(
             # the script has finished but the task has not: stop instead of idling to the cap
             break
     ep.success = env.success()
+    if timer is not None:
+        ep.timing = timer.summary()
     return ep
 
 

@@ -2,8 +2,12 @@
 
 They read privileged simulator state (object poses, the dirt mask) through the robosuite-level env.
 The two-arm expert coordinates the way the task demands: robot 1 picks the sponge and waits until
-the tray is off the dirt; robot 0 holds the tray on its waiting pad until the wipe is done and robot
-1 has lifted the sponge away, then returns the tray.
+the tray is off the dirt; robot 0 holds the tray on its waiting pad until the dirt is wiped and the
+sponge lifted away, then returns the tray. Both waits are conditions on the scene (not on the other
+arm's script), so either arm's script can partner a policy on the other arm (the ceiling diagnostic).
+`PlaceWipeExpert.set_pace` slows one arm's approach for the next episode, so that the demos show each
+arm waiting for the other (robot 0 holding a parked tray over dirty tiles, robot 1 holding the sponge
+ready over a covered patch).
 """
 
 import numpy as np
@@ -16,6 +20,7 @@ BAR_ABOVE_BASE = scene.TRAY_BAR_Z - scene.TRAY_REST_Z  # bar centre above the tr
 CARRY_LIFT = 0.08  # tray base lifted this high above the table while carried
 HOVER = 0.07  # approach height above a grasp point
 GRASP_STEPS = 8  # steps the fingers get to close or open
+SPONGE_CLEAR = 0.03  # sponge centre this far above its rest height: lifted off the table
 WIPE_HEIGHT = scene.SPONGE_REST_Z + 0.004  # sponge centre while wiping (the wipe needs < table + 4 cm)
 
 
@@ -244,19 +249,29 @@ class WipeReturnExpert(Expert):
 
 
 class PlaceWipeExpert(Expert):
+    """Tray arm (robot 0) and sponge arm (robot 1); `set_pace` slows an arm's approach phases."""
+
+    pace = (1.0, 1.0)  # speed factor of each arm's phases up to its wait (1 = the scripted speed)
+
+    def set_pace(self, tray: float = 1.0, sponge: float = 1.0) -> None:
+        """Speed factors for the next episode: robot 0's phases until it rests the tray on its pad,
+        robot 1's until it waits with the sponge lifted (the later phases keep their speed)."""
+        if not (0.0 < tray <= 1.0 and 0.0 < sponge <= 1.0):
+            raise ValueError(f"pace factors must lie in (0, 1]: {tray}, {sponge}")
+        self.pace = (float(tray), float(sponge))
+
     def _plan(self, raw):
         tray = TrayMover(raw, self.arms[0])
         sponge = SpongeMover(raw, self.arms[1])
         wait_pad = scene.table_point(scene.DEST_PAD_OFFSETS[raw.target_pad])[:2]
         home = scene.table_point(scene.RETURN_PAD_OFFSET)[:2]
-        self.wipe_finished = False
 
         def wiped_and_clear():
-            # robot 1 has finished wiping and lifted the sponge off the dirt
-            return self.wipe_finished and raw.sponge_pos()[2] > scene.SPONGE_REST_Z + 0.03
-
-        def finish_wipe():
-            self.wipe_finished = True
+            # the dirt is wiped and the sponge lifted off it (robot 1's wipe phases stay low)
+            return (
+                raw.coverage() >= scene.COVERAGE_SUCCESS
+                and raw.sponge_pos()[2] > scene.SPONGE_REST_Z + SPONGE_CLEAR
+            )
 
         hold = [
             Phase(
@@ -267,19 +282,22 @@ class PlaceWipeExpert(Expert):
                 timeout=600,
             )
         ]
+        approach = tray.pick() + tray.place(wait_pad, release=False)
+        for phase in approach:
+            phase.speed *= self.pace[0]
         self.arms[0].extend(
-            tray.pick()
-            + tray.place(wait_pad, release=False)
+            approach
             + hold
             + [Phase("lift_again", lambda: tray._tray_goal(wait_pad, CARRY_LIFT), grip=CLOSE, tol=0.02)]
             + tray.place(home, prefix="return_")
         )
-        wipe = sponge.wipe()
-        wipe[-1].on_end = finish_wipe
+        approach = sponge.pick()
+        for phase in approach:
+            phase.speed *= self.pace[1]
         self.arms[1].extend(
-            sponge.pick()
+            approach
             + sponge.wait(lambda: scene.tray_clear_of_dirt(raw.tray_pos(), margin=0.01))
-            + wipe
+            + sponge.wipe()
             + sponge.place()
         )
 

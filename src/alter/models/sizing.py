@@ -16,12 +16,15 @@ parameters (one feed-forward unit in each of 6 blocks), so a total can only be m
 0.0013 % when it falls near one of them; these two nudges (a few hundred parameters) make all four
 totals matchable.
 
-Smaller scales keep the family and scale it with the base: d is multiplied by base d_model / 256
-(rounded to a multiple of the head count), the depth by base depth / 3 (at least 1), the CNN
-channels by base resnet_width / 64, and ff = 4 d. So at `default` (base d 128, depth 2, no image)
-the sizes are d 16/32/48/64 with depth 4/9/9/11 (37k / 260k / 568k / 1.20M trainable against a
-1.12M base), and at `smoke` (d 32, depth 1, 32 px images, ResNet width 16) d 4/8/12/16 with depth
-2/4/4/6.
+Smaller scales keep the family and the paper's trainable fractions (trainable / total: XS 2.4 %,
+S 8.5 %, M 16.2 %, L 29.8 %): d is multiplied by base d_model / 256 (rounded to a multiple of the head
+count), the CNN channels by base resnet_width / 64, ff = 4 d, and the depth is the one (from 1 up to
+the paper's depth scaled by base depth / 3) whose trainable fraction of base + head comes closest to
+the paper's. So at `default` (base d 128, depth 2, no image, 1.36M parameters) the sizes are
+d 16/32/48/64 with depth 3/4/4/5, 31k / 130k / 276k / 581k trainable (2.2 / 8.7 / 16.9 / 29.9 %;
+`alter params --scale default`): a head of the paper's share of the model, not one that outweighs its
+base (scaling the paper's depth by the base's, as before, gave depth 4/9/9/11 and an L head of 1.20M,
+larger than the base, whose adaptation step cost 2.4x a full fine-tuning step).
 
 From-scratch (FS) matching: a fresh DiT whose d_model and ff_dim only are widened so that its
 parameter count equals base + head (paper: within 0.0013 %). For each width d >= the base's
@@ -71,21 +74,35 @@ def head_config(model: ModelConfig, size: str) -> HeadConfig:
     at_paper = all(getattr(model, key) == value for key, value in PAPER_BASE.items())
     width = model.d_model / PAPER_BASE["d_model"]
     d = max(HEAD_HEADS, round(d_paper * width / HEAD_HEADS) * HEAD_HEADS)
-    depth = max(1, round(depth_paper * model.depth / PAPER_BASE["depth"]))
+    max_depth = max(1, round(depth_paper * model.depth / PAPER_BASE["depth"]))
     cnn_scale = model.resnet_width / PAPER_BASE["resnet_width"]
     channels = tuple(max(4, round(c * cnn_scale)) for c in PAPER_SIDE_CNN)
     grid = min(4, max(1, model.image_size // 32))  # 4 x 4 side tokens at 128 px, like the ResNet
-    return HeadConfig(
-        d_model=d,
-        depth=depth,
-        heads=HEAD_HEADS,
-        ff_dim=ff_paper if at_paper else 4 * d,
-        cnn_channels=channels,
-        cnn_grid=grid,
-        state_hidden=d,
-        state_tokens=min(2, model.state_tokens),
-        base_token_layers=1,
-    )
+
+    def at_depth(depth: int) -> HeadConfig:
+        return HeadConfig(
+            d_model=d,
+            depth=depth,
+            heads=HEAD_HEADS,
+            ff_dim=ff_paper if at_paper else 4 * d,
+            cnn_channels=channels,
+            cnn_grid=grid,
+            state_hidden=d,
+            state_tokens=min(2, model.state_tokens),
+            base_token_layers=1,
+        )
+
+    if at_paper:
+        return at_depth(depth_paper)
+    paper = PAPER_HEAD_PARAMETERS[size]
+    target = paper["trainable"] / paper["total"]
+    base = base_parameters(model)
+
+    def fraction_error(depth: int) -> float:
+        trainable = head_parameters(model, at_depth(depth))
+        return abs(trainable / (base + trainable) - target)
+
+    return at_depth(min(range(1, max_depth + 1), key=fraction_error))
 
 
 # --- exact counts on the meta device ---------------------------------------------------------

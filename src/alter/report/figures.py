@@ -150,3 +150,101 @@ def head_size_figure(runs: dict, budget: int, out_stem: Path, scale: str) -> lis
         axis.set_ylim(-2, 102)
         axis.set_title(f"Head size ({budget} demos; circles ALTER, squares FS); {scale}", fontsize=7)
         return save(figure, out_stem)
+
+
+CURVE_SUBGOALS = (
+    ("tray_cleared", "tray off the dirt", "--", "s"),
+    ("wiped", "dirt wiped", ":", "^"),
+)  # (sub-goal key, legend text, line style, marker) of the learning curves' second row
+
+
+def learning_curve_data(runs: dict, primary_size: str) -> dict[int, list[tuple[str, dict]]]:
+    """Per budget, per method (the main study, as in the coordination figure), the selection panel of
+    every saved checkpoint in step order: {budget: [(method, curve), ...]} with curve = {"steps",
+    "episodes", "chosen" (step), "success" (success_summary per step), "subgoals" ({key: [summary or
+    None per step]} for CURVE_SUBGOALS; None where a checkpoint's panel has no sub-goals, as in files
+    written before selection recorded them)}."""
+    from alter.metrics import success_summary
+    from alter.report.results import primary_runs
+
+    data = {}
+    for budget, methods in primary_runs(runs, primary_size).items():
+        curves = []
+        for method, run in methods:
+            selection = run["selection"]
+            points = sorted(selection["checkpoints"], key=lambda c: c["step"])
+            subgoals = {}
+            for key, *_ in CURVE_SUBGOALS:
+                values = []
+                for point in points:
+                    parts = point.get("subgoals") or {}
+                    values.append(success_summary(parts[key], parts["episodes"]) if key in parts else None)
+                subgoals[key] = values
+            curves.append((method, {
+                "steps": [p["step"] for p in points],
+                "episodes": selection["episodes"],
+                "chosen": selection["chosen"]["step"],
+                "success": [success_summary(p["successes"], selection["episodes"]) for p in points],
+                "subgoals": subgoals,
+            }))  # fmt: skip
+        data[budget] = curves
+    return data
+
+
+def learning_curves_figure(runs: dict, primary_size: str, out_stem: Path, scale: str) -> list[Path]:
+    """Selection-panel success (95 % Wilson band) and key sub-goal rates against adaptation step, one
+    column per budget; the selected checkpoint of each method as a large open circle."""
+    data = learning_curve_data(runs, primary_size)
+    episodes = sorted({curve["episodes"] for curves in data.values() for _, curve in curves})
+    with plt.rc_context(STYLE):
+        columns = max(1, len(data))
+        figure, axes = plt.subplots(2, columns, figsize=(2.3 * columns + 0.4, 3.6), sharex="col",
+                                    sharey="row", squeeze=False)  # fmt: skip
+        for column, (budget, curves) in enumerate(data.items()):
+            top, bottom = axes[0][column], axes[1][column]
+            drew_subgoals = False
+            for method, curve in curves:
+                colour, steps = METHOD_COLOURS[method], curve["steps"]
+                rates = [s["rate"] for s in curve["success"]]
+                low, high = [s["ci95"][0] for s in curve["success"]], [s["ci95"][1] for s in curve["success"]]
+                if len(steps) > 1:
+                    top.fill_between(steps, low, high, color=colour, alpha=0.12, linewidth=0)
+                else:  # a band needs two checkpoints
+                    top.errorbar(steps, rates, yerr=[[rates[0] - low[0]], [high[0] - rates[0]]], color=colour,
+                                 capsize=2, linewidth=0.8)  # fmt: skip
+                top.plot(steps, rates, color=colour, marker="o", markersize=2.5, linewidth=1, label=method)
+                if curve["chosen"] in steps:
+                    at = steps.index(curve["chosen"])
+                    top.plot(steps[at], rates[at], marker="o", markersize=7, markerfacecolor="none",
+                             color=colour, linestyle="none")  # fmt: skip
+                for key, _, style, marker in CURVE_SUBGOALS:
+                    points = [(x, s["rate"]) for x, s in zip(steps, curve["subgoals"][key], strict=True) if s]
+                    if points:
+                        drew_subgoals = True
+                        bottom.plot([x for x, _ in points], [y for _, y in points], color=colour,
+                                    linestyle=style, marker=marker, markersize=2.5, linewidth=1)  # fmt: skip
+            if not drew_subgoals:
+                bottom.text(0.5, 0.5, "no sub-goals in these\nselection files (older alter)",
+                            transform=bottom.transAxes, ha="center", va="center", fontsize=6)  # fmt: skip
+            top.set_title(f"{budget} two-arm demonstrations", fontsize=7)
+            bottom.set_xlabel("adaptation step")
+        for axis in axes.flat:
+            axis.set_ylim(-2, 102)
+        axes[0][0].set_ylabel("coordination success (%)")
+        axes[1][0].set_ylabel("episodes reaching\nthe sub-goal (%)")
+        methods = {}
+        for axis in axes[0]:
+            for handle, label in zip(*axis.get_legend_handles_labels(), strict=True):
+                methods.setdefault(label, handle)
+        order = [m for m in METHOD_ORDER if m in methods]
+        chosen = plt.Line2D([], [], color="black", marker="o", markersize=7, markerfacecolor="none",
+                            linestyle="none")  # fmt: skip
+        styles = [plt.Line2D([], [], color="black", linestyle=style, marker=marker, markersize=2.5, linewidth=1)
+                  for _, _, style, marker in CURVE_SUBGOALS]  # fmt: skip
+        figure.legend([*[methods[m] for m in order], chosen, *styles],
+                      [*order, "selected checkpoint", *[text for _, text, *_ in CURVE_SUBGOALS]],
+                      ncol=4, fontsize=6, frameon=False, loc="upper center", bbox_to_anchor=(0.5, 0.0))  # fmt: skip
+        count = "/".join(str(n) for n in episodes) or "no"
+        figure.suptitle(f"Learning curves on the selection panels ({count} episodes per checkpoint; "
+                        f"bands: 95 % Wilson); scale: {scale}", fontsize=7)  # fmt: skip
+        return save(figure, out_stem)

@@ -301,3 +301,41 @@ def head_size_table(runs: dict, budget: int, reference: dict) -> Table:
         rows=rows,
         groups=sorted(set(groups))[:-1],
     )
+
+
+# The ceiling diagnostic's panels (results/SCALE/eval/ceiling/NAME.json): who drives each arm.
+CEILING_PANELS = (
+    ("base", "frozen base", "frozen base"),
+    ("expert1", "frozen base", "scripted expert"),
+    ("expert0", "scripted expert", "frozen base"),
+    ("experts", "scripted expert", "scripted expert"),
+)
+
+
+def ceiling_table(ceiling: dict) -> Table:
+    """How far the frozen skills go in the two-arm scene without a coordination head: the base on both
+    arms, the base beside a scripted partner (both ways: the partner waits and holds as the task needs)
+    and the scripted experts together; success and the sub-goals of the coordination table. Not in the
+    paper: it bounds what a head must add to each arm's frozen skill."""
+    rows = []
+    for name, robot0, robot1 in CEILING_PANELS:
+        panel = ceiling.get(name)
+        if panel is None:
+            continue
+        parts = panel.get("subgoals") or {}
+        if any(key not in parts for key, _ in SUBGOALS):
+            raise ValueError(f"ceiling panel {name!r} has no sub-goals: rerun its eval_ceiling job")
+        n = parts["episodes"]
+        row: list = [robot0, robot1]
+        row += [_summary({"successes": parts[key], "episodes": n}) for key, _ in SUBGOALS]
+        row.append(_summary(panel))
+        rows.append(row)
+    return Table(
+        name="ceiling",
+        caption="TwoArmPlaceWipe without coordination head: the frozen base beside itself, beside the "
+        "scripted expert, and the experts together (%; same coordination panel, sub-goals as in the "
+        "sub-goal table).",
+        columns=["Robot 0 (tray)", "Robot 1 (sponge)", *[title for _, title in SUBGOALS], "All (success)"],
+        rows=rows,
+        groups=None,
+    )

@@ -1,0 +1,49 @@
+"""The episode cap's plumbing: every rule that runs episodes (demos, distillation, selection, every
+panel) passes the scale's cap for its task, and the default scale uses the paper's 1,800 steps.
+A dry run of the whole DAG (`snakemake -n -p --forceall`, seconds), no job runs."""
+
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+SNAKEMAKE = str(Path(sys.executable).with_name("snakemake"))
+EPISODE_COMMANDS = ("demos", "distill", "evaluate", "select")
+
+
+def shell_commands(scale: str) -> list[str]:
+    run = subprocess.run(
+        [SNAKEMAKE, "-n", "-p", "--forceall", "--nolock", "--cores", "2", "--config", f"scale={scale}"],
+        cwd=ROOT, capture_output=True, text=True, check=True,
+    )  # fmt: skip
+    return [line.strip() for line in run.stdout.splitlines() if line.strip().startswith("alter ")]
+
+
+def task_of(command: str) -> str:
+    match = re.search(r"--task (\w+)", command)
+    return match.group(1) if match else "place_wipe"  # `alter select` runs the coordination panel
+
+
+@pytest.mark.parametrize("scale", ["smoke", "default"])
+def test_every_episode_runs_under_the_scales_cap(scale):
+    config = yaml.safe_load((ROOT / "workflow/config" / f"{scale}.yaml").read_text())
+    caps = config["sim"]["max_steps"]
+    eval_cap = (config.get("eval") or {}).get("max_steps")
+    commands = [c for c in shell_commands(scale) if c.split()[1] in EPISODE_COMMANDS]
+    seen = set()
+    for command in commands:
+        kind, task = command.split()[1], task_of(command)
+        match = re.search(r"--max-steps (\d+)", command)
+        assert match, f"no --max-steps in: {command}"
+        expected = caps[task] if kind in ("demos", "distill") or eval_cap is None else eval_cap
+        assert int(match.group(1)) == expected, command
+        seen.add((kind, task))
+    # demos of all three tasks, both distillations, selection, and panels of all three tasks
+    assert {("demos", t) for t in caps} | {("distill", "place_return"), ("distill", "wipe_return")} <= seen
+    assert {("select", "place_wipe")} | {("evaluate", t) for t in caps} <= seen
+    if scale == "default":
+        assert set(caps.values()) == {1800} and eval_cap is None  # the paper's cap everywhere
