@@ -207,7 +207,7 @@ def test_adapt_schema_defaults_are_the_dataclass_defaults_and_panels_are_disjoin
     assert schema["$defs"]["adapt"]["additionalProperties"] is False
     assert schema["$defs"]["panels"]["additionalProperties"] is False
     adapt, panels = adapt_section({}), panels_section({})
-    assert adapt["budgets"] == [20, 40, 60] and adapt["sizes"] == ["XS", "S", "M", "L"]
+    assert adapt["budgets"] == [20, 40, 60] and adapt["sizes"] == ["L"]
     assert adapt["replay"]["episodes_per_task"] * 2 >= max(adapt["budgets"])
     with pytest.raises(AlterError, match="unknown key"):
         adapt_section({"adapt": {"lambda": 1.0}})

@@ -1,5 +1,6 @@
 """The episode cap's plumbing: every rule that runs episodes (demos, distillation, selection, every
-panel) passes the scale's cap for its task, and the default scale uses the paper's 1,800 steps.
+panel) passes the scale's cap for its task; the ceiling diagnostic runs at the paper's 1,800 steps;
+the default scale keeps the paper's cap for the source tasks and at least 1,200 for the two-arm task.
 A dry run of the whole DAG (`snakemake -n -p --forceall`, seconds), no job runs."""
 
 import re
@@ -9,6 +10,8 @@ from pathlib import Path
 
 import pytest
 import yaml
+
+from alter.envs import scene
 
 ROOT = Path(__file__).resolve().parents[1]
 SNAKEMAKE = str(Path(sys.executable).with_name("snakemake"))
@@ -40,10 +43,14 @@ def test_every_episode_runs_under_the_scales_cap(scale):
         match = re.search(r"--max-steps (\d+)", command)
         assert match, f"no --max-steps in: {command}"
         expected = caps[task] if kind in ("demos", "distill") or eval_cap is None else eval_cap
+        if "/eval/ceiling/" in command:
+            expected = eval_cap or scene.EPISODE_CAP
+            kind = "ceiling"
         assert int(match.group(1)) == expected, command
         seen.add((kind, task))
     # demos of all three tasks, both distillations, selection, and panels of all three tasks
     assert {("demos", t) for t in caps} | {("distill", "place_return"), ("distill", "wipe_return")} <= seen
-    assert {("select", "place_wipe")} | {("evaluate", t) for t in caps} <= seen
+    assert {("select", "place_wipe"), ("ceiling", "place_wipe")} | {("evaluate", t) for t in caps} <= seen
     if scale == "default":
-        assert set(caps.values()) == {1800} and eval_cap is None  # the paper's cap everywhere
+        assert eval_cap is None and caps["place_return"] == caps["wipe_return"] == scene.EPISODE_CAP == 1800
+        assert caps["place_wipe"] >= 1200

@@ -78,10 +78,10 @@ class AdaptConfig(_Config):
     """The training keys of the `adapt` section (workflow/schemas/adapt.schema.yaml; defaults = `default`)."""
 
     retention_weight: float = 1.0  # lambda_ret
-    steps: int = 200
+    steps: int = 1800
     collab_batch: int = 64  # two-arm rows per step
     replay_batch: int = 64  # replay rows per step (methods with replay)
-    checkpoint_every: int = 100
+    checkpoint_every: int = 600
     log_every: int = 20
     size: str = "L"  # head size of the main comparison (FS is matched to base + this head)
 

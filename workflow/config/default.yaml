@@ -1,4 +1,4 @@
-# Scale 'default': the CPU reproduction that `snakemake --cores 2` runs (budget: one hour, 2 cores).
+# Scale 'default': the CPU reproduction that `snakemake --cores 2` runs (budget: two hours, 2 cores).
 # Keys and defaults: workflow/schemas/*.schema.yaml (`alter config --scale default` prints all of them).
 scale: default
 seed: 0
@@ -7,7 +7,8 @@ threads: 2
 sim:
   robot: Kinova3
   obs: [state]
-  max_steps: {place_return: 1800, wipe_return: 1800, place_wipe: 1800}  # the paper's cap
+  # the paper's 1,800-step cap for the source tasks; two-arm 1,200, the budget's (docs/departures.md, caps)
+  max_steps: {place_return: 1800, wipe_return: 1800, place_wipe: 1200}
 
 demos:  # 60 expert demos per source task for the base; 60 two-arm demos (budgets 20/40/60 are prefixes)
   source_episodes: {place_return: 60, wipe_return: 60}
@@ -48,30 +49,30 @@ eval:
   steps: 10
   replan_every: 15
 
-adapt:  # ~1 minute per run on one core (docs/method.md); budgets are nested prefixes of the demos
+adapt:  # 1,800 steps of 64 + 64 rows, EMA checkpoints at 600 / 1,200 / 1,800 (docs/method.md, "Adaptation compute")
   retention_weight: 1.0
-  steps: 200
+  steps: 1800
   collab_batch: 64
   replay_batch: 64
-  checkpoint_every: 100
+  checkpoint_every: 600
   log_every: 20
   size: L
-  sizes: [XS, S, M, L]
+  sizes: [L]  # the head-size ablation's other sizes do not fit the two hours (docs/departures.md)
   ablation_budget: 20
   budgets: [20, 40, 60]
   methods: [ALTER, FS, FT-mixed, FT-multi]
   # successful rollouts only, but a slot that fails twice keeps its last rollout (counted in the file)
   replay: {episodes_per_task: 30, seed: 401, max_attempts: 2, keep_failed: false, fallback_failed: true}
 
-panels:  # small panels: their 95 % intervals are wide (tables show them)
-  selection_episodes: 4
+panels:  # 48 coordination episodes per policy (12 per mode), 24 + 24 source, 8 per selection checkpoint
+  selection_episodes: 8
   selection_seed: 201
-  coordination_episodes: 16
+  coordination_episodes: 48
   coordination_seed: 301
   source_episodes: 24
   source_seed: 101
   # one process per evaluation job, so Snakemake runs two panels (or a panel beside an adaptation)
   # at once; each panel runs its episodes in lockstep, one batched policy call per round
   workers: 1
-  batch_episodes: 16  # a whole coordination panel (16) or source panel (8) in one group (docs/policy.md)
-  selection_batch_episodes: 4  # a selection panel (4 episodes) in one group
+  batch_episodes: 16  # groups of 16 episodes: a coordination panel in 3, a source panel in 2 (docs/policy.md)
+  selection_batch_episodes: 8  # a selection panel (8 episodes) in one group

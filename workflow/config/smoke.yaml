@@ -47,7 +47,7 @@ adapt:  # 4 steps per run; the smoke base never succeeds, so its failed rollouts
   checkpoint_every: 2
   log_every: 1
   size: L
-  sizes: [XS, L]  # one ablation size keeps CI short; default and paper run all four
+  sizes: [XS, L]  # one ablation size keeps CI short; the paper scale runs all four (default: L only)
   ablation_budget: 2
   budgets: [2]
   methods: [ALTER, FS, FT-mixed, FT-multi]

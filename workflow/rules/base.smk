@@ -69,7 +69,7 @@ rule eval_ceiling:
         seed=config["panels"]["coordination_seed"],
         robot=config["sim"]["robot"],
         batch=config["panels"]["batch_episodes"],
-        max_steps=episode_cap("place_wipe"),
+        max_steps=ceiling_cap(),
         panel_version=PANEL_VERSION,
     shell:
         "alter evaluate --policy {params.policy} --task place_wipe --episodes {params.episodes}"

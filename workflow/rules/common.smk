@@ -4,6 +4,8 @@ import json
 # in the demo / replay rules' and the eval rules' params: a new layout or panel format reruns them
 from alter.data.layout import DATA_VERSION, PANEL_VERSION
 
+PAPER_EPISODE_CAP = 1800  # alter.envs.scene.EPISODE_CAP (not imported: robosuite-free DAG building)
+
 SOURCE_TASKS = ["place_return", "wipe_return"]
 # The ceiling diagnostic's panels: the `alter evaluate` option that hands arms to the scripted expert
 # (names as in alter.report.tables.CEILING_PANELS).
@@ -42,6 +44,12 @@ def adapt_settings(wildcards):
 def episode_cap(task):
     """Evaluation episode cap: eval.max_steps when set, else the task's sim.max_steps."""
     return config["eval"]["max_steps"] or config["sim"]["max_steps"][task]
+
+
+def ceiling_cap():
+    """The ceiling diagnostic's cap: eval.max_steps when set, else the paper's 1,800 steps, so that its
+    success-by-cap curve (alter bench caps) shows what a shorter two-arm cap costs."""
+    return config["eval"]["max_steps"] or PAPER_EPISODE_CAP
 
 
 # Adaptation runs: {method}/{size}/{budget}. ALTER and FS carry a head size (FS is matched to base +

@@ -21,7 +21,7 @@ $defs:
         description: Optimiser steps of every adaptation run (all methods; the paper trains 900k).
         type: integer
         minimum: 1
-        default: 200
+        default: 1800
       collab_batch:
         description: Two-arm rows per step (pooled over the agents); FT-multi's whole batch.
         type: integer
@@ -36,7 +36,7 @@ $defs:
         description: EMA checkpoint every this many steps; `alter select` evaluates each (a multiple of log_every).
         type: integer
         minimum: 1
-        default: 100
+        default: 600
       log_every:
         description: One loss.csv row per this many steps.
         type: integer
@@ -51,7 +51,7 @@ $defs:
         type: array
         items: {enum: [XS, S, M, L]}
         uniqueItems: true
-        default: [XS, S, M, L]
+        default: [L]
       ablation_budget:
         description: Two-arm demos (and replay episodes) of the head-size ablation.
         type: integer
@@ -114,19 +114,19 @@ $defs:
         description: place_wipe episodes per saved checkpoint for checkpoint selection (paper 40).
         type: integer
         minimum: 1
-        default: 4
+        default: 8
       batch_episodes:
         description: >-
           Episodes of a coordination or source panel run in lockstep with one batched policy call per
           round (alter evaluate --batch-episodes; 1 = one at a time). Part of a panel's identity.
         type: integer
         minimum: 1
-        default: 1
+        default: 16
       selection_batch_episodes:
         description: The same for the selection panels (alter select --batch-episodes).
         type: integer
         minimum: 1
-        default: 1
+        default: 8
       selection_seed:
         description: Panel seed of checkpoint selection.
         type: integer
@@ -136,7 +136,7 @@ $defs:
         description: Fresh place_wipe episodes of the selected checkpoint (paper 200).
         type: integer
         minimum: 1
-        default: 16
+        default: 48
       coordination_seed:
         description: Panel seed of the coordination evaluation.
         type: integer
@@ -146,7 +146,7 @@ $defs:
         description: Episodes per source task (place_return, wipe_return) for the base and every adapted policy (paper 100).
         type: integer
         minimum: 1
-        default: 8
+        default: 24
       source_seed:
         description: Panel seed of the source-task evaluations (base and adapted policies alike).
         type: integer

@@ -3,7 +3,7 @@ title: Simulation and demonstration settings
 description: >
   Schema fragment for the `sim` and `demos` sections of a scale file; reference them as
   sim.schema.yaml#/$defs/sim and sim.schema.yaml#/$defs/demos. Defaults are the `default` scale
-  (docs/simulation.md explains the choices; the paper scale sets max_steps to 1800 everywhere).
+  (docs/simulation.md explains the choices; the paper scale caps every task at 1800, the default scale the source tasks).
 $defs:
   sim:
     description: The simulated tasks (alter.envs.make arguments).
@@ -43,9 +43,9 @@ $defs:
         additionalProperties: false
         default: {}
         properties:
-          place_return: {type: integer, minimum: 1, maximum: 1800, default: 450}
-          wipe_return: {type: integer, minimum: 1, maximum: 1800, default: 600}
-          place_wipe: {type: integer, minimum: 1, maximum: 1800, default: 700}
+          place_return: {type: integer, minimum: 1, maximum: 1800, default: 1800}
+          wipe_return: {type: integer, minimum: 1, maximum: 1800, default: 1800}
+          place_wipe: {type: integer, minimum: 1, maximum: 1800, default: 1200}
   demos:
     description: Scripted expert demonstrations (alter demos); successful episodes only.
     type: object
