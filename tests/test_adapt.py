@@ -309,5 +309,5 @@ def test_ceiling_panels_hand_arms_to_the_scripted_expert(tmp_path, monkeypatch, 
     out = tmp_path / "bad.json"
     assert main(["evaluate", "--policy", str(tmp_path / "base"), "--task", "place_return", "--episodes", "1",
                  "--seed", "5", "--expert-agents", "1", "--out", str(out)]) == 2  # fmt: skip
-    err = capsys.readouterr().err.strip().splitlines()
+    err = [line for line in capsys.readouterr().err.strip().splitlines() if not line.startswith("[robosuite")]
     assert len(err) == 1 and "--expert-agents" in err[0] and not out.exists()

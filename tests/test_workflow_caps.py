@@ -23,7 +23,8 @@ def shell_commands(scale: str) -> list[str]:
         [SNAKEMAKE, "-n", "-p", "--forceall", "--nolock", "--cores", "2", "--config", f"scale={scale}"],
         cwd=ROOT, capture_output=True, text=True, check=True,
     )  # fmt: skip
-    return [line.strip() for line in run.stdout.splitlines() if line.strip().startswith("alter ")]
+    lines = [line.strip().removeprefix("Shell command:").strip() for line in run.stdout.splitlines()]
+    return [line for line in lines if line.startswith("alter ")]
 
 
 def task_of(command: str) -> str:
@@ -42,7 +43,7 @@ def test_every_episode_runs_under_the_scales_cap(scale):
         kind, task = command.split()[1], task_of(command)
         match = re.search(r"--max-steps (\d+)", command)
         assert match, f"no --max-steps in: {command}"
-        expected = caps[task] if kind in ("demos", "distill") or eval_cap is None else eval_cap
+        expected = caps[task] if kind == "demos" or eval_cap is None else eval_cap  # rollouts: eval.max_steps
         if "/eval/ceiling/" in command:
             expected = eval_cap or scene.EPISODE_CAP
             kind = "ceiling"
