@@ -4,7 +4,8 @@ import json
 # in the demo / replay rules' and the eval rules' params: a new layout or panel format reruns them
 from alter.data.layout import DATA_VERSION, PANEL_VERSION
 
-PAPER_EPISODE_CAP = 1800  # alter.envs.scene.EPISODE_CAP (not imported: robosuite-free DAG building)
+# alter.envs.scene.EPISODE_CAP, not imported: building the DAG must not load robosuite
+PAPER_EPISODE_CAP = 1800
 
 SOURCE_TASKS = ["place_return", "wipe_return"]
 # The ceiling diagnostic's panels: the `alter evaluate` option that hands arms to the scripted expert
