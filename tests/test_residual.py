@@ -206,9 +206,12 @@ def test_cached_cross_attention_keys_give_the_same_denoiser_bit_for_bit(tmp_path
             policy.head.residual(x, sigma, d_base, head), policy.head.residual(x, sigma, d_base, context.head)
         )
         assert torch.equal(policy.denoise_fn(context)(x, sigma), policy.adapted_denoise(x, sigma, context))
-        # repeat / cat carry the cache along (classifier-free guidance stacks two contexts)
+        # repeat / cat carry the cache along (classifier-free guidance stacks two contexts); a batch of
+        # 6 rows may take another matmul kernel than one of 3 on some CPUs, so this one is to rounding
         both = type(cached).cat([cached, cached.repeat(1)])
-        assert torch.equal(
+        torch.testing.assert_close(
             base.denoiser(torch.cat([x, x]), torch.cat([sigma, sigma]), both)[:3],
             base.denoiser(x, sigma, cached),
+            rtol=1e-5,
+            atol=1e-5,
         )
