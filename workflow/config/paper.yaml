@@ -13,7 +13,7 @@ sim:  # 128 x 128 shoulder cameras; the paper's 1,800-step cap
 demos:  # 400 expert demos for the base (the paper used 400 of 600); 60 two-arm demos
   source_episodes: {place_return: 200, wipe_return: 200}
   collab_episodes: 60
-  collab_pace: [0.2, 0.35]  # scripted stand-in for the human demos' timing: each arm waits for the other
+  collab_pace: [0.2, 0.35]  # scripted stand-in for the timing of the paper's collected demos: each arm waits for the other
   seed: 0
 
 model:  # one 128 x 128 shoulder camera + proprioception: 17,446,215 parameters with a 13-D proprio

@@ -13,7 +13,7 @@ sim:  # 32 x 32 images so the RGB path runs in CI; short caps keep failing rollo
 demos:
   source_episodes: {place_return: 4, wipe_return: 2}
   collab_episodes: 4
-  collab_pace: [0.2, 0.35]  # one arm slowed per demo (the default scale's setting)
+  collab_pace: [0.8, 1.0]  # the pace path at a mild slowdown: paced demos as slow as the default's outgrow the 300-step cap
   seed: 0
 
 model:  # base denoiser: 32 x 32 images (1 image token) + state + proprio, a tiny trunk
