@@ -231,3 +231,12 @@ def test_learning_curves_without_any_subgoals(tmp_path):
         {("FT-multi", "full", 60): {"selection": selection}}, "L", tmp_path / "lc", "smoke"
     )
     assert [p.suffix for p in paths] == [".pdf", ".png"] and all(p.stat().st_size > 0 for p in paths)
+
+
+def test_error_bars_are_never_negative_at_zero_or_all_successes():
+    from alter.report.figures import _rate
+
+    for successes, episodes in [(0, 48), (48, 48), (0, 16), (3, 7)]:
+        rate, below, above = _rate({"successes": successes, "episodes": episodes})
+        assert below >= 0.0 and above >= 0.0
+        assert rate - below >= -1e-9 and rate + above <= 100.0 + 1e-9

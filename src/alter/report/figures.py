@@ -75,7 +75,10 @@ def _rate(cell: dict) -> tuple[float, float, float]:
     from alter.metrics import success_summary
 
     summary = success_summary(cell["successes"], cell["episodes"])
-    return summary["rate"], summary["rate"] - summary["ci95"][0], summary["ci95"][1] - summary["rate"]
+    low, high = summary["ci95"]
+    # the Wilson bounds at 0 or n successes lie on the rate up to rounding (e.g. 1e-17 above 0 % at
+    # 0/48): error bars must not be negative
+    return summary["rate"], max(0.0, summary["rate"] - low), max(0.0, high - summary["rate"])
 
 
 def coordination_figure(
