@@ -202,7 +202,7 @@ def test_paced_two_arm_demos_show_both_waits(tmp_path, capsys):
     import h5py
 
     from alter.cli import main
-    from alter.commands.sim import HOLD_STEPS, PARK_BEFORE_COVERAGE
+    from alter.experts.rollout import HOLD_STEPS, PARK_BEFORE_COVERAGE
 
     out = tmp_path / "collab.hdf5"
     assert main(["demos", "--task", "place_wipe", "--episodes", "2", "--seed", "0", "--pace", "0.2", "0.35",
@@ -222,7 +222,7 @@ def test_paced_two_arm_demos_show_both_waits(tmp_path, capsys):
 
 
 def test_demo_pace_alternates_the_slow_arm_and_is_reproducible():
-    from alter.commands.sim import demo_pace
+    from alter.experts.rollout import demo_pace
 
     paces = [demo_pace(7, index, 0, (0.2, 0.35)) for index in range(6)]
     assert [set(p) for p in paces] == [{"sponge"}, {"tray"}] * 3  # every nested budget mixes both

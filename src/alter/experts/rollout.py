@@ -158,6 +158,59 @@ def run_episode(
     return ep
 
 
+# A two-arm demo "needs the hold" when robot 0 parks the tray while less than this share of the dirt
+# is wiped and holds it at least HOLD_STEPS; robot 1 "waits" when it holds the sponge ready that long.
+PARK_BEFORE_COVERAGE = 0.6
+HOLD_STEPS = 30
+
+
+def demo_pace(seed: int, index: int, attempt: int, pace) -> dict:
+    """Speed factors of demo slot `index`: even slots slow the sponge arm (robot 0 then holds a parked
+    tray over dirty tiles), odd slots the tray arm (robot 1 then waits with the sponge ready), by a
+    factor drawn uniformly from [LO, HI]. Alternating keeps both kinds in every nested budget."""
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), int(index), int(attempt), 0x9ACE]))
+    factor = float(rng.uniform(pace[0], pace[1]))
+    return {"sponge": factor} if index % 2 == 0 else {"tray": factor}
+
+
+def timing_summary(timings: list[dict]) -> dict:
+    """Distribution of the two-arm demos' waits (alter.experts.rollout.CoordinationTimer fields)."""
+    wiped = np.array([t["wiped_at_park"] for t in timings], dtype=float)
+    hold = np.array([t["hold_steps"] for t in timings], dtype=float)
+    wait = np.array([t["wait_steps"] for t in timings], dtype=float)
+
+    def quartiles(x):
+        x = x[np.isfinite(x)]
+        return [float(v) for v in np.percentile(x, [0, 25, 50, 75, 100])] if len(x) else None
+
+    needs_hold = (wiped < PARK_BEFORE_COVERAGE) & (hold >= HOLD_STEPS)
+    return {
+        "episodes": len(timings),
+        "wiped_at_park_quartiles": quartiles(wiped),
+        "hold_steps_quartiles": quartiles(hold),
+        "wait_steps_quartiles": quartiles(wait),
+        "hold_over_dirt": int(needs_hold.sum()),  # parked with < 60 % wiped and held >= 30 steps
+        "sponge_wait": int((wait >= HOLD_STEPS).sum()),  # sponge held ready >= 30 steps
+        "thresholds": {"park_before_coverage": PARK_BEFORE_COVERAGE, "steps": HOLD_STEPS},
+    }
+
+
+def format_timing(t: dict) -> str:
+    def q(values):
+        return "n/a" if values is None else " / ".join(f"{v:.3g}" for v in values)
+
+    n = t["episodes"]
+    return (
+        f"two-arm timing over {n} demos (min / 25 % / median / 75 % / max):\n"
+        f"  dirt wiped when the tray first rests on its pad: {q(t['wiped_at_park_quartiles'])}\n"
+        f"  robot 0's hold on the pad (steps): {q(t['hold_steps_quartiles'])}\n"
+        f"  robot 1's wait with the sponge ready (steps): {q(t['wait_steps_quartiles'])}\n"
+        f"  parked over < {PARK_BEFORE_COVERAGE:.0%} wiped and held >= {HOLD_STEPS} steps: "
+        f"{t['hold_over_dirt']}/{n}; sponge ready >= {HOLD_STEPS} steps before the tray clears: "
+        f"{t['sponge_wait']}/{n}"
+    )
+
+
 def episode_seed(seed: int, index: int, attempt: int = 0) -> int:
     """Seed of attempt `attempt` at episode slot `index`: slot k never depends on how many slots follow,
     so the first 20 episodes of a 60-episode file equal a 20-episode file (nested budgets)."""
