@@ -311,3 +311,48 @@ def test_ceiling_panels_hand_arms_to_the_scripted_expert(tmp_path, monkeypatch, 
                  "--seed", "5", "--expert-agents", "1", "--out", str(out)]) == 2  # fmt: skip
     err = [line for line in capsys.readouterr().err.strip().splitlines() if not line.startswith("[robosuite")]
     assert len(err) == 1 and "--expert-agents" in err[0] and not out.exists()
+
+
+def test_hidden_partner_objects_reach_the_policy_as_absent(tmp_path, monkeypatch, capsys):
+    """`hide_partner`: the named policy arms get their state without the partner's objects, the others
+    the full state; the panel records it in its identity; bad requests are one line, exit 2."""
+    from alter.envs import PROPRIO_DIM, STATE_DIM
+    from alter.envs import observations as O
+    from alter.models.config import EvalConfig
+
+    model = TINY.replace(state_dim=STATE_DIM, proprio_dim=PROPRIO_DIM, horizon=20)
+    torch.manual_seed(0)
+    DiffusionPolicy(model, EvalConfig(steps=2)).save(tmp_path / "base")
+    seen = []
+    real_act = DiffusionPolicy.act
+    monkeypatch.setattr(
+        DiffusionPolicy, "act", lambda self, obs, *a, **k: seen.append([o["state"] for o in obs]) or real_act(self, obs, *a, **k)
+    )  # fmt: skip
+    sampling = EvalConfig(steps=2, max_steps=15)
+    hidden = rollout.evaluate_panel(tmp_path / "base", "place_wipe", 1, 5, progress=False, hide_partner=[0],
+                                    sampling=sampling)  # fmt: skip
+    robot0, robot1 = seen[0]
+    sponge = [O.STATE_SLICES[name] for name in O.SPONGE_FIELDS]
+    tray = [O.STATE_SLICES[name] for name in O.TRAY_FIELDS]
+    assert not any(robot0[s].any() for s in sponge) and any(robot0[s].any() for s in tray)
+    assert any(robot1[s].any() for s in tray)  # robot 1 still sees the tray
+    assert hidden["hide_partner"] == [0]
+    plain = rollout.evaluate_panel(tmp_path / "base", "place_wipe", 1, 5, progress=False, sampling=sampling)
+    assert plain["hide_partner"] == [] and plain["config_hash"] != hidden["config_hash"]
+    seen.clear()
+    beside = rollout.evaluate_panel(tmp_path / "base", "place_wipe", 1, 5, progress=False, hide_partner=[1],
+                                    expert_agents=[0], sampling=sampling)  # fmt: skip
+    assert {len(rows) for rows in seen} == {1} and not any(seen[0][0][s].any() for s in tray)
+    assert beside["expert_agents"] == [0] and beside["hide_partner"] == [1]
+    base = ["evaluate", "--policy", str(tmp_path / "base"), "--episodes", "1", "--seed", "5"]
+    for extra, word in (
+        (["--task", "place_return", "--hide-partner-objects", "0"], "place_wipe"),
+        (["--task", "place_wipe", "--hide-partner-objects", "1", "--expert-agents", "1"], "scripted arm"),
+        (["--task", "place_wipe", "--hide-partner-objects", "2"], "agents 0..1"),
+    ):
+        out = tmp_path / "bad.json"
+        assert main([*base, *extra, "--out", str(out)]) == 2
+        err = [
+            line for line in capsys.readouterr().err.strip().splitlines() if not line.startswith("[robosuite")
+        ]
+        assert len(err) == 1 and "--hide-partner-objects" in err[0] and word in err[0] and not out.exists()

@@ -304,6 +304,29 @@ def test_absent_objects_are_encoded_identically(place_return, wipe_return, place
     assert s_place.shape == s_wipe.shape == s_two[1].shape
 
 
+def test_hiding_the_partners_objects_reads_as_the_source_scene(place_return, wipe_return, place_wipe):
+    """The tray and sponge groups split the state; a source scene fills only its own group, and hiding
+    a two-arm agent's partner objects zeroes exactly the other group."""
+    names = [name for name, _ in O.STATE_FIELDS]
+    assert sorted(O.TRAY_FIELDS + O.SPONGE_FIELDS) == sorted(names)
+    assert not set(O.TRAY_FIELDS) & set(O.SPONGE_FIELDS)
+    filled = lambda state: {n for n in names if state[O.STATE_SLICES[n]].any()}  # noqa: E731
+    for mode in range(len(place_return.modes)):
+        assert filled(place_return.reset(seed=mode, mode=mode)[0]["state"]) <= set(O.TRAY_FIELDS)
+    assert filled(wipe_return.reset(seed=0, mode=0)[0]["state"]) <= set(O.SPONGE_FIELDS)
+    two = [o["state"] for o in place_wipe.reset(seed=3, mode=1)]
+    for agent, own in ((0, O.TRAY_FIELDS), (1, O.SPONGE_FIELDS)):
+        hidden = O.hide_partner_objects(two[agent], agent)
+        assert filled(two[agent]) - set(own)  # the partner's objects are in view ...
+        assert filled(hidden) <= set(own)  # ... and hidden, while the agent's own fields are untouched
+        for name in own:
+            np.testing.assert_array_equal(hidden[O.STATE_SLICES[name]], two[agent][O.STATE_SLICES[name]])
+    batch = O.hide_partner_objects(np.stack(two), 1)  # works on a batch of rows, never in place
+    assert filled(batch[0]) <= set(O.SPONGE_FIELDS) and filled(two[0]) - set(O.SPONGE_FIELDS)
+    with pytest.raises(ValueError, match="agent 2"):
+        O.hide_partner_objects(two[0], 2)
+
+
 def test_actions_are_in_each_robots_base_frame(place_wipe):
     place_wipe.reset(seed=0, mode=0)
     raw = place_wipe.env

@@ -121,6 +121,32 @@ def test_subgoal_table_shows_each_part_and_refuses_old_panels():
         subgoal_table(runs, "L")
 
 
+def test_ceiling_table_rows_follow_the_panels_it_is_given():
+    from alter.report.tables import CEILING_PANELS, ceiling_table
+
+    parts = {"episodes": 8, "tray_lifted": 8, "tray_cleared": 8, "sponge_lifted": 6, "wiped": 4,
+             "sponge_home": 3, "tray_home": 2, "tray_error_cm": {"median": 3.0}}  # fmt: skip
+    ceiling = {
+        "expert1_hidden": _panel(2, 8) | {"subgoals": parts},
+        "base": _panel(0, 8) | {"subgoals": parts | {"tray_home": 0}},
+    }
+    csv = ceiling_table(ceiling).to_csv("default").splitlines()
+    rows = [line.split(",") for line in csv[2:]]
+    assert [row[:2] for row in rows] == [
+        ["frozen base", "frozen base"],
+        ["frozen base (partner hidden)", "scripted expert"],
+    ]  # in CEILING_PANELS order, only the panels given
+    header = csv[1].split(",")
+    hidden = dict(zip(header, rows[1], strict=True))
+    assert (
+        hidden["Tray on marker"] == "25.0" and hidden["Wiped"] == "50.0" and hidden["All (success)"] == "25.0"
+    )
+    assert len({name for name, _, _ in CEILING_PANELS}) == len(CEILING_PANELS)
+    del parts["wiped"]
+    with pytest.raises(ValueError, match="rerun its eval_ceiling job"):
+        ceiling_table(ceiling)
+
+
 def test_collect_runs_names_missing_files(tmp_path):
     from alter.report.results import collect_runs
 

@@ -139,6 +139,7 @@ def run_episodes(
     replan_every: int,
     max_steps: int,
     expert_agents: Sequence[int] = (),
+    hide_partner: Sequence[int] = (),
 ) -> list[dict[str, Any]]:
     """Several episodes in lockstep, one env each, with one batched `policy.act` per replanning round.
 
@@ -150,8 +151,13 @@ def run_episodes(
     `expert_agents` (the ceiling diagnostic) hands those agents to the task's scripted expert
     (alter.experts), which acts closed loop every step from the simulator state; the policy plans for
     the other agents only (with no policy agent left, it is not called).
+
+    `hide_partner` (a diagnostic of the two-arm task) shows those policy agents their state with the
+    partner's objects absent, as their source scene would (`observations.hide_partner_objects`).
     """
     start = time.perf_counter()
+    if hide_partner:
+        from alter.envs.observations import hide_partner_objects
     if len(envs) < len(jobs):
         raise ValueError(f"{len(jobs)} episodes need as many envs, got {len(envs)}")
     live = []
@@ -173,6 +179,12 @@ def run_episodes(
         chunks = None
         if any(planned):
             observations = [e["obs"][a] for e, agents in zip(active, planned, strict=True) for a in agents]
+            if hide_partner:
+                agent_of_row = [a for agents in planned for a in agents]
+                observations = [
+                    {**obs, "state": hide_partner_objects(obs["state"], a)} if a in hide_partner else obs
+                    for obs, a in zip(observations, agent_of_row, strict=True)
+                ]
             chunks = policy.act(
                 observations,
                 row_generators=[
@@ -366,6 +378,7 @@ def evaluate_panel(
     progress: bool = True,
     batch_episodes: int = 1,
     expert_agents: Sequence[int] = (),
+    hide_partner: Sequence[int] = (),
 ) -> dict[str, Any]:
     """Run the panel of (task, n_episodes, panel_seed) and return (and write, if `out`) its JSON.
 
@@ -381,6 +394,10 @@ def evaluate_panel(
     `expert_agents` gives those agents to the scripted expert instead of the policy (`run_episodes`):
     the ceiling diagnostic of the frozen skills with a perfect partner. Such a panel runs in this
     process, in groups of K, and records the agents in its identity.
+
+    `hide_partner` shows those (policy) agents of the two-arm task their state without the partner's
+    objects (`run_episodes`): the diagnostic of the frozen skills when nothing new is in view. It runs
+    like `expert_agents` and is recorded the same way.
     """
     from tqdm import tqdm
 
@@ -397,6 +414,20 @@ def evaluate_panel(
     if expert_agents and workers > 1:
         raise AlterError(
             f"--expert-agents {list(expert_agents)}: such a panel runs in one process (--workers 1)"
+        )
+    hide_partner = tuple(sorted({int(a) for a in hide_partner}))
+    if hide_partner and workers > 1:
+        raise AlterError(
+            f"--hide-partner-objects {list(hide_partner)}: such a panel runs in one process (--workers 1)"
+        )
+    if hide_partner and task != "place_wipe":
+        raise AlterError(
+            f"--hide-partner-objects {list(hide_partner)}: only the two-arm task (place_wipe) has a partner"
+        )
+    if set(hide_partner) & set(expert_agents):
+        raise AlterError(
+            f"--hide-partner-objects {list(hide_partner)} and --expert-agents {list(expert_agents)}: "
+            "a scripted arm reads the simulator, not a state; hide objects from policy arms only"
         )
     start = time.perf_counter()
     from alter.envs import scene
@@ -423,13 +454,14 @@ def evaluate_panel(
             env.close()
             env = None
     max_steps = min(sampling.max_steps or env_cap, env_cap)
-    bad = [a for a in expert_agents if not 0 <= int(a) < (env.n_agents if env is not None else 1)]
-    if bad:
-        if env is not None:
-            env.close()
-        raise AlterError(
-            f"--expert-agents {bad}: the {task} task has agents 0..{env.n_agents - 1 if env else 0}"
-        )
+    for option, agents in (("--expert-agents", expert_agents), ("--hide-partner-objects", hide_partner)):
+        bad = [a for a in agents if not 0 <= int(a) < (env.n_agents if env is not None else 1)]
+        if bad:
+            if env is not None:
+                env.close()
+            raise AlterError(
+                f"{option} {bad}: the {task} task has agents 0..{env.n_agents - 1 if env else 0}"
+            )
     panel = make_panel(n_episodes, panel_seed, modes)
     jobs = [
         {**episode, "noise_seed": noise_seed(panel_seed, episode["seed"]), "replan_every": sampling.replan_every,
@@ -448,6 +480,8 @@ def evaluate_panel(
         described["batch_episodes"] = batch_episodes
     if expert_agents:
         described["expert_agents"] = list(expert_agents)
+    if hide_partner:
+        described["hide_partner"] = list(hide_partner)
     panel_hash = config_hash(described)
     policy_sha = policy_weights_sha256(policy_path)
     # finished episodes go to a journal beside `out`, so a killed panel resumes where it stopped and
@@ -481,18 +515,19 @@ def evaluate_panel(
     if not jobs:
         if env is not None:
             env.close()
-    elif batch_episodes > 1 or expert_agents:
+    elif batch_episodes > 1 or expert_agents or hide_partner:
         if workers <= 1:  # in this process: the policy and env already loaded, K - 1 more envs
             policy.eval_config = sampling
             torch.set_num_threads(threads_per_worker)
             envs = [env] + [make_env(task, **env_kwargs) for _ in range(batch_episodes - 1)]
             try:
-                if batch_episodes == 1:  # expert agents: one episode at a time
+                if batch_episodes == 1:  # expert agents or hidden objects: one episode at a time
                     groups = [[job] for job in jobs]
                 for group in groups:
                     for result in run_episodes(
-                        envs, policy, group, sampling.replan_every, max_steps, expert_agents=expert_agents
-                    ):
+                        envs, policy, group, sampling.replan_every, max_steps, expert_agents=expert_agents,
+                        hide_partner=hide_partner,
+                    ):  # fmt: skip
                         finished(result)
             finally:
                 for e in envs:
@@ -538,6 +573,7 @@ def evaluate_panel(
         "workers": workers,
         "batch_episodes": batch_episodes,
         "expert_agents": list(expert_agents),
+        "hide_partner": list(hide_partner),
         "resumed_episodes": resumed,
         "wall_time_s": time.perf_counter() - start,
     }

@@ -8,13 +8,16 @@ from alter.data.layout import DATA_VERSION, PANEL_VERSION
 PAPER_EPISODE_CAP = 1800
 
 SOURCE_TASKS = ["place_return", "wipe_return"]
-# The ceiling diagnostic's panels: the `alter evaluate` option that hands arms to the scripted expert
-# (names as in alter.report.tables.CEILING_PANELS).
+# The ceiling diagnostic's panels: the `alter evaluate` options that hand arms to the scripted expert
+# and hide the partner's objects from the base's arms (names as in alter.report.tables.CEILING_PANELS).
 CEILING_PARTNERS = {
     "base": "",
     "expert1": "--expert-agents 1",
     "expert0": "--expert-agents 0",
     "experts": "--expert-agents 0 1",
+    "base_hidden": "--hide-partner-objects 0 1",
+    "expert1_hidden": "--expert-agents 1 --hide-partner-objects 0",
+    "expert0_hidden": "--expert-agents 0 --hide-partner-objects 1",
 }
 
 # Settings an adaptation run of each method does not read (so changing them leaves its runs alone).

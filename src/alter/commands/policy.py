@@ -110,6 +110,7 @@ def evaluate(args: argparse.Namespace) -> int:
         threads_per_worker=args.threads_per_worker,
         batch_episodes=args.batch_episodes,
         expert_agents=args.expert_agents,
+        hide_partner=args.hide_partner_objects,
     )
     print(f"{args.task}: {report['successes']}/{report['episodes']} successes -> {args.out}")
     parts = report.get("subgoals") or {}
@@ -205,6 +206,7 @@ def bench_caps(args: argparse.Namespace) -> int:
         report["panels"][path] = {
             "task": panel["task"], "episodes": panel["episodes"], "panel_cap": cap,
             "policy_path": panel.get("policy_path"), "expert_agents": panel.get("expert_agents", []),
+            "hide_partner": panel.get("hide_partner", []),
             "by_cap": success_by_cap(panel["per_episode"], sorted(args.caps)),
         }  # fmt: skip
     write_json_atomic(args.out, report)
@@ -271,6 +273,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         metavar="AGENT",
         help="agents driven by the task's scripted expert instead of the policy (the ceiling diagnostic: "
         "e.g. --expert-agents 1 puts the policy on robot 0 beside a scripted robot 1)",
+    )
+    parser.add_argument(
+        "--hide-partner-objects",
+        type=int,
+        nargs="+",
+        default=[],
+        metavar="AGENT",
+        help="two-arm task, a diagnostic: these policy agents see their state without the partner's objects, "
+        "as in their source scene (robot 0 without sponge and dirt, robot 1 without tray and pads)",
     )
     parser.set_defaults(func=evaluate)
 

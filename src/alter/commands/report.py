@@ -118,7 +118,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         parser.add_argument("--out", required=True, help="output folder")
         if name == "tables":
             parser.add_argument("--ceiling", nargs="*", default=[], metavar="NAME.json",
-                                help="ceiling-diagnostic panels (base, expert0, expert1, experts .json)")  # fmt: skip
+                                help="ceiling-diagnostic panels (base, expert0, expert1, experts, *_hidden .json)")  # fmt: skip
         parser.set_defaults(func=func)
 
     parser = subparsers.add_parser("metrics", help="key success rates as one flat JSON (DVC metrics)")

@@ -25,8 +25,8 @@ DATA_VERSION = f"r{DATA_REVISION}-{LAYOUT_FINGERPRINT}"
 # by an alter whose reports lack a field the tables read are evaluated again. tests/test_policy.py
 # checks these tuples against what evaluate_panel writes and tests/test_envs.py the sub-goal names.
 PANEL_FIELDS = (
-    "batch_episodes", "config_hash", "env", "episodes", "eval", "expert_agents", "modes", "panel_seed", "per_episode",
-    "policy_path", "policy_sha256", "resumed_episodes", "subgoals", "success_rate", "successes", "task",
+    "batch_episodes", "config_hash", "env", "episodes", "eval", "expert_agents", "hide_partner", "modes", "panel_seed",
+    "per_episode", "policy_path", "policy_sha256", "resumed_episodes", "subgoals", "success_rate", "successes", "task",
     "versions", "wall_time_s", "workers",
 )  # fmt: skip
 EPISODE_FIELDS = ("index", "length", "mode", "plans", "seed", "subgoals", "success", "wall_s")

@@ -46,6 +46,23 @@ STATE_FIELDS = (
     ("sponge_from_sponge_pad", 3),
 )
 OFFSET_CLIP = 0.04  # m
+# The fields each object group fills (`agent_state`); a scene without the group leaves them all zero.
+TRAY_FIELDS = (
+    "tray_present", "tray_pos", "tray_quat",
+    "dest_pad0_present", "dest_pad0_target", "dest_pad0_pos",
+    "dest_pad1_present", "dest_pad1_target", "dest_pad1_pos",
+    "return_pad_present", "return_pad_target", "return_pad_pos",
+    "bar_from_pads", "bar_from_pads_near",
+    "tray_from_dest_pad0", "tray_from_dest_pad1", "tray_from_return_pad",
+)  # fmt: skip
+SPONGE_FIELDS = (
+    "sponge_present", "sponge_pos", "sponge_quat",
+    "sponge_pad_present", "sponge_pad_pos",
+    "dirt_present", "dirt_pos", "dirt_mask",
+    "sponge_from_pads", "sponge_from_pads_near", "sponge_from_sponge_pad",
+)  # fmt: skip
+# In the two-arm task, the objects of each agent's partner: robot 0 carries the tray, robot 1 the sponge.
+PARTNER_FIELDS = {0: SPONGE_FIELDS, 1: TRAY_FIELDS}
 SPONGE_GRASP_ABOVE = 0.012  # m above the sponge centre: where the scripted grasp puts the pads
 PROPRIO_FIELDS = (
     ("eef_pos", 3),  # grip site
@@ -175,3 +192,18 @@ def agent_proprio(env, agent: int) -> np.ndarray:
     return np.concatenate(
         [frame.point(env.eef_pos(agent)), mat_to_quat(frame.mat(env.eef_mat(agent))), [env.finger_gap(agent)]]
     ).astype(np.float32)
+
+
+def hide_partner_objects(state, agent: int) -> np.ndarray:
+    """A two-arm agent's `state` as its source scene shows it: its partner's objects absent (all zeros).
+
+    Robot 0 (the tray) then reads as in place-return, robot 1 (the sponge) as in wipe-return. A
+    diagnostic only (`alter evaluate --hide-partner-objects`): the paper's robots see everything their
+    camera sees, so no method is trained or evaluated on hidden objects.
+    """
+    if agent not in PARTNER_FIELDS:
+        raise ValueError(f"agent {agent}: the two-arm task has agents {sorted(PARTNER_FIELDS)}")
+    out = np.array(state, dtype=np.float32, copy=True)
+    for name in PARTNER_FIELDS[agent]:
+        out[..., STATE_SLICES[name]] = 0.0
+    return out

@@ -304,19 +304,25 @@ def head_size_table(runs: dict, budget: int, reference: dict) -> Table:
 
 
 # The ceiling diagnostic's panels (results/SCALE/eval/ceiling/NAME.json): who drives each arm.
+# "(partner hidden)": that arm's state shows its source scene, without the partner's objects.
 CEILING_PANELS = (
     ("base", "frozen base", "frozen base"),
     ("expert1", "frozen base", "scripted expert"),
     ("expert0", "scripted expert", "frozen base"),
     ("experts", "scripted expert", "scripted expert"),
+    ("base_hidden", "frozen base (partner hidden)", "frozen base (partner hidden)"),
+    ("expert1_hidden", "frozen base (partner hidden)", "scripted expert"),
+    ("expert0_hidden", "scripted expert", "frozen base (partner hidden)"),
 )
 
 
 def ceiling_table(ceiling: dict) -> Table:
     """How far the frozen skills go in the two-arm scene without a coordination head: the base on both
     arms, the base beside a scripted partner (both ways: the partner waits and holds as the task needs)
-    and the scripted experts together; success and the sub-goals of the coordination table. Not in the
-    paper: it bounds what a head must add to each arm's frozen skill."""
+    and the scripted experts together; then the same with the partner's objects hidden from the base's
+    arms (each sees its source scene: what the frozen skill does when nothing new is in view). Success
+    and the sub-goals of the coordination table. Not in the paper: it bounds what a head must add to
+    each arm's frozen skill, and separates the partner's objects in view from the missing wait."""
     rows = []
     for name, robot0, robot1 in CEILING_PANELS:
         panel = ceiling.get(name)
@@ -333,7 +339,8 @@ def ceiling_table(ceiling: dict) -> Table:
     return Table(
         name="ceiling",
         caption="TwoArmPlaceWipe without coordination head: the frozen base beside itself, beside the "
-        "scripted expert, and the experts together (%; same coordination panel, sub-goals as in the "
+        "scripted expert, and the experts together; 'partner hidden': that arm's state without the "
+        "partner's objects, as in its source scene (%; same coordination panel, sub-goals as in the "
         "sub-goal table).",
         columns=["Robot 0 (tray)", "Robot 1 (sponge)", *[title for _, title in SUBGOALS], "All (success)"],
         rows=rows,
