@@ -68,6 +68,7 @@ panels:  # 48 coordination episodes per policy (12 per mode), 24 + 24 source, 8 
   selection_episodes: 8
   selection_seed: 201
   coordination_episodes: 48
+  ceiling_episodes: 24
   coordination_seed: 301
   source_episodes: 24
   source_seed: 101

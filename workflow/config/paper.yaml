@@ -62,6 +62,7 @@ panels:  # selection on 40 episodes, then 200 coordination and 100 + 100 source 
   selection_episodes: 40
   selection_seed: 201
   coordination_episodes: 200
+  ceiling_episodes: 48
   coordination_seed: 301
   source_episodes: 100
   source_seed: 101

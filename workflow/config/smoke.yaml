@@ -57,6 +57,7 @@ panels:
   selection_episodes: 2
   selection_seed: 201
   coordination_episodes: 2
+  ceiling_episodes: 2
   coordination_seed: 301
   source_episodes: 2
   source_seed: 101

@@ -65,7 +65,7 @@ rule eval_ceiling:
     params:
         policy=lambda wildcards, input: os.path.dirname(input[0]),
         experts=lambda wildcards: CEILING_PARTNERS[wildcards.partner],
-        episodes=config["panels"]["coordination_episodes"],
+        episodes=config["panels"]["ceiling_episodes"],
         seed=config["panels"]["coordination_seed"],
         robot=config["sim"]["robot"],
         batch=config["panels"]["batch_episodes"],

@@ -137,6 +137,11 @@ $defs:
         type: integer
         minimum: 1
         default: 48
+      ceiling_episodes:
+        description: Episodes of each ceiling-diagnostic panel (the frozen base in the two-arm scene, beside itself or the scripted expert, with or without the partner's objects hidden), the first of the coordination panel's seeds. Not in the paper.
+        type: integer
+        minimum: 1
+        default: 24
       coordination_seed:
         description: Panel seed of the coordination evaluation.
         type: integer
