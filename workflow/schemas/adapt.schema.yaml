@@ -138,7 +138,7 @@ $defs:
         minimum: 1
         default: 48
       ceiling_episodes:
-        description: Episodes of each ceiling-diagnostic panel (the frozen base in the two-arm scene, beside itself or the scripted expert, with or without the partner's objects hidden), the first of the coordination panel's seeds. Not in the paper.
+        description: Episodes of each ceiling-diagnostic panel (the frozen base in the two-arm scene, beside itself or the scripted expert, with or without the partner's objects hidden), drawn from the coordination panel's seed (a panel of another size holds other episodes). Not in the paper.
         type: integer
         minimum: 1
         default: 24
