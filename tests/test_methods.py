@@ -28,7 +28,15 @@ from alter.methods import (
 )
 from alter.models import edm
 from alter.models.config import EvalConfig, ModelConfig, TrainConfig
-from alter.policy import AdaptedPolicy, DiffusionPolicy, build_policy, training_inputs
+from alter.policy import (
+    AdaptedPolicy,
+    DiffusionPolicy,
+    base_denoising_loss,
+    build_policy,
+    held_out_loss,
+    load_policy,
+    training_inputs,
+)
 from alter.train import to_tensors
 
 ROOT = Path(__file__).parents[1]
@@ -188,6 +196,72 @@ def test_alter_loss_is_coordination_plus_weighted_replay_with_replay_equal_to_F_
     torch.testing.assert_close(terms[0.0]["replay"], (raw[replay] ** 2).mean())
     torch.testing.assert_close(terms[0.0]["replay"], weighted.mean(), rtol=1e-4, atol=0)
     torch.testing.assert_close(terms[0.0]["coordination"], coordination, rtol=1e-5, atol=1e-6)
+
+
+def test_held_out_loss_is_the_training_objective_on_fixed_draws(files):
+    """One batch of held_out_loss is base_denoising_loss on the same rows and draws; an ALTER policy
+    whose head is still zero scores exactly as its base; other seeds draw other rows."""
+    data = adaptation_data(METHODS["ALTER"], files["collab"], 4, files["replay"], TINY.obs_keys)
+    sampler = ChunkSampler(data.collab, TINY.horizon)
+    base, config = load_policy(files["base"]), TrainConfig(p_mean=0.0)
+    one = held_out_loss(base, sampler, config, batches=1, rows=8, seed=3)
+    drawn = sampler.sample(8, [3, 0, 0])
+    batch = {k: torch.as_tensor(v) for k, v in drawn.items() if k not in ("stream", "t")}
+    generator = torch.Generator().manual_seed(int(np.random.SeedSequence([3, 1, 0]).generate_state(1)[0]))
+    with torch.no_grad():
+        expected = base_denoising_loss(config)(base, batch, generator)
+    assert one["loss"] == pytest.approx(float(expected), rel=1e-5) and one["batch_std"] == 0.0
+    three = held_out_loss(base, sampler, config, batches=3, rows=8, seed=3)
+    assert three == held_out_loss(base, sampler, config, batches=3, rows=8, seed=3)
+    assert three["loss"] != held_out_loss(base, sampler, config, batches=3, rows=8, seed=4)["loss"]
+    adapted = build_model(METHODS["ALTER"], files["base"], "XS", data, seed=0).policy.train()
+    assert held_out_loss(adapted, sampler, config, 3, 8, 3)["loss"] == pytest.approx(three["loss"], rel=1e-6)
+    assert adapted.training  # the mode it came in with
+    with torch.no_grad():
+        for p in adapted.head.parameters():
+            p.add_(0.1 * torch.randn_like(p))
+    assert held_out_loss(adapted, sampler, config, 3, 8, 3)["loss"] != pytest.approx(three["loss"], rel=1e-5)
+
+
+def test_bench_loss_per_agent_and_with_the_partner_hidden(tmp_path, capsys):
+    import json
+
+    from alter.cli import main
+    from alter.envs.observations import PROPRIO_DIM, STATE_DIM
+
+    modes = [(f"pad{i % 2}_side{i // 2 % 2}", 12) for i in range(4)]
+    two_arm = write_demo_file(tmp_path / "two.hdf5", "place_wipe", 2, modes, STATE_DIM, PROPRIO_DIM)
+    one_arm = write_demo_file(tmp_path / "one.hdf5", "place_return", 1, modes[:2], STATE_DIM, PROPRIO_DIM)
+    model = TINY.replace(state_dim=STATE_DIM, proprio_dim=PROPRIO_DIM)
+    data = adaptation_data(METHODS["ALTER"], two_arm, 2, [one_arm], model.obs_keys)
+    torch.manual_seed(0)
+    base = build_policy(model, EvalConfig(steps=2), ChunkSampler(data.replay, model.horizon))
+    with torch.no_grad():  # off its zero-initialised output, so that the observation matters
+        for p in base.network.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+    base.save(tmp_path / "base")
+    out = tmp_path / "loss.json"
+    args = [
+        "bench",
+        "loss",
+        "--policies",
+        str(tmp_path / "base"),
+        "--episodes",
+        "2",
+        "--batches",
+        "2",
+        "--rows",
+        "4",
+    ]
+    assert main([*args, "--data", str(two_arm), "--hide-partner-objects", "--out", str(out)]) == 0
+    entry = json.loads(out.read_text())["policies"][str(tmp_path / "base")]
+    assert sorted(entry) == ["full/agent0", "full/agent1", "partner_hidden/agent0", "partner_hidden/agent1"]
+    assert entry["full/agent0"]["loss"] != entry["partner_hidden/agent0"]["loss"]  # the hidden fields matter
+    capsys.readouterr()
+    bad = tmp_path / "bad.json"
+    assert main([*args, "--data", str(one_arm), "--hide-partner-objects", "--out", str(bad)]) == 2
+    err = [line for line in capsys.readouterr().err.strip().splitlines() if not line.startswith("[robosuite")]
+    assert len(err) == 1 and "one.hdf5" in err[0] and "two-arm" in err[0] and not bad.exists()
 
 
 def _rows(context, rows):

@@ -485,6 +485,47 @@ def base_denoising_loss(config: TrainConfig):
     return loss_fn
 
 
+def held_out_loss(
+    policy: DiffusionPolicy,
+    sampler,
+    config: TrainConfig,
+    batches: int = 24,
+    rows: int = 64,
+    seed: int = 0,
+) -> dict[str, float]:
+    """The training objective E[lambda(sigma) ||D(x + sigma n, sigma, o) - x||^2] of any policy (base,
+    FS, FT-*, or ALTER's D_base + Delta) on the rows of `sampler` (a ChunkSampler), without gradients
+    or augmentation: `batches` fixed batches of `rows`, the same rows, sigmas and noise for every
+    policy given the same seed. Returns the mean over batches and their standard deviation."""
+    values = []
+    was_training = policy.training
+    policy.eval()
+    try:
+        with torch.no_grad():
+            for b in range(batches):
+                drawn = sampler.sample(rows, [seed, 0, b])
+                batch = {k: torch.as_tensor(v) for k, v in drawn.items() if k not in ("stream", "t")}
+                generator = torch.Generator().manual_seed(
+                    int(np.random.SeedSequence([seed, 1, b]).generate_state(1)[0])
+                )
+                obs = policy.observation_tensors(batch)
+                if "rgb" in obs:
+                    obs["rgb"] = images_to_float(obs["rgb"])
+                x = policy.normalisers["actions"].normalise(batch["actions"].float())
+                sigma = edm.sample_training_sigma(rows, generator, config.p_mean, config.p_std)
+                noise = torch.randn(x.shape, generator=generator)
+                denoise = policy.denoise_fn(policy.encode(obs))
+                values.append(float(edm.denoising_loss(denoise, x, sigma, noise)))
+    finally:
+        policy.train(was_training)
+    return {
+        "loss": float(np.mean(values)),
+        "batch_std": float(np.std(values)),
+        "batches": batches,
+        "rows": rows,
+    }
+
+
 def build_policy(
     model: ModelConfig, sampling: EvalConfig, sampler, data_dims: dict[str, int] | None = None
 ) -> DiffusionPolicy:

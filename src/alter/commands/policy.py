@@ -217,6 +217,52 @@ def bench_caps(args: argparse.Namespace) -> int:
     return 0
 
 
+def bench_loss(args: argparse.Namespace) -> int:
+    """The denoising objective of policies on the rows of an episode file, per agent, optionally with
+    the partner's objects hidden (alter.policy.held_out_loss)."""
+    from dataclasses import replace
+
+    from alter.data.sampler import ChunkSampler
+    from alter.errors import AlterError
+    from alter.io import write_json_atomic
+    from alter.methods import first_episodes
+    from alter.models.config import get_scale
+    from alter.policy import held_out_loss, load_policy
+    from alter.provenance import package_versions
+
+    train = get_scale(args.scale).train
+    policies = [(path, load_policy(path)) for path in args.policies]
+    keys = sorted({key for _, policy in policies for key in policy.model_config.obs_keys})
+    streams = first_episodes(args.data, keys, args.episodes)
+    agents = sorted({s.agent for s in streams})
+    if args.hide_partner_objects and agents != [0, 1]:
+        raise AlterError(f"{args.data}: --hide-partner-objects needs two-arm episodes (place_wipe demos)")
+    views = [("full", streams)]
+    if args.hide_partner_objects:
+        from alter.envs.observations import hide_partner_objects
+
+        hidden = [
+            replace(s, obs={**s.obs, "state": hide_partner_objects(s.obs["state"], s.agent)}) for s in streams
+        ]
+        views.append(("partner_hidden", hidden))
+    report = {"data": str(args.data), "episodes": args.episodes, "scale": args.scale,
+              "p_mean": train.p_mean, "p_std": train.p_std, "seed": args.seed, "versions": package_versions(),
+              "policies": {}}  # fmt: skip
+    for path, policy in policies:
+        entry = report["policies"][str(path)] = {}
+        for view, rows in views:
+            for agent in agents:
+                sampler = ChunkSampler([s for s in rows if s.agent == agent], policy.model_config.horizon)
+                result = held_out_loss(policy, sampler, train, args.batches, args.rows, args.seed)
+                entry[f"{view}/agent{agent}"] = result
+                print(
+                    f"{path}: {view}, agent {agent}: loss {result['loss']:.4f} (batch std {result['batch_std']:.4f})"
+                )
+    write_json_atomic(args.out, report)
+    print(f"wrote {args.out}", file=sys.stderr)
+    return 0
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
     from alter.config import SCALES
 
@@ -293,6 +339,26 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--caps", nargs="+", type=int, default=[450, 600, 900, 1200, 1500, 1800])
     parser.add_argument("--out", default="results/bench/caps.json")
     parser.set_defaults(func=bench_caps)
+
+    parser = bench.add_parser(
+        "loss",
+        help="the denoising objective of policies on an episode file's rows (training fit, held-out demos)",
+    )
+    parser.add_argument(
+        "--policies", nargs="+", required=True, metavar="DIR", help="policy checkpoints, any kind"
+    )
+    parser.add_argument(
+        "--data", required=True, metavar="FILE.hdf5", help="demos, replay or held-out episodes"
+    )
+    parser.add_argument("--episodes", type=int, required=True, help="the first N episodes of the file")
+    parser.add_argument("--scale", default="default", help="whose train.p_mean / p_std draw the noise levels")
+    parser.add_argument("--hide-partner-objects", action="store_true",
+                        help="also with each two-arm agent's partner objects hidden (as its source scene)")  # fmt: skip
+    parser.add_argument("--batches", type=int, default=24)
+    parser.add_argument("--rows", type=int, default=64)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", default="results/bench/loss.json")
+    parser.set_defaults(func=bench_loss)
 
     parser = bench.add_parser("policy", help="training samples/s and inference ms of the diffusion policy")
     parser.add_argument("--out", default="results/bench/policy.json")
