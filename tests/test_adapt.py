@@ -276,32 +276,42 @@ def test_real_env_panel_on_two_workers_matches_one_process(tmp_path, monkeypatch
     assert one["modes"] == two["modes"] == list(scene.PLACE_MODES) and one["eval"]["max_steps"] == 12
 
 
-def test_ceiling_panels_hand_arms_to_the_scripted_expert(tmp_path, monkeypatch, capsys):
-    """`expert_agents`: the scripted experts alone succeed in the two-arm task without calling the
-    policy; beside one scripted arm the policy plans for its own arm only; the panel records who drove."""
+def _two_arm_base(tmp_path, monkeypatch) -> list:
+    """A tiny base with the envs' state and proprio widths saved at tmp_path/base; returns the list
+    to which every DiffusionPolicy.act call appends the states of its rows."""
     from alter.envs import PROPRIO_DIM, STATE_DIM
     from alter.models.config import EvalConfig
 
     model = TINY.replace(state_dim=STATE_DIM, proprio_dim=PROPRIO_DIM, horizon=20)
     torch.manual_seed(0)
     DiffusionPolicy(model, EvalConfig(steps=2)).save(tmp_path / "base")
-    rows = []
+    seen: list = []
     real_act = DiffusionPolicy.act
-    monkeypatch.setattr(
-        DiffusionPolicy,
-        "act",
-        lambda self, obs, *a, **k: rows.append(len(obs)) or real_act(self, obs, *a, **k),
-    )
+
+    def act(self, obs, *args, **kwargs):
+        seen.append([o["state"] for o in obs])
+        return real_act(self, obs, *args, **kwargs)
+
+    monkeypatch.setattr(DiffusionPolicy, "act", act)
+    return seen
+
+
+def test_ceiling_panels_hand_arms_to_the_scripted_expert(tmp_path, monkeypatch, capsys):
+    """`expert_agents`: the scripted experts alone succeed in the two-arm task without calling the
+    policy; beside one scripted arm the policy plans for its own arm only; the panel records who drove."""
+    from alter.models.config import EvalConfig
+
+    seen = _two_arm_base(tmp_path, monkeypatch)
     experts = rollout.evaluate_panel(
         tmp_path / "base", "place_wipe", 1, 5, progress=False, expert_agents=(1, 0)
     )
-    assert rows == [] and experts["successes"] == 1 and experts["expert_agents"] == [0, 1]
+    assert seen == [] and experts["successes"] == 1 and experts["expert_agents"] == [0, 1]
     assert experts["per_episode"][0]["subgoals"]["wiped"]
     partner = rollout.evaluate_panel(
         tmp_path / "base", "place_wipe", 2, 5, progress=False, expert_agents=[1], batch_episodes=2,
         sampling=EvalConfig(steps=2, max_steps=30),
     )  # fmt: skip
-    assert rows and set(rows) == {2}  # one row per episode: robot 0's, never the scripted robot 1's
+    assert seen and {len(rows) for rows in seen} == {2}  # one row per episode: robot 0's, never robot 1's
     assert partner["expert_agents"] == [1] and partner["per_episode"][0]["length"] == 30
     plain = rollout.evaluate_panel(tmp_path / "base", "place_wipe", 2, 5, progress=False, batch_episodes=2,
                                    sampling=EvalConfig(steps=2, max_steps=30))  # fmt: skip
@@ -316,18 +326,10 @@ def test_ceiling_panels_hand_arms_to_the_scripted_expert(tmp_path, monkeypatch, 
 def test_hidden_partner_objects_reach_the_policy_as_absent(tmp_path, monkeypatch, capsys):
     """`hide_partner`: the named policy arms get their state without the partner's objects, the others
     the full state; the panel records it in its identity; bad requests are one line, exit 2."""
-    from alter.envs import PROPRIO_DIM, STATE_DIM
     from alter.envs import observations as O
     from alter.models.config import EvalConfig
 
-    model = TINY.replace(state_dim=STATE_DIM, proprio_dim=PROPRIO_DIM, horizon=20)
-    torch.manual_seed(0)
-    DiffusionPolicy(model, EvalConfig(steps=2)).save(tmp_path / "base")
-    seen = []
-    real_act = DiffusionPolicy.act
-    monkeypatch.setattr(
-        DiffusionPolicy, "act", lambda self, obs, *a, **k: seen.append([o["state"] for o in obs]) or real_act(self, obs, *a, **k)
-    )  # fmt: skip
+    seen = _two_arm_base(tmp_path, monkeypatch)
     sampling = EvalConfig(steps=2, max_steps=15)
     hidden = rollout.evaluate_panel(tmp_path / "base", "place_wipe", 1, 5, progress=False, hide_partner=[0],
                                     sampling=sampling)  # fmt: skip
