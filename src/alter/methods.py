@@ -151,10 +151,6 @@ def adapt_config(scale: str, overrides: Sequence[str] = ()) -> AdaptConfig:
 # --- data: nested budgets ----------------------------------------------------------------------
 
 
-def _demo_index(stream: Stream) -> int:
-    return int(stream.episode.rsplit("demo_", 1)[-1])
-
-
 def first_episodes(path: str | os.PathLike, obs_keys: Sequence[str], episodes: int) -> list[Stream]:
     """The agent streams of the first `episodes` episodes of a file (file order demo_0, demo_1, ...)."""
     streams = read_streams([path], obs_keys)

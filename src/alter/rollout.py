@@ -306,12 +306,6 @@ def _worker_pool(processes: int, init_args: tuple):
     return context.Pool(processes, initializer=_init_worker, initargs=init_args)
 
 
-def _close_worker() -> None:
-    _WORKER.pop("env", None)
-    for env in _WORKER.pop("envs", []):
-        env.close()
-
-
 def policy_weights_sha256(policy_path: str | os.PathLike) -> str | None:
     """sha256 of a policy's weights file (DIR/model.safetensors or the file itself); None if absent."""
     from alter.provenance import file_sha256
