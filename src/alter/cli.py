@@ -20,6 +20,7 @@ COMMAND_MODULES = (
     "alter.commands.sim",
     "alter.commands.policy",
     "alter.commands.adapt",
+    "alter.commands.provenance",
 )
 
 

@@ -122,13 +122,16 @@ rule paper:
 
 
 rule metrics:
-    """Key success rates in one flat JSON: what `dvc metrics show` reports."""
+    """Key success rates, one flat JSON per panel (what `dvc metrics show` and `dvc metrics diff` report;
+    git tracks the folder) and all of them in one file for the HTML report."""
     input:
         hardware=f"{RESULTS}/eval/hardware/summary.json",
         runs=rules.tables.input.runs,
         base=rules.tables.input.base,
+        ceiling=rules.tables.input.ceiling,
     output:
-        report(
+        panels=directory(f"{RESULTS}/metrics"),
+        summary=report(
             f"{RESULTS}/metrics.json",
             caption="../report/metrics.rst",
             category="Metrics",
@@ -144,5 +147,6 @@ rule metrics:
         ),
         runs=" ".join(RUNS),
     shell:
-        "alter metrics --scale {params.scale} --hardware {input.hardware} --results {params.results}"
-        " --runs {params.runs} --out {output} > {log} 2>&1"
+        "alter dvc metrics --scale {params.scale} --hardware {input.hardware} --results {params.results}"
+        " --runs {params.runs} --ceiling {input.ceiling} --out {output.panels}"
+        " --summary {output.summary} > {log} 2>&1"
