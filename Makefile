@@ -12,7 +12,7 @@ export PYTHONHASHSEED := 0
 # Rules call `alter`, `snakemake` calls itself: the venv comes first on PATH.
 export PATH := $(abspath $(BIN)):$(PATH)
 
-.PHONY: setup reproduce test lint pytest smoke workflow-check notebooks report test-slurm lock dag
+.PHONY: setup reproduce test lint pytest smoke workflow-check notebooks report test-slurm lock dag dvc-yaml pull
 
 setup: $(STAMP)
 	@requirements/system-packages.sh
@@ -69,3 +69,11 @@ lock: $(STAMP)
 # The DAG picture in the README (needs graphviz's `dot`).
 dag: $(STAMP)
 	$(BIN)/snakemake --rulegraph --config scale=default | dot -Tsvg > docs/dag.svg
+
+# dvc.yaml from the Snakemake DAG of $(SCALE) (tests/test_dvc_yaml.py fails when the committed file differs).
+dvc-yaml: $(STAMP)
+	$(BIN)/alter dvc yaml --scale $(SCALE) --out dvc.yaml
+
+# The results dvc.lock records, from the DVC remote, touched in the DAG's order: snakemake -n plans nothing.
+pull: $(STAMP)
+	$(BIN)/alter dvc pull --scale $(SCALE)

@@ -1,7 +1,6 @@
 """alter.dvc_pipeline's parts on small inputs: the values it tries, the sections it names, the modules
-it finds behind a command, the timestamps it restores; alter.report.key_metrics' rows."""
+it finds behind a command, the rules it reads from a DAG; alter.report.key_metrics' rows."""
 
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -13,7 +12,6 @@ from alter import dvc_pipeline
 from alter.errors import AlterError
 
 ROOT = Path(__file__).resolve().parents[1]
-SNAKEMAKE = str(Path(sys.executable).with_name("snakemake"))
 
 
 def test_variants_try_the_other_values_of_an_enum_first():
@@ -76,35 +74,12 @@ rule extra:
 """
 
 
-@pytest.fixture
-def tiny(tmp_path) -> Path:
+def test_the_dag_holds_every_rule_without_wildcards(tmp_path):
     (tmp_path / "Snakefile").write_text(TINY)
-    for age, name in enumerate(["source.txt", "a.txt", "b.txt", "extra.txt", "c.txt"]):
-        (tmp_path / name).write_text(name)
-        os.utime(tmp_path / name, (1e9 - age, 1e9 - age))  # each file newer than what it feeds
-    return tmp_path
-
-
-def test_the_dag_holds_every_rule_without_wildcards(tiny):
-    rules, jobs = dvc_pipeline.read_dag(tiny, "smoke")
+    (tmp_path / "source.txt").write_text("input")
+    rules, jobs = dvc_pipeline.read_dag(tmp_path, "smoke")
     assert [rule.name for rule in rules] == ["a", "b", "c", "extra"]  # `extra` is outside `all`
     assert {job.rule: job.inputs for job in jobs}["c"] == ("b.txt", "source.txt")
-
-
-def test_restored_times_follow_the_dag(tiny):
-    planned = subprocess.run([SNAKEMAKE, "-n", "--cores", "1"], cwd=tiny, capture_output=True, text=True)
-    assert "Nothing to be done" not in planned.stdout  # the reversed times make Snakemake rerun
-    assert dvc_pipeline.restore_mtimes(tiny, "smoke") == 4
-    times = {name: (tiny / name).stat().st_mtime for name in ("source.txt", "a.txt", "b.txt", "c.txt")}
-    assert times["source.txt"] < times["a.txt"] < times["b.txt"] < times["c.txt"]
-    planned = subprocess.run([SNAKEMAKE, "-n", "--cores", "1"], cwd=tiny, capture_output=True, text=True)
-    assert "Nothing to be done" in planned.stdout, planned.stdout
-
-
-def test_restoring_times_names_a_missing_output(tiny):
-    (tiny / "b.txt").unlink()
-    with pytest.raises(AlterError, match=r"b\.txt: missing"):
-        dvc_pipeline.restore_mtimes(tiny, "smoke")
 
 
 def test_check_names_the_file_and_the_fix(tmp_path):

@@ -62,6 +62,11 @@ def recorded_files(config: Any, where: str = "") -> list[tuple[str, str, str]]:
     return found
 
 
+def _weights(path: str) -> str:
+    """A policy folder names its weights file (alter.policy keeps them as FOLDER/model.safetensors)."""
+    return path if Path(path).suffix else (Path(path) / "model.safetensors").as_posix()
+
+
 def _check(
     root: Path, role: str, path: str, sha256: str | None, owner: dict[str, str], note: str = ""
 ) -> Link:
@@ -78,12 +83,12 @@ def _check(
 
 
 def _describe(config: dict) -> str:
-    parts = [config.get("kind") or config.get("format", "")]
     adapt = config.get("adapt") or {}
     if adapt:
-        parts.append(
-            f"{adapt.get('method')} head {adapt.get('head_size') or '-'} on {adapt.get('budget')} demos"
-        )
+        head = f", head {adapt['head_size']}" if adapt.get("head_size") else ""
+        parts = [f"{adapt.get('method')} on {adapt.get('budget')} two-arm demos{head}"]
+    else:
+        parts = [config.get("kind") or config.get("format", "")]
     if "step" in config:
         parts.append(f"step {config['step']}")
     parts.append(f"scale {config.get('scale')}, seed {config.get('seed')}")
@@ -118,9 +123,7 @@ def trace(panel_file: str | Path, root: str | Path = ".") -> list[Link]:
             f"cap {(panel.get('eval') or {}).get('max_steps')}",
         )
     ]
-    policy = Path(panel["policy_path"])
-    weights = (policy / "model.safetensors" if policy.suffix != ".safetensors" else policy).as_posix()
-    todo = [("policy", weights, panel.get("policy_sha256"))]
+    todo = [("policy", _weights(panel["policy_path"]), panel.get("policy_sha256"))]
     seen = set()
     while todo:
         role, path, sha256 = todo.pop(0)
@@ -134,7 +137,8 @@ def trace(panel_file: str | Path, root: str | Path = ".") -> list[Link]:
         links.append(_check(root, role, path, sha256, owner, note))
         if config is not None and role != "selected.chosen":
             todo += [
-                (f"{role} > {key}" if role != "policy" else key, p, h) for key, p, h in recorded_files(config)
+                (f"{role} > {key}" if role != "policy" else key, _weights(p), h)
+                for key, p, h in recorded_files(config)
             ]
     return links
 

@@ -10,7 +10,7 @@ that `dvc status`, `dvc repro`, `dvc push` / `dvc pull` and `dvc metrics` see th
   figures are DVC image plots.
 - deps: every input of the rule's jobs; the git-tracked modules that its `alter` command imports (read
   from the source: the handler's own imports, then everything the modules they name import); the
-  schemas when alter.config is among them (they fill the config's defaults); the rule's .smk file.
+  schemas (the Snakefile fills every rule's config defaults from them); the rule's .smk file.
 - params: the keys of workflow/config/SCALE.yaml that the rule reads, measured rather than declared:
   each key of the file is changed in turn, in a scratch copy of the workflow, and belongs to every
   rule whose jobs then change (their parameters, their inputs, or which jobs there are), which is what
@@ -18,8 +18,8 @@ that `dvc status`, `dvc repro`, `dvc push` / `dvc pull` and `dvc metrics` see th
   that cannot change at all (`scale`, which names the file) is listed for every stage. A section whose
   every key a rule reads is listed as the section.
 
-After a pull the files carry checkout-time modification times, which Snakemake reads as "inputs newer
-than outputs"; `restore_mtimes` sets them in the DAG's order (docs/provenance.md).
+After a pull the files carry the times of their checkout, which Snakemake reads as "inputs newer than
+outputs"; `pull` touches them in the DAG's order (`alter dvc pull`, `make pull`; docs/provenance.md).
 """
 
 import ast
@@ -31,7 +31,6 @@ import shlex
 import shutil
 import subprocess
 import tempfile
-import time
 from collections import defaultdict
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -71,7 +70,7 @@ def read_dag(root: Path, scale: str) -> tuple[list[Rule], list[Job]]:
     """The rules (in definition order) and every job of the scale's DAG, as if nothing had run yet.
 
     Targets: the default target plus every rule without wildcards, so that the report's rule is in
-    the DAG whether or not this machine has TeX. The Snakemake API builds the DAG (`printdag`); it
+    the DAG whether or not this machine has TeX. The Snakemake API builds the DAG (`printrulegraph`); it
     keeps no public handle on the jobs, hence the workflow's `dag` attribute.
     """
     from snakemake.api import SnakemakeApi
@@ -427,9 +426,19 @@ def git_tracked(root: Path) -> set[str]:
 def pipeline(root: Path, scale: str, workers: int = 1) -> dict:
     """The `stages` mapping of dvc.yaml for one scale."""
     root = Path(root).resolve()
-    rules, jobs = read_dag(root, scale)
-    tracked = git_tracked(root)
     config_file = f"workflow/config/{scale}.yaml"
+    if not (root / config_file).is_file():
+        known = ", ".join(sorted(p.stem for p in (root / "workflow" / "config").glob("*.yaml")))
+        raise AlterError(f"{root / config_file}: no such scale; the scales are {known}")
+    try:
+        rules, jobs = read_dag(root, scale)
+    except Exception as error:
+        first = (str(error).strip().splitlines() or [type(error).__name__])[0]
+        raise AlterError(
+            f"{root / 'Snakefile'}: Snakemake could not build the DAG of scale {scale} ({first}); "
+            f"`snakemake -n --config scale={scale}` shows why"
+        ) from None
+    tracked = git_tracked(root)
     config = yaml.safe_load((root / config_file).read_text())
     made = {path for job in jobs for path in job.outputs}
     metrics = METRICS.format(scale=scale)
@@ -505,32 +514,33 @@ def committed_scale(path: Path) -> str:
         ) from None
 
 
-# --- after a pull: modification times in the DAG's order ----------------------------------------------
+# --- after a pull: Snakemake's view of the pulled files -------------------------------------------
 
 
-def restore_mtimes(root: Path, scale: str) -> int:
-    """Give every output of the scale's DAG a modification time after those of its inputs, level by
-    level (one second apart), so that Snakemake sees pulled files as up to date. Returns the number
-    of files touched; AlterError naming the first missing output (pull it first)."""
-    root = Path(root).resolve()
-    _, jobs = read_dag(root, scale)
-    producer = {path: job for job in jobs for path in job.outputs}
-    level: dict[Job, int] = {}
+def pull(root: Path, scale: str, remote: str | None = None) -> None:
+    """`dvc pull`, then `snakemake --touch --forceall` once `dvc status` is clean.
 
-    def depth(job: Job) -> int:
-        if job not in level:
-            level[job] = 1 + max((depth(producer[p]) for p in job.inputs if p in producer), default=0)
-        return level[job]
+    Pulled files carry the time of their checkout, in no particular order, so Snakemake would rerun
+    most jobs (44 of 48 at the smoke scale, docs/provenance.md). Touching every output in the DAG's
+    order gives them consistent times, and records Snakemake's metadata (params, code) for each job,
+    so a later change of a setting still reruns what reads it. Touching is only right when the files
+    are what this checkout's code and config make, which a clean `dvc status` says.
+    """
+    import json
 
-    missing = sorted(path for path in producer if not (root / path).exists())
-    if missing:
-        raise AlterError(f"{missing[0]}: missing ({len(missing)} outputs in all); pull them first: dvc pull")
-    sources = [root / p for job in jobs for p in job.inputs if p not in producer]
-    start = max([time.time(), *(path.stat().st_mtime for path in sources)]) + 1
-    for path, job in producer.items():
-        stamp = start + depth(job)
-        os.utime(root / path, (stamp, stamp))
-        marker = root / path / ".snakemake_timestamp"  # a folder output's time, where Snakemake left one
-        if marker.is_file():
-            os.utime(marker, (stamp, stamp))
-    return len(producer)
+    def run(*command: str) -> subprocess.CompletedProcess:
+        done = subprocess.run(command, cwd=root, capture_output=True, text=True)
+        if done.returncode != 0:
+            lines = (done.stderr or done.stdout).strip().splitlines() or ["(no output)"]
+            raise AlterError(f"`{' '.join(command)}` failed: {lines[-1]}")
+        return done
+
+    run("dvc", "pull", *(["--remote", remote] if remote else []))
+    changed = json.loads(run("dvc", "status", "--json").stdout or "{}")
+    if changed:
+        stage, what = next(iter(changed.items()))
+        raise AlterError(
+            f"dvc.lock: pulled, but stage {stage} differs from this checkout ({json.dumps(what)[:120]}); "
+            "the results were recorded with other code, config or data: `dvc repro` remakes them"
+        )
+    run("snakemake", "--touch", "--forceall", "--cores", "1", "--config", f"scale={scale}")

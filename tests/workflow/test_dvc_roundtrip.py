@@ -1,17 +1,18 @@
 """After the smoke DAG (`make smoke`): its results travel through DVC. In a git repository holding the
 checkout's tracked files and the smoke outputs, `dvc repro` of the smoke-scale dvc.yaml (`alter dvc
-yaml --scale smoke`) records them, `dvc push` sends them to a temporary remote; a fresh clone in
-another folder then pulls them (`alter dvc pull`, what `make pull` runs) and finds `dvc status` clean,
+yaml --scale smoke`) records them and `dvc push` sends them to a temporary remote; a fresh clone in
+another folder pulls them (`alter dvc pull`, what `make pull` runs) and finds `dvc status` clean,
 `snakemake -n` with no job to plan, and the smoke metrics in `dvc metrics show`. The README's audit
-walk-through runs in that clone, at the smoke scale.
+walk-through then runs in that clone, at the smoke scale.
 
-About 2-4 minutes on 2 cores: a dozen Snakemake runs that find nothing to do, then hashing and
-copying the smoke outputs twice.
+About 1.5-3 minutes on 2 cores: measuring the smoke dvc.yaml's params, fifteen Snakemake runs that
+find nothing to do, hashing and copying the smoke outputs twice.
 """
 
 import json
 import os
 import re
+import shlex
 import shutil
 import subprocess
 import sys
@@ -22,6 +23,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
 BIN = Path(sys.executable).parent
+VENV = BIN.parent
 OUTPUTS = (
     "results/smoke",
     "data/demos/smoke",
@@ -72,6 +74,7 @@ def trip(tmp_path_factory) -> dict:
         if (ROOT / name).exists():
             shutil.copytree(ROOT / name, origin / name, copy_function=shutil.copy2, symlinks=True)
     git("init", "-q", cwd=origin)
+    git("add", "-A", cwd=origin)  # dvc.yaml lists what git tracks
     run(str(BIN / "alter"), "dvc", "yaml", "--scale", "smoke", "--out", "dvc.yaml", cwd=origin)
     run("dvc", "remote", "modify", "--local", "local", "url", str(remote), cwd=origin)
     repro = run("dvc", "repro", cwd=origin)
@@ -157,3 +160,46 @@ def test_metrics_diff_names_a_changed_rate(trip):
     finally:
         row.write_text(original)
     assert re.search(rf"results/smoke/metrics/{RUN}/coordination\.json\s+success\s+\S+\s+12\.5", diff), diff
+
+
+def test_after_the_pull_a_changed_setting_reruns_what_reads_it(trip):
+    """The pull recorded Snakemake's metadata, so its params trigger still works in the clone."""
+    config = trip["clone"] / "workflow/config/smoke.yaml"
+    original = config.read_text()
+    config.write_text(re.sub(r"retention_weight: [0-9.]+", "retention_weight: 0.5", original))
+    try:
+        done = run(str(BIN / "snakemake"), "-n", "--cores", "2", "--config", "scale=smoke", cwd=trip["clone"])
+    finally:
+        config.write_text(original)
+    trained = re.findall(r"^\s+wildcards: (method=\S+), size", done.stdout, re.M)
+    assert trained and set(trained) == {"method=ALTER"}, done.stdout[-2000:]
+
+
+def readme_walkthrough() -> list[str]:
+    """The commands of the README's audit walk-through (the bash block after `<!-- audit -->`)."""
+    text = (ROOT / "README.md").read_text()
+    block = text.split("<!-- audit -->", 1)[1].split("```bash\n", 1)[1].split("```", 1)[0]
+    return [line for line in block.splitlines() if line.strip()]
+
+
+def test_the_readme_audit_walkthrough_runs_as_written(trip):
+    """Each command of the walk-through, at the smoke scale (default -> smoke, budget 20 -> 2)."""
+    shown = {}
+    for line in readme_walkthrough():
+        command = line.replace("default", "smoke").replace("ALTER/L/20", RUN)
+        if command.startswith("make "):  # this checkout's environment, not a new one in the clone
+            command = f"make -o {VENV}/.installed VENV={VENV} SCALE=smoke {command[5:]}"
+        shown[" ".join(shlex.split(line)[:2])] = run("bash", "-c", command, cwd=trip["clone"]).stdout
+    assert set(shown) == {"make pull", "dvc status", "grep ,ALTER,", "dvc metrics", "alter trace", "dvc dag"}
+    assert "Data and pipelines are up to date" in shown["dvc status"]
+    assert len(shown["grep ,ALTER,"].splitlines()) == 1
+    assert f"results/smoke/metrics/{RUN}/coordination.json" in shown["dvc metrics"]
+    chain: dict[str, str] = {}
+    for line in shown["alter trace"].splitlines():  # ROLE  PATH  sha256 DIGEST STATUS  [STAGE]  NOTE
+        chain.setdefault(line.split("  ")[0].strip(), line)
+    assert "[dvc stage eval_coord]" in chain["panel"]
+    assert " ok " in chain["policy"] and "[dvc stage select_checkpoint]" in chain["policy"]
+    assert " ok " in chain["base_reference"] and "[dvc stage pretrain_base]" in chain["base_reference"]
+    assert " ok " in chain["data.collab"] and "[dvc stage collab_demos]" in chain["data.collab"]
+    assert "[not in DVC]" in chain["selected.chosen"]  # the run's checkpoints stay where it trained
+    assert "pretrain_base" in shown["dvc dag"] and "eval_coord" in shown["dvc dag"]

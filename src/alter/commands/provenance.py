@@ -46,18 +46,10 @@ def metrics(args: argparse.Namespace) -> int:
 
 
 def pull(args: argparse.Namespace) -> int:
-    import subprocess
+    from alter.dvc_pipeline import pull
 
-    from alter.dvc_pipeline import restore_mtimes
-    from alter.errors import AlterError
-
-    command = ["dvc", "pull", *(["--remote", args.remote] if args.remote else [])]
-    if subprocess.run(command, cwd=args.root).returncode != 0:
-        raise AlterError(f"`{' '.join(command)}` failed (see above); nothing was retimed")
-    touched = restore_mtimes(Path(args.root), args.scale)
-    print(
-        f"pulled; {touched} outputs of scale {args.scale} retimed in the DAG's order: snakemake -n plans nothing"
-    )
+    pull(Path(args.root), args.scale, args.remote)
+    print(f"pulled the results of dvc.lock; Snakemake has nothing to do at scale {args.scale}")
     return 0
 
 
