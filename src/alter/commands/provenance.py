@@ -13,6 +13,10 @@ def dvc_yaml(args: argparse.Namespace) -> int:
 
     root = Path(args.root)
     if args.check:
+        if not Path(args.check).is_file():
+            raise AlterError(
+                f"{args.check}: not found; write it: alter dvc yaml --scale {args.scale or 'default'}"
+            )
         scale = args.scale or committed_scale(Path(args.check))
         text = dvc_yaml(root, scale, args.workers or probe_workers())
         if Path(args.check).read_text() != text:
