@@ -271,15 +271,21 @@ stages:
     - workflow/config/default.yaml:
       - scale
       - sim.robot
-      - panels.coordination_episodes
+      - panels.ceiling_episodes
       - panels.coordination_seed
       - panels.batch_episodes
     outs:
     - results/default/eval/ceiling/base.json:
         persist: true
+    - results/default/eval/ceiling/base_hidden.json:
+        persist: true
     - results/default/eval/ceiling/expert0.json:
         persist: true
+    - results/default/eval/ceiling/expert0_hidden.json:
+        persist: true
     - results/default/eval/ceiling/expert1.json:
+        persist: true
+    - results/default/eval/ceiling/expert1_hidden.json:
         persist: true
     - results/default/eval/ceiling/experts.json:
         persist: true
@@ -856,8 +862,11 @@ stages:
     - results/default/eval/base/source_place_return.json
     - results/default/eval/base/source_wipe_return.json
     - results/default/eval/ceiling/base.json
+    - results/default/eval/ceiling/base_hidden.json
     - results/default/eval/ceiling/expert0.json
+    - results/default/eval/ceiling/expert0_hidden.json
     - results/default/eval/ceiling/expert1.json
+    - results/default/eval/ceiling/expert1_hidden.json
     - results/default/eval/ceiling/experts.json
     - results/default/eval/hardware/summary.json
     - src/alter/__init__.py
@@ -1131,8 +1140,11 @@ stages:
     - results/default/eval/base/source_place_return.json
     - results/default/eval/base/source_wipe_return.json
     - results/default/eval/ceiling/base.json
+    - results/default/eval/ceiling/base_hidden.json
     - results/default/eval/ceiling/expert0.json
+    - results/default/eval/ceiling/expert0_hidden.json
     - results/default/eval/ceiling/expert1.json
+    - results/default/eval/ceiling/expert1_hidden.json
     - results/default/eval/ceiling/experts.json
     - results/default/eval/hardware/summary.json
     - src/alter/__init__.py
