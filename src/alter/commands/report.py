@@ -70,28 +70,6 @@ def figures(args: argparse.Namespace) -> int:
     return 0
 
 
-def metrics(args: argparse.Namespace) -> int:
-    """Key success rates as one flat JSON (for `dvc metrics show` and a quick look)."""
-    from alter.io import write_json_atomic
-    from alter.report.results import collect_runs
-
-    values: dict[str, float] = {}
-    for method, tasks in _load_json(args.hardware)["summary"].items():
-        for task, cell in tasks.items():
-            values[f"hardware/{method}/{task}"] = round(cell["rate"], 2)
-    if args.runs:
-        runs, base = collect_runs(args.results, args.runs)
-        for task, result in base.items():
-            values[f"sim/Base/{task}"] = round(100 * result["successes"] / result["episodes"], 2)
-        for (method, size, budget), run in runs.items():
-            for panel in ("coordination", "place_return", "wipe_return"):
-                rate = 100 * run[panel]["successes"] / run[panel]["episodes"]
-                values[f"sim/{method}/{size}/{budget}/{panel}"] = round(rate, 2)
-    write_json_atomic(args.out, {"scale": args.scale, "success_percent": dict(sorted(values.items()))})
-    print(f"metrics: {len(values)} success rates -> {args.out}")
-    return 0
-
-
 def paper(args: argparse.Namespace) -> int:
     from alter.logs import stage
     from alter.report.paper import build_report
@@ -120,14 +98,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             parser.add_argument("--ceiling", nargs="*", default=[], metavar="NAME.json",
                                 help="ceiling-diagnostic panels (base, expert0, expert1, experts, *_hidden .json)")  # fmt: skip
         parser.set_defaults(func=func)
-
-    parser = subparsers.add_parser("metrics", help="key success rates as one flat JSON (DVC metrics)")
-    parser.add_argument("--scale", required=True)
-    parser.add_argument("--hardware", required=True, help="summary JSON of the hardware_trials rule")
-    parser.add_argument("--results", help="the scale's results folder (eval/, models/)")
-    parser.add_argument("--runs", nargs="*", default=[], metavar="METHOD/SIZE/BUDGET")
-    parser.add_argument("--out", required=True)
-    parser.set_defaults(func=metrics)
 
     parser = subparsers.add_parser("paper", help="build the LaTeX reproduction report with latexmk")
     parser.add_argument("--scale", required=True)
