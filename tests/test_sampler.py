@@ -3,7 +3,6 @@
 import time
 from pathlib import Path
 
-import h5py
 import numpy as np
 import pytest
 import torch
@@ -30,39 +29,55 @@ def write_demo_file(
     first_id: int = 0,
     seed: int = 0,
 ) -> Path:
-    """A tiny HDF5 file in the simulation engineer's layout whose values say where they came from.
+    """A tiny episode file (alter.data.store, checksums included) whose values say where they came from.
 
     For agent i of demo e at time t: state[:3] = action[:3] = (episode id, i, t); the rest is noise.
     `episodes` lists (mode, length) per demo.
     """
+    from alter.data.store import EpisodeWriter
+    from alter.experts.rollout import Episode
+
     episodes = episodes or [("m0", 12), ("m1", 7)]
     rng = np.random.default_rng(seed)
     keys = ["state", "proprio"] + (["rgb"] if image_size else [])
-    with h5py.File(path, "w") as handle:
-        handle.attrs.update(task=task, n_agents=n_agents, obs_keys=keys)
-        data = handle.create_group("data")
+    modes = sorted({mode for mode, _ in episodes})
+    meta = {"task": task, "n_agents": n_agents, "obs_keys": keys, "modes": modes}
+    with EpisodeWriter(path, meta) as writer:
         for index, (mode, length) in enumerate(episodes):
             episode_id = first_id + index
-            demo = data.create_group(f"demo_{index}")
-            demo.attrs.update(
-                task=task, mode=mode, seed=index, length=length, success=True, n_agents=n_agents
-            )
             t = np.arange(length, dtype=np.float32)
             actions = rng.uniform(-1, 1, (length, 7 * n_agents)).astype(np.float32)
+            obs: list[dict[str, np.ndarray]] = []
             for agent in range(n_agents):
                 code = np.stack([np.full(length, episode_id), np.full(length, agent), t], axis=1)
                 state = rng.normal(size=(length, state_dim)).astype(np.float32)
                 state[:, :3] = code
-                demo.create_dataset(f"obs/agent{agent}_state", data=state)
-                proprio = rng.normal(size=(length, proprio_dim)).astype(np.float32) + agent
-                demo.create_dataset(f"obs/agent{agent}_proprio", data=proprio)
+                agent_obs = {"state": state}
+                agent_obs["proprio"] = rng.normal(size=(length, proprio_dim)).astype(np.float32) + agent
                 if image_size:
                     rgb = rng.integers(0, 256, (length, image_size, image_size, 3), dtype=np.uint8)
                     rgb[:, 0, 0, 0] = agent
                     rgb[:, 0, 0, 1] = t.astype(np.uint8)
-                    demo.create_dataset(f"obs/agent{agent}_rgb", data=rgb)
+                    agent_obs["rgb"] = rgb
+                obs.append(agent_obs)
                 actions[:, 7 * agent : 7 * agent + 3] = code
-            demo.create_dataset("actions", data=actions)
+            writer.add(
+                Episode(
+                    task=task,
+                    mode=modes.index(mode),
+                    mode_name=mode,
+                    seed=index,
+                    success=True,
+                    obs=[
+                        [{k: v[step] for k, v in agent_obs.items()} for agent_obs in obs]
+                        for step in range(length)
+                    ],
+                    actions=list(actions),
+                    rewards=[0.0] * length,
+                    dones=[False] * (length - 1) + [True],
+                    states=[np.zeros(4)] * length,
+                )
+            )
     return path
 
 
@@ -166,7 +181,7 @@ def test_normalisers_are_z_scores_with_a_std_floor(two_arm_file):
 def test_missing_observation_key_names_file_and_key(two_arm_file, tmp_path):
     with pytest.raises(AlterError, match=r"collab.hdf5:data/demo_0/obs has no agent0_depth"):
         read_streams([two_arm_file], ["depth"])
-    with pytest.raises(AlterError, match="cannot open"):
+    with pytest.raises(AlterError, match="no such episode file"):
         read_streams([tmp_path / "missing.hdf5"], ["state"])
 
 

@@ -125,10 +125,72 @@ def test_validate_names_the_file_and_the_fix(tmp_path):
     broken.write_bytes(good.read_bytes())
     with h5py.File(broken, "a") as f:
         del f["data/demo_0/states"]
-    with pytest.raises(AlterError, match=r"broken\.hdf5: data/demo_0: missing"):
+    with pytest.raises(
+        AlterError, match=r"broken\.hdf5: data/demo_0 \(its attributes or members\) does not match"
+    ):
+        store.validate(broken)
+    with h5py.File(broken, "a") as f:  # checksums made to match again: the layout check still refuses it
+        store._seal(f["data/demo_0"])
+    with pytest.raises(AlterError, match=r"broken\.hdf5: data/demo_0: missing 'states'"):
         store.validate(broken)
     with pytest.raises(AlterError, match="no demo 3"):
         store.read_demo(good, 3)
+
+
+def test_every_dataset_and_group_carries_a_checksum_that_readers_verify(tmp_path):
+    path = tmp_path / "demos.hdf5"
+    with store.EpisodeWriter(path, _meta(2, ("state", "rgb"), "place_wipe")) as writer:
+        writer.add(_episode(2, length=5, rgb=True, task="place_wipe"))
+    datasets, groups = [], []
+    with h5py.File(path) as f:
+        f.visititems(lambda name, item: (datasets if isinstance(item, h5py.Dataset) else groups).append(name))
+        for name in datasets:
+            assert f[name].fletcher32 and f[name].attrs["sha256"] == store.array_sha256(f[name][()]), name
+        for name in ["/", *groups]:
+            assert f[name].attrs["attrs_sha256"] == store._group_digest(f[name]), name
+    assert len(datasets) == 10 and sorted(groups) == ["data", "data/demo_0", "data/demo_0/obs"]
+    assert store.validate(path)["format_version"] == store.FORMAT_VERSION == 2
+    # one flipped byte in the stored chunk of any dataset: one error naming the file and that dataset
+    for name in datasets:
+        with h5py.File(path) as f:
+            info = f[name].id.get_chunk_info(0)
+        damaged = bytearray(path.read_bytes())
+        damaged[info.byte_offset + info.size // 2] ^= 0x10
+        broken = tmp_path / "broken.hdf5"
+        broken.write_bytes(bytes(damaged))
+        for read in (store.validate, lambda p: list(store.iter_demos(p)), lambda p: store.read_demo(p, 0)):
+            with pytest.raises(
+                AlterError, match=rf"broken\.hdf5: {name} (is unreadable|does not match)"
+            ) as error:
+                read(broken)
+            assert "\n" not in str(error.value) and "delete it and rerun" in str(error.value)
+    # a changed value that HDF5's own checks cannot see (an attribute): the group's checksum does
+    broken.write_bytes(path.read_bytes())
+    with h5py.File(broken, "a") as f:
+        f["data/demo_0"].attrs["mode"] = "backward_pad1"
+    with pytest.raises(
+        AlterError, match=r"data/demo_0 \(its attributes or members\) does not match its checksum"
+    ):
+        store.read_demo(broken, 0)
+    with h5py.File(broken, "a") as f:  # and a dataset rewritten without its checksum
+        f["data/demo_0"].attrs["mode"] = "forward_pad1"
+        values = f["data/demo_0/states"][()]
+        f["data/demo_0/states"][0, 0] = values[0, 0] + 1.0
+    with pytest.raises(AlterError, match=r"data/demo_0/states does not match its checksum"):
+        store.validate(broken)
+
+
+def test_files_of_the_first_format_are_refused_with_the_fix(tmp_path):
+    old = tmp_path / "old.hdf5"
+    with h5py.File(old, "w") as f:
+        f.attrs.update(
+            format="alter-episodes", format_version=1, task="place_return", n_agents=1, obs_keys="[]"
+        )
+        f.create_group("data")
+    with pytest.raises(
+        AlterError, match=r"old\.hdf5: format version 1, this code reads 2; delete it and rerun"
+    ):
+        store.validate(old)
 
 
 def test_doc_snippet_reads_a_demo(tmp_path, capsys):

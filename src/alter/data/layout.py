@@ -11,13 +11,13 @@ DATA_VERSION has two parts:
 - DATA_REVISION: bump it by hand when the experts, the scenes or the controller change what a demo
   holds without changing its layout (docs/data-format.md, "Versions").
 
-PANEL_VERSION does the same for the evaluation rules (see below).
+PANEL_VERSION does the same for the evaluation rules, RESULTS_VERSION for the hardware summary (below).
 
 This module imports nothing heavy: the Snakefile reads it when it builds the DAG.
 """
 
 DATA_REVISION = 3
-LAYOUT_FINGERPRINT = "652bf2d6"
+LAYOUT_FINGERPRINT = "7c6f0680"  # format version 2: checksums on every dataset and group
 DATA_VERSION = f"r{DATA_REVISION}-{LAYOUT_FINGERPRINT}"
 
 # The evaluation panels' JSON (alter.rollout.evaluate_panel): its fields, the per-episode fields and
@@ -25,9 +25,9 @@ DATA_VERSION = f"r{DATA_REVISION}-{LAYOUT_FINGERPRINT}"
 # by an alter whose reports lack a field the tables read are evaluated again. tests/test_policy.py
 # checks these tuples against what evaluate_panel writes and tests/test_envs.py the sub-goal names.
 PANEL_FIELDS = (
-    "batch_episodes", "config_hash", "env", "episodes", "eval", "expert_agents", "hide_partner", "modes", "panel_seed",
-    "per_episode", "policy_path", "policy_sha256", "resumed_episodes", "subgoals", "success_rate", "successes", "task",
-    "versions", "wall_time_s", "workers",
+    "batch_episodes", "config_hash", "content_sha256", "env", "episodes", "eval", "expert_agents", "hide_partner",
+    "modes", "panel_seed", "per_episode", "policy_path", "policy_sha256", "resumed_episodes", "subgoals",
+    "success_rate", "successes", "task", "versions", "wall_time_s", "workers",
 )  # fmt: skip
 EPISODE_FIELDS = ("index", "length", "mode", "plans", "seed", "subgoals", "success", "wall_s")
 SUBGOALS = {
@@ -50,6 +50,12 @@ def _panel_fingerprint() -> str:
 
 
 PANEL_VERSION = f"p{PANEL_REVISION}-{_panel_fingerprint()}"
+
+# Every results JSON carries content_sha256, the checksum its readers require (alter.io). Panels follow
+# PANEL_VERSION (content_sha256 is among PANEL_FIELDS) and the files made from the demos follow
+# DATA_VERSION; the hardware summary is made from the trial log alone, so its rule carries this. Bump it
+# when what every results JSON carries changes.
+RESULTS_VERSION = "j1"
 
 
 def layout_fingerprint() -> str:

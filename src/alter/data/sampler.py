@@ -1,6 +1,7 @@
 """Training samples for the diffusion policy: (one agent's observation o^i_t, its action chunk a^i_{t:t+H}).
 
-Episodes are read once from HDF5 files in the robomimic layout into flat in-memory arrays:
+Episodes are read once from HDF5 files in the robomimic layout (alter.data.store, every dataset
+checked against its checksum as it is read) into flat in-memory arrays:
 
     file attrs: task, n_agents, obs keys
     data/demo_K/obs/agent{i}_state    (T, S) float32
@@ -25,12 +26,10 @@ and state/proprio normalisers on a dataset.
 """
 
 import os
-import re
 from collections import defaultdict
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
-import h5py
 import numpy as np
 import torch
 from torch import Tensor, nn
@@ -57,57 +56,43 @@ class Stream:
         return len(self.actions)
 
 
-def _attr(value: object) -> object:
-    return value.decode() if isinstance(value, bytes) else value
-
-
-def _demo_order(name: str) -> tuple[int, str]:
-    digits = re.findall(r"\d+", name)
-    return (int(digits[-1]) if digits else -1, name)
-
-
 def read_streams(
     paths: Sequence[str | os.PathLike], obs_keys: Sequence[str], only_successful: bool = False
 ) -> list[Stream]:
-    """Read every agent stream of every demo in `paths` (only the observation keys asked for)."""
+    """Read every agent stream of every demo in `paths` (only the observation keys asked for).
+
+    Every dataset of every demo is read and checked (alter.data.store.iter_demos), the keys not asked
+    for too: a damaged file is refused, whichever of its datasets is damaged."""
+    from alter.data.store import iter_demos
+
     streams: list[Stream] = []
     for path in paths:
-        try:
-            handle = h5py.File(path, "r")
-        except (FileNotFoundError, OSError) as error:
-            raise AlterError(f"{path}: cannot open as HDF5 ({error}); run the stage that writes it") from None
-        with handle:
-            if "data" not in handle:
-                raise AlterError(f"{path}: no 'data' group; expected the robomimic layout data/demo_K/...")
-            file_task = _attr(handle.attrs.get("task", ""))
-            for demo in sorted(handle["data"], key=_demo_order):
-                group = handle["data"][demo]
-                attrs = {k: _attr(v) for k, v in group.attrs.items()}
-                if only_successful and not bool(attrs.get("success", True)):
-                    continue
-                task = str(attrs.get("task", file_task))
-                mode = str(attrs.get("mode", ""))
-                n_agents = int(attrs.get("n_agents", handle.attrs.get("n_agents", 1)))
-                actions = np.asarray(group["actions"], dtype=np.float32)
-                if actions.shape[1] != ACTION_DIM * n_agents:
-                    raise AlterError(
-                        f"{path}:data/{demo}/actions has {actions.shape[1]} columns; expected 7 x n_agents = "
-                        f"{ACTION_DIM * n_agents}"
+        for demo in iter_demos(path):
+            attrs, name = demo["attrs"], demo["name"]
+            if only_successful and not attrs["success"]:
+                continue
+            actions = demo["actions"]  # (T, 7 n_agents) float32: the store checks dtype and width
+            for agent in range(actions.shape[1] // ACTION_DIM):
+                obs = {}
+                for key in obs_keys:
+                    dataset = f"agent{agent}_{key}"
+                    if dataset not in demo["obs"]:
+                        raise AlterError(
+                            f"{path}:data/{name}/obs has no {dataset}; the policy needs observation keys "
+                            f"{list(obs_keys)} (write them when collecting, or change model.obs_keys)"
+                        )
+                    obs[key] = demo["obs"][dataset]
+                cols = actions[:, ACTION_DIM * agent : ACTION_DIM * (agent + 1)]
+                streams.append(
+                    Stream(
+                        attrs["task"],
+                        attrs["mode"],
+                        f"{os.path.basename(path)}:{name}",
+                        agent,
+                        obs,
+                        cols.copy(),
                     )
-                for agent in range(n_agents):
-                    obs = {}
-                    for key in obs_keys:
-                        name = f"agent{agent}_{key}"
-                        if name not in group["obs"]:
-                            raise AlterError(
-                                f"{path}:data/{demo}/obs has no {name}; the policy needs observation keys "
-                                f"{list(obs_keys)} (write them when collecting, or change model.obs_keys)"
-                            )
-                        obs[key] = np.asarray(group["obs"][name])
-                    cols = actions[:, ACTION_DIM * agent : ACTION_DIM * (agent + 1)]
-                    streams.append(
-                        Stream(task, mode, f"{os.path.basename(path)}:{demo}", agent, obs, cols.copy())
-                    )
+                )
     if not streams:
         raise AlterError(
             f"{', '.join(map(str, paths))}: no episodes found (only_successful={only_successful})"

@@ -14,26 +14,41 @@
 
 `EpisodeWriter` adds episodes one at a time to a temporary file that only appears under its final
 name when the writer closes without error. Datasets are gzip-compressed, one chunk per episode.
+
+Integrity (format version 2): every dataset is written with HDF5's Fletcher-32 filter (any HDF5
+reader detects a damaged chunk) and carries `sha256`, the digest of its dtype, shape and values
+(alter.integrity.array_sha256); every group carries `attrs_sha256`, the digest of its other
+attributes and of the names of its members. The readers here (`validate`, `iter_demos`, `read_demo`,
+`demo_attributes`, and through them alter.data.sampler) recompute every digest they pass, so a
+flipped byte anywhere in what a file holds is one AlterError naming the file and the dataset or group.
 """
 
+import contextlib
 import json
 import re
-from collections.abc import Iterable
+from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import h5py
 import numpy as np
 
 from alter.errors import AlterError
+from alter.integrity import array_sha256, json_sha256
 from alter.io import atomic_path
 from alter.provenance import package_versions
 
 FORMAT = "alter-episodes"
-FORMAT_VERSION = 1
-COMPRESSION = {"compression": "gzip", "compression_opts": 4}
+FORMAT_VERSION = 2  # 2: Fletcher-32 and sha256 checksums on every dataset and group
+COMPRESSION = {"compression": "gzip", "compression_opts": 4, "fletcher32": True}
+DATASET_CHECKSUM = "sha256"
+GROUP_CHECKSUM = "attrs_sha256"
 DEMO_RE = re.compile(r"^demo_(\d+)$")
 REQUIRED_FILE_ATTRS = ("format", "format_version", "task", "n_agents", "obs_keys")
 DEMO_DATASETS = ("actions", "rewards", "dones", "states")
+DATASET_DTYPES = {"actions": np.float32, "rewards": np.float32, "dones": np.uint8, "states": np.float64}
+OBS_DTYPES = {"state": np.float32, "proprio": np.float32, "rgb": np.uint8}
+FIX = "delete it and rerun the stage that wrote it (`alter demos`, or `alter distill` for replay)"
 
 
 def env_metadata(env) -> dict:
@@ -64,7 +79,7 @@ def _to_attr(value):
 
 def _from_attr(value):
     if isinstance(value, bytes):
-        value = value.decode()
+        value = value.decode(errors="replace")
     if isinstance(value, str) and value[:1] in "[{":
         try:
             return json.loads(value)
@@ -75,9 +90,35 @@ def _from_attr(value):
     return value
 
 
+# --- checksums ----------------------------------------------------------------------------------
+def _attr_token(value: Any) -> list:
+    """An attribute value as h5py returns it, in a form JSON can hash without losing its type."""
+    if isinstance(value, np.ndarray):
+        return ["array", array_sha256(value)]
+    if isinstance(value, np.generic):
+        return [value.dtype.str, repr(value.item())]
+    if isinstance(value, bytes):
+        return ["bytes", value.hex()]
+    return [type(value).__name__, repr(value)]
+
+
+def _group_digest(group: h5py.Group) -> str:
+    attrs = {name: _attr_token(value) for name, value in group.attrs.items() if name != GROUP_CHECKSUM}
+    return json_sha256({"attrs": attrs, "members": sorted(group.keys())})
+
+
+def _seal(group: h5py.Group) -> None:
+    """Record the checksum of a group's attributes and member names (after its last change)."""
+    group.attrs[GROUP_CHECKSUM] = _group_digest(group)
+
+
 def _dataset(group, name, array):
     array = np.ascontiguousarray(array)
-    return group.create_dataset(name, data=array, chunks=array.shape if array.size else None, **COMPRESSION)
+    dataset = group.create_dataset(
+        name, data=array, chunks=array.shape if array.size else None, **COMPRESSION
+    )
+    dataset.attrs[DATASET_CHECKSUM] = array_sha256(array)
+    return dataset
 
 
 class EpisodeWriter:
@@ -137,12 +178,14 @@ class EpisodeWriter:
         }
         for key, value in attrs.items():
             group.attrs[key] = _to_attr(value)
+        _seal(obs)
+        _seal(group)
         self._count += 1
         self._total += length
         return name
 
     def close(self, extra: dict | None = None) -> None:
-        """Finish the file (final attributes) and move it into place."""
+        """Finish the file (final attributes and checksums) and move it into place."""
         self.extra.update(extra or {})
         for key, value in self.extra.items():
             self._file.attrs[key] = _to_attr(value)
@@ -151,6 +194,8 @@ class EpisodeWriter:
         self._data.attrs["env_args"] = json.dumps(
             {"env_name": self.meta["task"], "env_kwargs": self.meta}, sort_keys=True
         )
+        _seal(self._data)
+        _seal(self._file)
         self._file.close()
         self._atomic.__exit__(None, None, None)
 
@@ -174,6 +219,22 @@ class EpisodeWriter:
 
 
 # --- reading ----------------------------------------------------------------------------------------
+# h5py raises these (not only OSError) when the file's metadata or a chunk is damaged
+_HDF5_ERRORS = (OSError, RuntimeError, KeyError, ValueError, TypeError, IndexError, UnicodeDecodeError)
+
+
+@contextlib.contextmanager
+def _reading(path, where: str) -> Iterator[None]:
+    """Turn an h5py failure while reading `where` into one AlterError naming the file and the place."""
+    try:
+        yield
+    except AlterError:
+        raise
+    except _HDF5_ERRORS as error:
+        detail = str(error).splitlines()[0] if str(error) else error.__class__.__name__
+        raise AlterError(f"{path}: {where} is unreadable ({detail}): the file is damaged; {FIX}") from None
+
+
 def _open(path) -> h5py.File:
     path = Path(path)
     if not path.exists():
@@ -184,9 +245,74 @@ def _open(path) -> h5py.File:
         return h5py.File(path, "r")
     except OSError as error:
         raise AlterError(
-            f"{path}: not a readable HDF5 file ({error.__class__.__name__}: truncated or corrupt?); "
-            "delete it and rerun the command that wrote it"
+            f"{path}: not a readable HDF5 file ({error.__class__.__name__}: truncated or corrupt?); {FIX}"
         ) from None
+
+
+def _check_group(path, group: h5py.Group, where: str) -> None:
+    with _reading(path, where):
+        stored = _from_attr(group.attrs.get(GROUP_CHECKSUM, ""))
+        if stored != _group_digest(group):
+            raise AlterError(
+                f"{path}: {where} (its attributes or members) does not match its checksum: "
+                f"the file is damaged; {FIX}"
+            )
+
+
+def _read_dataset(path, group: h5py.Group, key: str) -> np.ndarray:
+    """All of dataset `key` of `group`, its checksum verified (HDF5 checks each chunk's Fletcher-32)."""
+    where = f"{group.name}/{key}".lstrip("/")
+    with _reading(path, where):
+        dataset = group[key]
+        if not isinstance(dataset, h5py.Dataset):
+            raise AlterError(f"{path}: {where} is not a dataset; {FIX}")
+        values = dataset[()]
+        stored = _from_attr(dataset.attrs.get(DATASET_CHECKSUM, ""))
+    if not isinstance(values, np.ndarray) or stored != array_sha256(values):
+        raise AlterError(f"{path}: {where} does not match its checksum: the file is damaged; {FIX}")
+    return values
+
+
+def _check_header(path, f: h5py.File, task: str | None) -> dict:
+    """The file's attributes (decoded), after its format, version, checksum and task are checked."""
+    with _reading(path, "the file's attributes"):
+        meta = {k: _from_attr(v) for k, v in f.attrs.items() if k != GROUP_CHECKSUM}
+        sealed = GROUP_CHECKSUM in f.attrs
+    if meta.get("format") != FORMAT and not sealed:
+        missing = [k for k in REQUIRED_FILE_ATTRS if k not in meta]
+        raise AlterError(f"{path}: not an {FORMAT} file (missing attrs {missing}); {FIX}")
+    if meta.get("format") == FORMAT and meta.get("format_version") != FORMAT_VERSION:
+        raise AlterError(
+            f"{path}: format version {meta.get('format_version')}, this code reads {FORMAT_VERSION}; {FIX}"
+        )
+    _check_group(path, f, "the file's attributes")
+    missing = [k for k in REQUIRED_FILE_ATTRS if k not in meta]
+    if missing:
+        raise AlterError(f"{path}: not an {FORMAT} file (missing attrs {missing}); {FIX}")
+    if not isinstance(meta["task"], str) or not isinstance(meta["obs_keys"], list):
+        raise AlterError(f"{path}: attributes task / obs_keys have the wrong types; {FIX}")
+    if not isinstance(meta["n_agents"], int) or isinstance(meta["n_agents"], bool) or meta["n_agents"] < 1:
+        raise AlterError(
+            f"{path}: attribute n_agents = {meta['n_agents']!r} is not a positive integer; {FIX}"
+        )
+    if task is not None and meta["task"] != task:
+        raise AlterError(
+            f"{path}: holds task {meta['task']!r}, expected {task!r}; point the config at a {task} file"
+        )
+    with _reading(path, "data"):
+        has_data = "data" in f
+    if not has_data:
+        raise AlterError(f"{path}: no 'data' group; {FIX}")
+    data = _member(path, f, "data", "data")
+    _check_group(path, data, "data")
+    with _reading(path, "data"):
+        names = sorted((k for k in data if DEMO_RE.match(k)), key=demo_sort_key)
+    if "n_demos" in meta and len(names) != meta["n_demos"]:
+        raise AlterError(
+            f"{path}: {len(names)} demos but n_demos = {meta['n_demos']} (incomplete write); {FIX}"
+        )
+    meta["_demos"] = names
+    return meta
 
 
 def demo_sort_key(name: str) -> int:
@@ -195,17 +321,17 @@ def demo_sort_key(name: str) -> int:
 
 
 def list_demos(path) -> list[str]:
-    """Names of the demos in file order (demo_0, demo_1, ...)."""
+    """Names of the demos in file order (demo_0, demo_1, ...); the file's checksums of attributes verified."""
     with _open(path) as f:
-        if "data" not in f:
-            raise AlterError(f"{path}: no 'data' group; this is not an episode file, rerun `alter demos`")
-        return sorted((k for k in f["data"] if DEMO_RE.match(k)), key=demo_sort_key)
+        return _check_header(path, f, None)["_demos"]
 
 
 def read_meta(path) -> dict:
-    """File attributes (JSON values decoded)."""
+    """File attributes (JSON values decoded), their checksum verified."""
     with _open(path) as f:
-        return {k: _from_attr(v) for k, v in f.attrs.items()}
+        meta = _check_header(path, f, None)
+    meta.pop("_demos")
+    return meta
 
 
 def _demo_name(names: list[str], key: int | str, path) -> str:
@@ -216,76 +342,118 @@ def _demo_name(names: list[str], key: int | str, path) -> str:
     raise AlterError(f"{path}: no demo {key!r} (it holds {len(names)} demos, demo_0..demo_{len(names) - 1})")
 
 
-def read_demo(path, key: int | str) -> dict:
-    """One demo as a dict: attrs (decoded), obs {name: array}, actions, rewards, dones, states."""
-    names = list_demos(path)
-    name = _demo_name(names, key, path)
+def _demo_attrs(path, group: h5py.Group, meta: dict) -> dict:
+    """A demo's attributes (decoded), checked against its checksum and for the types readers rely on."""
+    where = group.name.lstrip("/")
+    _check_group(path, group, where)
+    with _reading(path, where):
+        attrs = {k: _from_attr(v) for k, v in group.attrs.items() if k != GROUP_CHECKSUM}
+    expected = {"task": str, "mode": str, "length": int, "success": bool}
+    for key, kind in expected.items():
+        value = attrs.get(key)
+        if not isinstance(value, kind) or (kind is int and isinstance(value, bool)):
+            raise AlterError(f"{path}: {where} attribute {key} = {value!r} is not a {kind.__name__}; {FIX}")
+    if attrs["length"] < 1:
+        raise AlterError(f"{path}: {where} attribute length = {attrs['length']} is not positive; {FIX}")
+    if attrs.get("n_agents", meta["n_agents"]) != meta["n_agents"]:
+        raise AlterError(
+            f"{path}: {where} has n_agents = {attrs['n_agents']!r}, the file {meta['n_agents']}; {FIX}"
+        )
+    return attrs
+
+
+def _check_shape(path, where: str, values: np.ndarray, dtype, length: int, ndim: int, width=None) -> None:
+    if values.dtype != dtype or values.ndim != ndim or values.shape[0] != length:
+        raise AlterError(
+            f"{path}: {where} is {values.dtype} {values.shape}, expected {np.dtype(dtype)} with {ndim} axes "
+            f"and {length} rows; {FIX}"
+        )
+    if width is not None and values.shape[-1] != width:
+        raise AlterError(f"{path}: {where} is {values.shape} wide, expected {width} in its last axis; {FIX}")
+
+
+def _member(path, group: h5py.Group, key: str, where: str) -> h5py.Group:
+    with _reading(path, where):
+        member = group[key]
+    if not isinstance(member, h5py.Group):
+        raise AlterError(f"{path}: {where} is not a group; {FIX}")
+    return member
+
+
+def _read_checked_demo(path, f: h5py.File, name: str, meta: dict) -> dict:
+    """One demo, every checksum verified and every dataset checked against `length` and its dtype."""
+    where = f"data/{name}"
+    group = _member(path, _member(path, f, "data", "data"), name, where)
+    attrs = _demo_attrs(path, group, meta)
+    length, n_agents = attrs["length"], meta["n_agents"]
+    with _reading(path, where):
+        members = set(group)
+    missing = [key for key in ("obs", *DEMO_DATASETS) if key not in members]
+    if missing:
+        raise AlterError(f"{path}: {where}: missing '{missing[0]}'; {FIX}")
+    obs_group = _member(path, group, "obs", f"{where}/obs")
+    _check_group(path, obs_group, f"{where}/obs")
+    expected = [f"agent{a}_{k}" for a in range(n_agents) for k in ["state", "proprio"]]
+    expected += [f"agent{a}_rgb" for a in range(n_agents) if "rgb" in meta["obs_keys"]]
+    with _reading(path, f"{where}/obs"):
+        keys = list(obs_group)
+    missing = [key for key in expected if key not in keys]
+    if missing:
+        raise AlterError(f"{path}: {where}/obs: missing '{missing[0]}'; {FIX}")
+    obs = {}
+    for key in keys:
+        values = _read_dataset(path, obs_group, key)
+        kind = key.split("_", 1)[-1]
+        ndim, width = (4, 3) if kind == "rgb" else (2, None)
+        _check_shape(
+            path, f"{where}/obs/{key}", values, OBS_DTYPES.get(kind, values.dtype), length, ndim, width
+        )
+        obs[key] = values
+    arrays = {}
+    for key in DEMO_DATASETS:
+        arrays[key] = _read_dataset(path, group, key)
+        ndim = 2 if key in ("actions", "states") else 1
+        width = 7 * n_agents if key == "actions" else None
+        _check_shape(path, f"{where}/{key}", arrays[key], DATASET_DTYPES[key], length, ndim, width)
+    return {"name": name, "attrs": attrs, "obs": obs, **arrays}
+
+
+def iter_demos(path, task: str | None = None) -> Iterator[dict]:
+    """Every demo in file order (as read_demo returns it), each checksum verified as it is read."""
     with _open(path) as f:
-        group = f["data"][name]
-        return {
-            "name": name,
-            "attrs": {k: _from_attr(v) for k, v in group.attrs.items()},
-            "obs": {k: group["obs"][k][()] for k in group["obs"]},
-            **{k: group[k][()] for k in DEMO_DATASETS},
-        }
+        meta = _check_header(path, f, task)
+        for name in meta["_demos"]:
+            yield _read_checked_demo(path, f, name, meta)
 
 
-def iter_demos(path) -> Iterable[dict]:
-    for name in list_demos(path):
-        yield read_demo(path, name)
+def read_demo(path, key: int | str) -> dict:
+    """One demo as a dict: attrs (decoded), obs {name: array}, actions, rewards, dones, states (verified)."""
+    with _open(path) as f:
+        meta = _check_header(path, f, None)
+        return _read_checked_demo(path, f, _demo_name(meta["_demos"], key, path), meta)
+
+
+def demo_attributes(path) -> list[tuple[str, dict]]:
+    """(name, attributes) of every demo, the attributes' checksums verified (no dataset is read)."""
+    with _open(path) as f:
+        meta = _check_header(path, f, None)
+        data = _member(path, f, "data", "data")
+        return [
+            (name, _demo_attrs(path, _member(path, data, name, f"data/{name}"), meta))
+            for name in meta["_demos"]
+        ]
 
 
 def validate(path, task: str | None = None, deep: bool = True) -> dict:
-    """Check an episode file; returns its meta. Raises AlterError naming the file and the fix."""
-    path = Path(path)
-    fix = "delete it and rerun `alter demos` (or the command that wrote it)"
+    """Check an episode file; returns its meta. Raises AlterError naming the file and the fix.
+
+    Always: format, version, task and the checksums of the file's and the data group's attributes.
+    `deep`: also every demo, every dataset read in full against its checksum, dtype and length.
+    """
     with _open(path) as f:
-        meta = {k: _from_attr(v) for k, v in f.attrs.items()}
-        missing = [k for k in REQUIRED_FILE_ATTRS if k not in meta]
-        if missing or meta.get("format") != FORMAT:
-            raise AlterError(f"{path}: not an {FORMAT} file (missing attrs {missing}); {fix}")
-        if int(meta["format_version"]) != FORMAT_VERSION:
-            raise AlterError(
-                f"{path}: format version {meta['format_version']}, this code reads {FORMAT_VERSION}; {fix}"
-            )
-        if task is not None and meta["task"] != task:
-            raise AlterError(
-                f"{path}: holds task {meta['task']!r}, expected {task!r}; point the config at a {task} file"
-            )
-        if "data" not in f:
-            raise AlterError(f"{path}: no 'data' group; {fix}")
-        names = [k for k in f["data"] if DEMO_RE.match(k)]
-        if "n_demos" in meta and len(names) != int(meta["n_demos"]):
-            raise AlterError(
-                f"{path}: {len(names)} demos but n_demos = {meta['n_demos']} (incomplete write); {fix}"
-            )
+        meta = _check_header(path, f, task)
         if deep:
-            n = int(meta["n_agents"])
-            for name in names:
-                _validate_demo(path, f["data"][name], n, meta["obs_keys"], fix)
+            for name in meta["_demos"]:
+                _read_checked_demo(path, f, name, meta)
+    meta.pop("_demos")
     return meta
-
-
-def _validate_demo(path, group, n_agents, obs_keys, fix) -> None:
-    where = f"{path}: data/{group.name.split('/')[-1]}"
-    try:
-        length = int(group.attrs["length"])
-        for key in DEMO_DATASETS:
-            if group[key].shape[0] != length:
-                raise AlterError(f"{where}/{key} has {group[key].shape[0]} rows, length says {length}; {fix}")
-        if group["actions"].shape[1] != 7 * n_agents:
-            raise AlterError(
-                f"{where}/actions is {group['actions'].shape}, expected (T, {7 * n_agents}); {fix}"
-            )
-        for agent in range(n_agents):
-            for key in ["state", "proprio"] + [k for k in obs_keys if k == "rgb"]:
-                ds = group["obs"][f"agent{agent}_{key}"]
-                if ds.shape[0] != length:
-                    raise AlterError(
-                        f"{where}/obs/agent{agent}_{key} has {ds.shape[0]} rows, expected {length}; {fix}"
-                    )
-        group["actions"][-1]  # reads (and decompresses) the last chunk: catches corrupt data
-    except KeyError as error:
-        raise AlterError(f"{where}: missing {error}; {fix}") from None
-    except OSError as error:
-        raise AlterError(f"{where}: unreadable data ({error}); {fix}") from None

@@ -1,16 +1,16 @@
 """Results as pandas DataFrames, for the notebooks: ours beside the paper's values."""
 
-import json
 from pathlib import Path
 
 import pandas as pd
 
 from alter.report.reference import load_reference
+from alter.report.results import read_result
 
 
 def hardware_frame(summary_path: str | Path, reference_path: str | Path) -> pd.DataFrame:
     """One row per (method, task): our successes/trials, rate and interval, and the paper's count."""
-    summary = json.loads(Path(summary_path).read_text())["summary"]
+    summary = read_result(Path(summary_path), "hardware")["summary"]
     reference = load_reference(reference_path)
     rows = []
     for method, tasks in summary.items():
@@ -31,21 +31,11 @@ def hardware_frame(summary_path: str | Path, reference_path: str | Path) -> pd.D
 
 def episodes_frame(path: str | Path) -> pd.DataFrame:
     """One row per stored episode: index, task, mode, seed, length, success (attributes only)."""
-    import h5py
+    from alter.data.store import demo_attributes
 
-    from alter.data.store import list_demos, validate
-
-    validate(path, deep=False)
-    rows = []
-    with h5py.File(path, "r") as handle:
-        for name in list_demos(path):
-            attrs = handle["data"][name].attrs
-            rows.append({
-                "demo": name,
-                "task": str(attrs["task"]),
-                "mode": str(attrs["mode"]),
-                "seed": int(attrs["seed"]),
-                "length": int(attrs["length"]),
-                "success": bool(attrs["success"]),
-            })  # fmt: skip
+    rows = [
+        {"demo": name, "task": attrs["task"], "mode": attrs["mode"], "seed": int(attrs["seed"]),
+         "length": attrs["length"], "success": attrs["success"]}
+        for name, attrs in demo_attributes(path)  # their checksums verified
+    ]  # fmt: skip
     return pd.DataFrame(rows)
