@@ -124,7 +124,7 @@ def test_a_row_depends_only_on_its_own_observation(tmp_path):
 
 
 def test_checkpoint_errors_are_one_line(tmp_path):
-    with pytest.raises(AlterError, match="cannot read the checkpoint"):
+    with pytest.raises(AlterError, match="checkpoint not found; train it first"):
         DiffusionPolicy.from_checkpoint(tmp_path / "nothing.safetensors")
     policy = DiffusionPolicy.from_checkpoint(saved_policy(tmp_path))
     with pytest.raises(AlterError, match="observation has no 'proprio'"):

@@ -95,6 +95,56 @@ def test_resume_with_another_config_is_refused(demos, tmp_path):
         run(demos, tmp_path / "out", train_config=TINY_TRAIN.replace(steps=5))
 
 
+@pytest.mark.parametrize("damage", ["truncated", "one byte flipped", "loss log garbled"])
+def test_a_damaged_resume_state_is_refused_with_the_fix_or_restarted(demos, tmp_path, caplog, damage):
+    out = tmp_path / "run"
+    run(demos, out, train_config=TINY_TRAIN.replace(steps=8))  # stopped at step 8, as if killed there
+    state = out / "train_state.pt"
+    if damage == "truncated":
+        state.write_bytes(state.read_bytes()[: state.stat().st_size // 2])
+        problem = r"train_state\.pt: unreadable resume state"
+    elif damage == "one byte flipped":  # in a tensor's bytes: torch.load reads it without complaint
+        data = bytearray(state.read_bytes())
+        data[len(data) // 2] ^= 0x40
+        state.write_bytes(bytes(data))
+        problem = r"train_state\.pt: (resume state does not match its sha256|unreadable resume state)"
+    else:
+        (out / "loss.csv").write_text("step,loss\n2,not-a-number\n")
+        problem = r"loss\.csv: unreadable loss log"
+    before = {p.name: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    with pytest.raises(AlterError, match=problem) as error:
+        run(demos, out, train_config=TINY_TRAIN)
+    assert "pass --restart-changed to start over" in str(error.value) and "\n" not in str(error.value)
+    assert {p.name: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before  # nothing touched
+    with caplog.at_level("WARNING", logger="alter"):
+        result = pretrain_base([demos], out, TINY, TINY_TRAIN, SAMPLING, threads=1, progress=False,
+                               restart_changed=True)  # fmt: skip
+    assert "starting over" in caplog.text and result.resumed_from == 0 and result.step == 14
+    reference = run(demos, tmp_path / "clean")
+    a, b = weights(out / "model.safetensors"), weights(tmp_path / "clean" / "model.safetensors")
+    assert all(torch.equal(a[k], b[k]) for k in a) and reference.step == 14
+
+
+def test_checkpoints_carry_a_checksum_of_their_tensors_and_config(demos, tmp_path):
+    run(demos, tmp_path / "run")
+    path = tmp_path / "run" / "model.safetensors"
+    tensors, config = load_weights(path)
+    data = bytearray(path.read_bytes())
+    data[-3] ^= 0x01  # the last tensor's bytes: still a valid safetensors file
+    path.write_bytes(bytes(data))
+    with pytest.raises(
+        AlterError, match=r"model\.safetensors: tensors or config do not match its content_sha256"
+    ):
+        load_weights(path)
+    from safetensors.torch import save_file
+
+    save_file(
+        tensors, str(path), metadata={"config": json.dumps(config)}
+    )  # no checksum: an older alter's file
+    with pytest.raises(AlterError, match=r"no content_sha256 in its metadata \(written by an older alter\)"):
+        load_weights(path)
+
+
 def test_restart_changed_trains_anew_on_changed_data(tmp_path, caplog):
     """What a rerun of the workflow does after its demos changed: the old run's resume state and
     checkpoints go, and the result equals a run in an empty folder."""

@@ -381,7 +381,7 @@ def adapt(
     the scale's config (e.g. train.lr=0.003, adapt.collab_batch=32), recorded in the checkpoint."""
     from alter.logs import stage
     from alter.models.config import get_scale
-    from alter.train import train
+    from alter.train import check_resume_state, train
 
     if threads:
         torch.set_num_threads(threads)
@@ -389,31 +389,35 @@ def adapt(
     config = config or adapt_config(scale, overrides)
     size = size or config.size
     train_config = config.train_config(get_scale(scale, overrides).train, method, steps)
+    check_resume_state(
+        out_dir, restart_changed
+    )  # before any data is read: a damaged run folder fails at once
     base_model = _base_model(base_dir)
+    replay_note = f" + {budget} replay episodes" if method.uses_replay else ""
+    # one stage, logged when it ends: an input refused on the way (base, data, run folder) is the only line
     with stage(
-        f"read {budget} two-arm demos" + (f" + {budget} replay episodes" if method.uses_replay else "")
+        f"adapt {method.name} on {budget} two-arm demos{replay_note}, {train_config.steps} steps -> {out_dir}"
     ):
         data = adaptation_data(method, collab, budget, replay, base_model.obs_keys)
-    built = build_model(method, base_dir, size, data, seed)
-    sample_batch = batch_sampler(method, data, base_model.horizon, config, seed)
-    extra = {
-        "kind": method.name,
-        "scale": scale,
-        **({"overrides": list(overrides)} if overrides else {}),
-        "adapt": {
-            "method": method.name,
-            "budget": budget,
-            "size": size if method.start != "base" else None,  # FT-* have no head to size
-            "retention_weight": config.retention_weight if method.loss == "alter" else None,
-            "collab_batch": config.collab_batch,
-            "replay_batch": config.replay_batch if method.uses_replay else 0,
-            **built.info,
-        },
-        "data": data.describe(),
-    }
-    checkpoint_config = built.policy.checkpoint_config(extra)
-    loss_fn = method_loss(method, train_config, config.retention_weight)
-    with stage(f"adapt {method.name} (budget {budget}, {train_config.steps} steps) -> {out_dir}"):
+        built = build_model(method, base_dir, size, data, seed)
+        sample_batch = batch_sampler(method, data, base_model.horizon, config, seed)
+        extra = {
+            "kind": method.name,
+            "scale": scale,
+            **({"overrides": list(overrides)} if overrides else {}),
+            "adapt": {
+                "method": method.name,
+                "budget": budget,
+                "size": size if method.start != "base" else None,  # FT-* have no head to size
+                "retention_weight": config.retention_weight if method.loss == "alter" else None,
+                "collab_batch": config.collab_batch,
+                "replay_batch": config.replay_batch if method.uses_replay else 0,
+                **built.info,
+            },
+            "data": data.describe(),
+        }
+        checkpoint_config = built.policy.checkpoint_config(extra)
+        loss_fn = method_loss(method, train_config, config.retention_weight)
         return train(
             built.policy,
             loss_fn,
@@ -434,9 +438,11 @@ def adapt(
 
 def _base_model(base_dir: str | os.PathLike):
     from alter.models.config import ModelConfig
-    from alter.policy import read_checkpoint_config
+    from alter.policy import _weights_file, config_from_checkpoint, read_checkpoint_config
 
-    return ModelConfig.from_dict(read_checkpoint_config(base_dir)["model"], f"{base_dir} model")
+    return config_from_checkpoint(
+        ModelConfig, read_checkpoint_config(base_dir), "model", _weights_file(base_dir)
+    )
 
 
 # --- benchmark ---------------------------------------------------------------------------------

@@ -18,7 +18,6 @@ FT-mixed, FT-multi) by the format and `kind` in its config.
 `pretrain_base` is what `alter pretrain` runs.
 """
 
-import json
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -220,10 +219,10 @@ class DiffusionPolicy(nn.Module):
         state, config = load_weights(file)
         if config.get("format") != CHECKPOINT_FORMAT:
             raise AlterError(f"{file}: format {config.get('format')!r} is not {CHECKPOINT_FORMAT}")
-        model = ModelConfig.from_dict(config["model"], source=f"{file} model")
-        sampling = sampling or EvalConfig.from_dict(config.get("eval", {}), source=f"{file} eval")
+        model = config_from_checkpoint(ModelConfig, config, "model", file)
+        sampling = sampling or config_from_checkpoint(EvalConfig, config, "eval", file, {})
         policy = DiffusionPolicy(model, sampling, kind=config.get("kind", "base"))
-        policy.load_state_dict(state)
+        _load_tensors(policy, state, file)
         return policy.to(device).eval()
 
 
@@ -279,15 +278,15 @@ class AdaptedPolicy(DiffusionPolicy):
         if config.get("format") != CHECKPOINT_FORMAT or config.get("kind", "base") != "base":
             raise AlterError(f"{file}: not a base policy checkpoint (format {config.get('format')!r}, "
                              f"kind {config.get('kind', 'base')!r}); pass the folder `alter pretrain` wrote")  # fmt: skip
-        model = ModelConfig.from_dict(config["model"], source=f"{file} model")
-        sampling = sampling or EvalConfig.from_dict(config.get("eval", {}), source=f"{file} eval")
+        model = config_from_checkpoint(ModelConfig, config, "model", file)
+        sampling = sampling or config_from_checkpoint(EvalConfig, config, "eval", file, {})
         reference = {
             "path": str(Path(base_path) / FINAL_WEIGHTS if Path(base_path).is_dir() else base_path),
             "resolved": str(file.resolve()),
             "sha256": file_sha256(file),
         }
         policy = cls(model, head, sampling, reference)
-        missing, unexpected = policy.load_state_dict(state, strict=False)
+        missing, unexpected = _load_tensors(policy, state, file, strict=False)
         if unexpected or any(not key.startswith("head.") for key in missing):
             raise AlterError(
                 f"{file}: base weights do not fit the model config (unexpected {unexpected[:3]})"
@@ -380,9 +379,9 @@ class AdaptedPolicy(DiffusionPolicy):
         state, config = load_weights(file)
         if config.get("format") != ADAPTED_FORMAT:
             raise AlterError(f"{file}: format {config.get('format')!r} is not {ADAPTED_FORMAT}")
-        model = ModelConfig.from_dict(config["model"], source=f"{file} model")
-        head = HeadConfig.from_dict(config["head"], source=f"{file} head")
-        sampling = sampling or EvalConfig.from_dict(config.get("eval", {}), source=f"{file} eval")
+        model = config_from_checkpoint(ModelConfig, config, "model", file)
+        head = config_from_checkpoint(HeadConfig, config, "head", file)
+        sampling = sampling or config_from_checkpoint(EvalConfig, config, "eval", file, {})
         reference = config.get("base", {})
         if not reference.get("embedded"):
             base_state, _ = load_weights(_find_base(file, reference, base_path))
@@ -390,8 +389,37 @@ class AdaptedPolicy(DiffusionPolicy):
         else:
             reference = {}
         policy = cls(model, head, sampling, reference)
-        policy.load_state_dict(state)
+        _load_tensors(policy, state, file)
         return policy.to(device).eval()
+
+
+def config_from_checkpoint(cls: type, config: dict[str, Any], key: str, file: Path, default: Any = None):
+    """cls.from_dict of one section of a checkpoint's config (model, head, eval); AlterError naming the file."""
+    value = config.get(key, default)
+    fix = "the checkpoint is damaged or not written by alter; rerun the stage that wrote it"
+    if not isinstance(value, dict):
+        raise AlterError(f"{file}: its config has no '{key}' section; {fix}")
+    try:
+        return cls.from_dict(value, source=f"{file} {key}")
+    except AlterError as error:
+        raise AlterError(f"{error}; {fix}") from None
+
+
+def _load_tensors(module: nn.Module, state: dict[str, Tensor], file: Path, strict: bool = True):
+    """module.load_state_dict(state); a tensor of another name, shape or dtype is an AlterError naming the file."""
+    expected = module.state_dict()
+    for name, tensor in state.items():
+        if name in expected and tensor.dtype != expected[name].dtype:
+            raise AlterError(
+                f"{file}: tensor {name} is {tensor.dtype}, the model holds {expected[name].dtype}"
+            )
+    try:
+        return module.load_state_dict(state, strict=strict)
+    except RuntimeError as error:
+        detail = " ".join(str(error).split())[:200]
+        raise AlterError(
+            f"{file}: its tensors do not fit the model its config describes ({detail})"
+        ) from None
 
 
 def _weights_file(path: str | os.PathLike) -> Path:
@@ -424,20 +452,11 @@ def _find_base(file: Path, reference: dict[str, Any], override: str | os.PathLik
 
 
 def read_checkpoint_config(path: str | os.PathLike) -> dict[str, Any]:
-    """The JSON config stored in a checkpoint (DIR or .safetensors) without loading its tensors."""
-    from safetensors import SafetensorError, safe_open
+    """The JSON config stored in a checkpoint (DIR or .safetensors); the whole checkpoint is read, so
+    its checksum (tensors and config) is verified before the config is used."""
+    from alter.train import load_weights
 
-    file = _weights_file(path)
-    try:
-        with safe_open(str(file), "pt") as handle:
-            metadata = handle.metadata() or {}
-    except (FileNotFoundError, OSError, SafetensorError) as error:
-        raise AlterError(
-            f"{file}: cannot read the checkpoint ({error}); checkpoints are safetensors files written by alter"
-        ) from None
-    if "config" not in metadata:
-        raise AlterError(f"{file}: no config in the safetensors metadata; not written by alter.train")
-    return json.loads(metadata["config"])
+    return load_weights(_weights_file(path))[1]
 
 
 def load_policy(
@@ -520,33 +539,40 @@ def pretrain_base(
     from alter.data.sampler import ChunkSampler, observation_dims, read_streams
     from alter.logs import stage
     from alter.provenance import input_hashes
-    from alter.train import train
+    from alter.train import check_resume_state, train
 
     if threads:
         torch.set_num_threads(threads)
-    with stage(f"read {len(data)} demo file(s)"):
+    check_resume_state(
+        out_dir, restart_changed
+    )  # before the data is read: a damaged run folder fails at once
+    # one stage, logged when it ends: an input refused on the way (data, resume state) is the only line
+    with stage(f"pretrain base policy on {len(data)} demo file(s), {train_config.steps} steps -> {out_dir}"):
         streams = read_streams(data, model.obs_keys)
         sampler = ChunkSampler(streams, model.horizon)
-    dims = observation_dims(streams)
-    if "rgb" in model.obs_keys and dims.get("image_size") != model.image_size:
-        raise AlterError(
-            f"{data[0]}: images are {dims.get('image_size')} px but model.image_size = {model.image_size}; "
-            "collect at that size or change the scale"
-        )
-    torch.manual_seed(seed)
-    policy = build_policy(model, sampling, sampler, dims)
-    extra = {
-        "data": {"files": input_hashes(list(data)), "streams": len(streams), "samples": sampler.n_samples},
-        "scale": scale,
-        **({"overrides": list(overrides)} if overrides else {}),
-    }
-    batch_size = train_config.batch_size
+        dims = observation_dims(streams)
+        if "rgb" in model.obs_keys and dims.get("image_size") != model.image_size:
+            raise AlterError(
+                f"{data[0]}: images are {dims.get('image_size')} px but model.image_size = {model.image_size}; "
+                "collect at that size or change the scale"
+            )
+        torch.manual_seed(seed)
+        policy = build_policy(model, sampling, sampler, dims)
+        extra = {
+            "data": {
+                "files": input_hashes(list(data)),
+                "streams": len(streams),
+                "samples": sampler.n_samples,
+            },
+            "scale": scale,
+            **({"overrides": list(overrides)} if overrides else {}),
+        }
+        batch_size = train_config.batch_size
 
-    def sample_batch(step: int) -> dict[str, np.ndarray]:
-        batch = sampler.sample(batch_size, seed=[seed, 1, step])
-        return {k: v for k, v in batch.items() if k not in ("stream", "t")}
+        def sample_batch(step: int) -> dict[str, np.ndarray]:
+            batch = sampler.sample(batch_size, seed=[seed, 1, step])
+            return {k: v for k, v in batch.items() if k not in ("stream", "t")}
 
-    with stage(f"pretrain base policy ({train_config.steps} steps) -> {out_dir}"):
         return train(
             policy,
             base_denoising_loss(train_config),

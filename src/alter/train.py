@@ -21,6 +21,11 @@ Every `checkpoint_every` steps and at the end, in `out_dir`:
 and at the end model.safetensors (final EMA weights) and train.json (summary). Every file is written
 atomically; a rerun after the end does nothing, a rerun after a kill resumes from train_state.pt and
 ends at the same step with the same weights as an uninterrupted run.
+
+Checksums (alter.integrity): a safetensors checkpoint carries `content_sha256` in its metadata (its
+tensors and config), train_state.pt a `sha256` of everything it holds, train.json and config.json
+their `content_sha256` (alter.io); each is verified when read. A damaged resume state is refused
+(`check_resume_state`, before the data is read) unless `restart_changed`, which starts the run over.
 """
 
 import copy
@@ -44,7 +49,8 @@ from torch import Tensor, nn
 from tqdm import tqdm
 
 from alter.errors import AlterError
-from alter.io import atomic_path, write_json_atomic, write_text_atomic
+from alter.integrity import nested_sha256, tensors_sha256
+from alter.io import atomic_path, read_json, write_json_atomic, write_text_atomic
 from alter.logs import LOG
 from alter.models.config import TrainConfig
 from alter.provenance import config_hash, package_versions
@@ -53,6 +59,9 @@ LossFn = Callable[[nn.Module, dict[str, Tensor], torch.Generator], Tensor]
 LOSS_COLUMNS = ("step", "loss", "grad_norm", "samples_per_s", "elapsed_s")
 STATE_FILE = "train_state.pt"
 FINAL_WEIGHTS = "model.safetensors"
+CHECKPOINT_CHECKSUM = "content_sha256"  # safetensors metadata key: tensors_sha256(tensors, config)
+STATE_CHECKSUM = "sha256"  # train_state.pt key: nested_sha256 of the rest of the state
+STATE_KEYS = ("step", "run_hash", "model", "ema", "optimizer", "torch_rng")
 
 
 # --- checkpoints: safetensors + JSON config ----------------------------------------------------
@@ -67,23 +76,44 @@ def save_weights(
     """state_dict (or the `tensors` given) -> safetensors with `config` (JSON) in the metadata; atomic."""
     tensors = module.state_dict() if tensors is None else tensors
     tensors = {k: v.detach().cpu().contiguous() for k, v in tensors.items()}
+    text = json.dumps(config, sort_keys=True)
+    metadata = {"config": text, CHECKPOINT_CHECKSUM: tensors_sha256(tensors, text)}
     with atomic_path(path) as tmp:
-        save_file(tensors, str(tmp), metadata={"config": json.dumps(config, sort_keys=True)})
+        save_file(tensors, str(tmp), metadata=metadata)
 
 
 def load_weights(path: str | os.PathLike) -> tuple[dict[str, Tensor], dict[str, Any]]:
-    """(state_dict, config) of a safetensors checkpoint written by save_weights."""
+    """(state_dict, config) of a safetensors checkpoint written by save_weights, its checksum verified."""
+    fix = "delete it and rerun the stage that wrote it"
+    if not Path(path).is_file():
+        raise AlterError(f"{path}: checkpoint not found; train it first (alter pretrain / alter adapt)")
     try:
         with safe_open(str(path), "pt") as handle:
             metadata = handle.metadata() or {}
         tensors = load_file(str(path))
-    except (FileNotFoundError, OSError, SafetensorError) as error:
+    except (OSError, SafetensorError, ValueError, RuntimeError) as error:
+        detail = str(error).splitlines()[0] if str(error) else error.__class__.__name__
         raise AlterError(
-            f"{path}: cannot read the checkpoint ({error}); checkpoints are safetensors files written by alter"
+            f"{path}: cannot read the checkpoint ({detail}); checkpoints are safetensors files written by "
+            f"alter: {fix}"
         ) from None
     if "config" not in metadata:
         raise AlterError(f"{path}: no config in the safetensors metadata; not written by alter.train")
-    return tensors, json.loads(metadata["config"])
+    if CHECKPOINT_CHECKSUM not in metadata:
+        raise AlterError(
+            f"{path}: no {CHECKPOINT_CHECKSUM} in its metadata (written by an older alter); {fix}"
+        )
+    if metadata[CHECKPOINT_CHECKSUM] != tensors_sha256(tensors, metadata["config"]):
+        raise AlterError(
+            f"{path}: tensors or config do not match its {CHECKPOINT_CHECKSUM}: the file is damaged; {fix}"
+        )
+    try:
+        config = json.loads(metadata["config"])
+    except json.JSONDecodeError as error:
+        raise AlterError(f"{path}: its config is not valid JSON ({error.msg}); {fix}") from None
+    if not isinstance(config, dict):
+        raise AlterError(f"{path}: its config is a JSON {type(config).__name__}, not an object; {fix}")
+    return tensors, config
 
 
 def checkpoint_name(step: int) -> str:
@@ -170,8 +200,94 @@ def _save_state(path: Path, step: int, model, ema, optimizer, run_hash: str) -> 
         "optimizer": optimizer.state_dict(),
         "torch_rng": torch.get_rng_state(),
     }
+    state[STATE_CHECKSUM] = nested_sha256(state)
     with atomic_path(path) as tmp:
         torch.save(state, tmp)
+
+
+class DamagedRun(AlterError):
+    """A file of a run folder that a resume reads is damaged (the message names it and what is wrong)."""
+
+
+def read_state(path: str | os.PathLike, device: str | torch.device = "cpu") -> dict[str, Any]:
+    """The resume state written by `train`, its checksum and layout verified; DamagedRun if not."""
+    try:
+        state = torch.load(path, map_location=device, weights_only=True)
+    except Exception as error:  # torch.load's parsers raise many types on a damaged file
+        detail = str(error).splitlines()[0] if str(error) else error.__class__.__name__
+        raise DamagedRun(f"{path}: unreadable resume state ({detail[:200]})") from None
+    if not isinstance(state, dict) or STATE_CHECKSUM not in state:
+        raise DamagedRun(
+            f"{path}: resume state without its {STATE_CHECKSUM} (damaged, or written by an older alter)"
+        )
+    stored = state.pop(STATE_CHECKSUM)
+    try:
+        matches = stored == nested_sha256(state)
+    except TypeError:
+        matches = False
+    if not matches:
+        raise DamagedRun(f"{path}: resume state does not match its {STATE_CHECKSUM}: the file is damaged")
+    missing = [key for key in STATE_KEYS if key not in state]
+    step = state.get("step")
+    if missing or not isinstance(step, int) or isinstance(step, bool) or step < 0:
+        raise DamagedRun(
+            f"{path}: resume state lacks {missing or 'a valid step'} (not written by alter.train)"
+        )
+    return state
+
+
+def _read_loss_log(path: Path, up_to: int) -> list[dict[str, float]]:
+    """The loss log's rows up to step `up_to`, every value a number; DamagedRun if not."""
+    try:
+        rows = _read_loss_rows(path, up_to)
+        for row in rows:
+            for column in LOSS_COLUMNS:
+                float(row[column])  # a garbled value raises ValueError, a missing column KeyError
+        return rows
+    except (KeyError, ValueError, TypeError, csv.Error, UnicodeDecodeError) as error:
+        raise DamagedRun(f"{path}: unreadable loss log ({error.__class__.__name__}: {error})") from None
+
+
+def _resume_problem(
+    out: Path, device: str | torch.device = "cpu"
+) -> tuple[dict[str, Any] | None, str | None]:
+    """(resume state or None, why the run folder cannot be resumed from as it is, or None)."""
+    state_path = out / STATE_FILE
+    try:
+        state = read_state(state_path, device) if state_path.exists() else None
+        _read_loss_log(out / "loss.csv", state["step"] if state else 0)
+        if state is not None and (out / "train.json").exists():
+            read_json(out / "train.json")
+    except AlterError as error:
+        return None, str(error)
+    return state, None
+
+
+def _other_run(state: dict[str, Any] | None, out: Path, run_hash: str, steps: int) -> str | None:
+    """Why a sound run folder holds another run's files (config, seed or data, or more steps), or None."""
+    state_path = out / STATE_FILE
+    if state is not None and state["run_hash"] != run_hash:
+        return f"{state_path}: left by a run with a different config, seed or data"
+    if state is not None and int(state["step"]) > steps:
+        return f"{state_path}: already at step {int(state['step'])} > train.steps = {steps}"
+    if state is None and any((out / "checkpoints").iterdir()):
+        return f"{out / 'checkpoints'}: checkpoints without a resume state (another run's)"
+    return None
+
+
+def _refusal(problem: str, out: Path) -> str:
+    return f"{problem}; delete {out}, choose another output folder, or pass --restart-changed to start over"
+
+
+def check_resume_state(out_dir: str | os.PathLike, restart_changed: bool = False) -> None:
+    """Refuse, before any work is done, a run folder whose resume state or log is damaged, unless
+    `restart_changed` (then `train` deletes that run and starts over)."""
+    out = Path(out_dir)
+    if restart_changed or not out.is_dir():
+        return
+    _, problem = _resume_problem(out)
+    if problem:
+        raise AlterError(_refusal(problem, out))
 
 
 def clear_run(out: Path) -> None:
@@ -227,31 +343,31 @@ def train(
 
     step, resumed_from = 0, 0
     state_path = out / STATE_FILE
-    state = torch.load(state_path, map_location=device, weights_only=True) if state_path.exists() else None
-    stale = None  # why the folder's files cannot be resumed from
-    if state is not None and state["run_hash"] != run_hash:
-        stale = f"{state_path}: left by a run with a different config, seed or data"
-    elif state is not None and int(state["step"]) > config.steps:
-        stale = f"{state_path}: already at step {int(state['step'])} > train.steps = {config.steps}"
-    elif state is None and any((out / "checkpoints").iterdir()):
-        stale = f"{out / 'checkpoints'}: checkpoints without a resume state (another run's)"
+    state, stale = _resume_problem(out, device)  # stale: why the folder's files cannot be resumed from
+    stale = stale or _other_run(state, out, run_hash, config.steps)
     if stale and not restart_changed:
-        raise AlterError(f"{stale}; delete {out} or choose another output folder")
+        raise AlterError(_refusal(stale, out))
     if stale:
         LOG.warning("%s; deleting that run's files and starting over", stale)
         clear_run(out)
         state = None
     if state is not None:
-        model.load_state_dict(state["model"])
-        ema.load_state_dict(state["ema"])
-        optimizer.load_state_dict(state["optimizer"])
-        torch.set_rng_state(state["torch_rng"].cpu())
+        try:
+            model.load_state_dict(state["model"])
+            ema.load_state_dict(state["ema"])
+            optimizer.load_state_dict(state["optimizer"])
+            torch.set_rng_state(state["torch_rng"].cpu())
+        except (RuntimeError, KeyError, ValueError, TypeError, AttributeError) as error:
+            detail = str(error).splitlines()[0] if str(error) else error.__class__.__name__
+            raise AlterError(
+                _refusal(f"{state_path}: does not fit this model ({detail[:200]})", out)
+            ) from None
         step = resumed_from = int(state["step"])
         LOG.info("%s: resuming %s at step %d of %d", description, out, step, config.steps)
-    rows = _read_loss_rows(out / "loss.csv", step)
+    rows = _read_loss_log(out / "loss.csv", step)
     summary_path = out / "train.json"
     if step >= config.steps and (out / FINAL_WEIGHTS).exists() and summary_path.exists():
-        summary = json.loads(summary_path.read_text())
+        summary = read_json(summary_path)
         return TrainResult(
             step, ema, summary["final_loss"], summary["samples_per_s"], resumed_from,
             summary.get("data_wait_s", 0.0), summary.get("wall_time_s", 0.0),
@@ -313,8 +429,10 @@ def train(
                     {**config_json, "step": step},
                     checkpoint_tensors(ema) if checkpoint_tensors else None,
                 )
-                _save_state(state_path, step, model, ema, optimizer, run_hash)
+                # the log before the state: a kill between them leaves rows past the state, which a
+                # resume drops and writes again (the other order would lose the rows of this window)
                 _write_loss_rows(out / "loss.csv", rows)
+                _save_state(state_path, step, model, ema, optimizer, run_hash)
     bar.close()
     elapsed = time.perf_counter() - start
     samples_per_s = total_samples / elapsed if elapsed > 0 and total_samples else 0.0

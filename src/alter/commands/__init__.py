@@ -22,8 +22,8 @@ def add_restart_flag(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--restart-changed",
         action="store_true",
-        help="if --out holds a run of another config, seed or data, delete it and start over "
-        "(the workflow's rules pass this; without it such a folder is refused)",
+        help="if --out holds a run of another config, seed or data, or a damaged resume state, delete it "
+        "and start over (the workflow's rules pass this; without it such a folder is refused)",
     )
 
 

@@ -8,6 +8,8 @@ evaluation: `ModelConfig.from_dict(json.load(...))`.
 """
 
 import dataclasses
+import types
+import typing
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, Self
@@ -17,6 +19,25 @@ from alter.errors import AlterError
 OBS_KEYS = ("rgb", "state", "proprio")
 SAMPLER_NAMES = ("heun", "euler")
 LR_SCHEDULES = ("constant", "cosine")
+
+
+def _has_type(value: Any, annotation: Any) -> bool:
+    """Whether a config value (as JSON or YAML gives it, lists made tuples) fits a field's annotation."""
+    if isinstance(annotation, types.UnionType):
+        return any(_has_type(value, option) for option in annotation.__args__)
+    if annotation is type(None):
+        return value is None
+    if typing.get_origin(annotation) is tuple:
+        return isinstance(value, tuple) and all(_has_type(v, typing.get_args(annotation)[0]) for v in value)
+    if annotation is float:
+        return isinstance(value, (int, float)) and not isinstance(value, bool)
+    if annotation is int:
+        return isinstance(value, int) and not isinstance(value, bool)
+    return isinstance(value, annotation) if isinstance(annotation, type) else True
+
+
+def _type_name(annotation: Any) -> str:
+    return annotation.__name__ if isinstance(annotation, type) else str(annotation)
 
 
 class _Config:
@@ -29,6 +50,11 @@ class _Config:
         if unknown:
             raise AlterError(f"{source}: unknown key {unknown[0]}; allowed: {', '.join(sorted(names))}")
         values = {k: tuple(v) if isinstance(v, list) else v for k, v in values.items()}
+        for f in dataclasses.fields(cls):  # type: ignore[arg-type]
+            if f.name in values and not _has_type(values[f.name], f.type):
+                raise AlterError(
+                    f"{source}: {f.name} = {values[f.name]!r} is not of type {_type_name(f.type)}"
+                )
         return cls(**values)
 
     def to_dict(self) -> dict[str, Any]:
