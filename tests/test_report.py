@@ -155,10 +155,9 @@ def test_collect_runs_names_missing_files(tmp_path):
 
 
 def _write_json(path: Path, value: dict) -> None:
-    import json
+    from alter.io import write_json_atomic
 
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(value))
+    write_json_atomic(path, value)  # with its checksum, as the pipeline writes results
 
 
 def _checkpoint(step, successes, tray_cleared=None, wiped=None, subgoal_episodes=4):

@@ -1,3 +1,7 @@
+# the summary JSON's format (its checksum): a new one remakes the summary
+from alter.data.layout import RESULTS_VERSION
+
+
 rule hardware_trials:
     """Validate the logged xArm7 trials and summarise them per method and task."""
     input:
@@ -8,5 +12,7 @@ rule hardware_trials:
         f"{LOGS}/hardware_trials.log",
     conda:
         "../envs/alter.yaml"
+    params:
+        results_version=RESULTS_VERSION,
     shell:
         "alter hardware validate --log {input} --out {output} > {log} 2>&1"
