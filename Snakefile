@@ -10,6 +10,18 @@ from alter.report.paper import INSTALL_HINT as TEX_HINT, tex_available
 
 min_version("9.0")
 
+# An unknown scale is named with the scales there are (before configfile: would fail on the path).
+SCALES = sorted(
+    name[: -len(".yaml")]
+    for name in os.listdir(os.path.join(workflow.basedir, "workflow/config"))
+    if name.endswith(".yaml")
+)
+if config.get("scale", "default") not in SCALES:
+    raise ValueError(
+        f"--config scale={config['scale']}: no workflow/config/{config['scale']}.yaml; "
+        f"the scales are {', '.join(SCALES)} (or add a YAML file there)"
+    )
+
 
 configfile: f"workflow/config/{config.get('scale', 'default')}.yaml"
 

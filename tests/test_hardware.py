@@ -60,7 +60,8 @@ def test_every_problem_is_reported(tmp_path):
     path = write(tmp_path, "ALTR,coordination,1,yes,,,,,\nALTER,coordination,2,maybe,,,,,\n")
     with pytest.raises(AlterError) as error:
         hardware.read_log(path)
-    assert len(str(error.value).splitlines()) == 2
+    message = str(error.value)  # one line (the CLI's rule) with both problems
+    assert len(message.splitlines()) == 1 and "unknown method 'ALTR'" in message and "'maybe'" in message
 
 
 def test_append_numbers_trials_and_refuses_duplicates(tmp_path):

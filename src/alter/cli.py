@@ -20,7 +20,10 @@ COMMAND_MODULES = (
     "alter.commands.sim",
     "alter.commands.policy",
     "alter.commands.adapt",
+    "alter.commands.validate",
 )
+# the paths a command writes, checked before it starts (alter.io.check_writable): no work is lost to a bad --out
+OUTPUT_ARGUMENTS = ("out", "export")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -70,6 +73,12 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     set_omp_wait_policy(getattr(args, "threads", None))
     try:
+        outputs = [getattr(args, name) for name in OUTPUT_ARGUMENTS if getattr(args, name, None)]
+        if outputs:
+            from alter.io import check_writable
+
+            for path in outputs:
+                check_writable(path)
         result = args.func(args)
     except AlterError as error:
         if args.debug:

@@ -23,11 +23,17 @@ SCALES = ("smoke", "default", "paper")
 
 def _read_yaml(path: Path) -> Any:
     try:
-        return yaml.safe_load(path.read_text())
+        return yaml.safe_load(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise AlterError(f"{path}: file not found") from None
+    except IsADirectoryError:
+        raise AlterError(f"{path}: is a folder, not a YAML file") from None
+    except UnicodeDecodeError as error:
+        raise AlterError(f"{path}: not UTF-8 text (byte {error.start}); fix or restore the file") from None
     except yaml.YAMLError as error:
-        raise AlterError(f"{path}: not valid YAML ({str(error).splitlines()[0]})") from None
+        raise AlterError(f"{path}: not valid YAML ({' '.join(str(error).split())[:200]})") from None
+    except RecursionError:
+        raise AlterError(f"{path}: not valid YAML (nested too deeply)") from None
 
 
 def _registry() -> Registry:
@@ -65,17 +71,22 @@ def _describe(error: jsonschema.ValidationError) -> str:
 
 def validate(config: dict, source: str = "config") -> dict:
     """Validate `config` in place (filling defaults) and return it; AlterError on the first problem."""
+    problem = _problem(config)
+    if problem:
+        raise AlterError(f"{source}: {problem}")
+    return config
+
+
+def _problem(config: dict) -> str | None:
+    """The first problem of `config` (schema, then cross-field constraints; defaults filled in place)."""
     schema_path = SCHEMA_DIR / "config.schema.yaml"
     schema = _read_yaml(schema_path)
     schema["$id"] = schema_path.resolve().as_uri()
     validator = _validator_with_defaults()(schema, registry=_registry())
     errors = sorted(validator.iter_errors(config), key=lambda e: list(e.absolute_path))
     if errors:
-        raise AlterError(f"{source}: {_describe(errors[0])}")
-    problem = _cross_field_problem(config)
-    if problem:
-        raise AlterError(f"{source}: {problem}")
-    return config
+        return _describe(errors[0])
+    return _cross_field_problem(config)
 
 
 def _cross_field_problem(config: dict) -> str | None:
@@ -106,14 +117,28 @@ def _cross_field_problem(config: dict) -> str | None:
 
 
 def _set_dotted(config: dict, assignment: str) -> None:
+    where = f"--override {assignment}"
     key, sep, value = assignment.partition("=")
-    if not sep:
-        raise AlterError(f"override {assignment!r}: expected KEY=VALUE, e.g. train.steps=100")
+    if not sep or not all(key.split(".")):
+        raise AlterError(f"{where}: expected KEY=VALUE, e.g. train.steps=100")
     node = config
     *parents, leaf = key.split(".")
-    for part in parents:
+    for depth, part in enumerate(parents):
         node = node.setdefault(part, {})
-    node[leaf] = yaml.safe_load(value)
+        if not isinstance(node, dict):
+            raise AlterError(f"{where}: {'.'.join(parents[: depth + 1])} is not a section of keys")
+    try:
+        node[leaf] = yaml.safe_load(value)
+    except yaml.YAMLError as error:
+        raise AlterError(
+            f"{where}: the value is not valid YAML ({' '.join(str(error).split())[:120]})"
+        ) from None
+
+
+def _override_source(overrides: list[str] | tuple[str, ...], problem: str) -> str:
+    """The command-line overrides a problem of the overridden config is about (all of them if unclear)."""
+    named = [o for o in overrides if o.partition("=")[0] in problem]
+    return "--override " + " ".join(named or overrides)
 
 
 def load_config(scale_or_path: str = "default", overrides: list[str] | tuple[str, ...] = ()) -> dict:
@@ -127,6 +152,12 @@ def load_config(scale_or_path: str = "default", overrides: list[str] | tuple[str
     config = _read_yaml(path)
     if not isinstance(config, dict):
         raise AlterError(f"{path}: expected a mapping of config keys")
+    if not overrides:
+        return validate(config, source=str(path))
+    validate(copy.deepcopy(config), source=str(path))  # the file's own problems name the file
     for assignment in overrides:
         _set_dotted(config, assignment)
-    return validate(config, source=str(path))
+    problem = _problem(config)
+    if problem:
+        raise AlterError(f"{_override_source(overrides, problem)}: {problem}")
+    return config

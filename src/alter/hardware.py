@@ -12,7 +12,8 @@ A trial log is a CSV file, one row per trial, with the columns of COLUMNS (heade
     note       optional
     video      path of a video file, optional
 
-Validation reports one problem per line, each naming the file and line (`alter hardware validate`).
+Validation finds every problem, each naming the file and line; `read_log` reports them in one line
+(the first, then the count and the next few), as every error of the CLI is one line.
 """
 
 import csv
@@ -128,10 +129,33 @@ def read_log(path: str | os.PathLike) -> list[Trial]:
     path = Path(path)
     if not path.exists():
         raise AlterError(f"{path}: trial log not found; create it with `alter hardware log ...`")
-    trials, problems = check_log(path.read_text(), str(path))
+    try:
+        trials, problems = check_log(_read_text(path), str(path))
+    except csv.Error as error:
+        raise AlterError(f"{path}: not a readable CSV file ({error}); fix or restore the log") from None
     if problems:
-        raise AlterError("\n".join(problems))
+        more = f" (and {len(problems) - 1} more: {'; '.join(problems[1:4])}{'; ...' if len(problems) > 4 else ''})"
+        raise AlterError(problems[0] + (more if len(problems) > 1 else ""))
     return trials
+
+
+def _read_text(path: Path) -> str:
+    """The log's text; AlterError naming the file when it is not a readable UTF-8 CSV."""
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as error:
+        raise AlterError(f"{path}: not UTF-8 text (byte {error.start}); fix or restore the log") from None
+    except OSError as error:
+        raise AlterError(f"{path}: cannot read the trial log ({error.strerror})") from None
+    if "\0" in text:
+        line = text[: text.index("\0")].count("\n") + 1
+        raise AlterError(f"{path}:{line}: a NUL byte; the log is damaged, fix or restore it")
+    if text and not text.endswith("\n"):  # `alter hardware log` ends every row: the file was cut short
+        raise AlterError(
+            f"{path}:{text.count(chr(10)) + 1}: the last row has no line end (a truncated file?); "
+            "check that row is complete, then end it with a newline"
+        )
+    return text
 
 
 def summarise(trials: list[Trial]) -> dict:

@@ -1,4 +1,8 @@
-"""One log line per finished stage, with its wall time."""
+"""One log line per finished stage, with its wall time.
+
+A stage logs when it finishes, not when it starts: a command that stops at a bad input prints its
+one error line and nothing before it (progress bars show the long loops while they run).
+"""
 
 import contextlib
 import logging
@@ -15,8 +19,7 @@ if not LOG.handlers:
 
 @contextlib.contextmanager
 def stage(what: str) -> Iterator[None]:
-    """Log `what` when it starts and, with the elapsed wall time, when it finishes."""
-    LOG.info("%s ...", what)
+    """Log `what`, with the elapsed wall time, when it finishes (nothing if it raises)."""
     start = time.perf_counter()
     yield
     LOG.info("%s done in %.1f s", what, time.perf_counter() - start)

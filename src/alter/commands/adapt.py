@@ -18,16 +18,15 @@ SIZE_NAMES = ("XS", "S", "M", "L")
 
 def adapt(args: argparse.Namespace) -> int:
     from alter.errors import AlterError
-    from alter.logs import LOG
     from alter.methods import adapt as run_adapt
     from alter.methods import get_method
 
     if args.steps is not None and args.steps < 1:
         raise AlterError(f"--steps {args.steps}: must be at least 1")
     method = get_method(args.method)
-    replay = args.replay or []
-    if replay and not method.uses_replay:
-        LOG.info("%s trains on the two-arm demos only: ignoring --replay %s", method.name, " ".join(replay))
+    replay, ignored = args.replay or [], ""
+    if replay and not method.uses_replay:  # said with the result: an error would be the only line
+        ignored = f" ({method.name} trains on the two-arm demos only: ignored --replay {' '.join(replay)})"
         replay = []
     result = run_adapt(
         method.name,
@@ -46,7 +45,7 @@ def adapt(args: argparse.Namespace) -> int:
         overrides=args.override,
     )
     print(f"adapted {method.name} -> {args.out}: {result.step} steps, final loss {result.final_loss:.4f}, "
-          f"{result.samples_per_s:.0f} samples/s")  # fmt: skip
+          f"{result.samples_per_s:.0f} samples/s{ignored}")  # fmt: skip
     return 0
 
 
