@@ -249,6 +249,14 @@ def _open(path) -> h5py.File:
         ) from None
 
 
+def _member(path, group: h5py.Group, key: str, where: str) -> h5py.Group:
+    with _reading(path, where):
+        member = group[key]
+    if not isinstance(member, h5py.Group):
+        raise AlterError(f"{path}: {where} is not a group; {FIX}")
+    return member
+
+
 def _check_group(path, group: h5py.Group, where: str) -> None:
     with _reading(path, where):
         stored = _from_attr(group.attrs.get(GROUP_CHECKSUM, ""))
@@ -285,7 +293,7 @@ def _check_header(path, f: h5py.File, task: str | None) -> dict:
         raise AlterError(
             f"{path}: format version {meta.get('format_version')}, this code reads {FORMAT_VERSION}; {FIX}"
         )
-    _check_group(path, f, "the file's attributes")
+    _check_group(path, f, "the root group")
     missing = [k for k in REQUIRED_FILE_ATTRS if k not in meta]
     if missing:
         raise AlterError(f"{path}: not an {FORMAT} file (missing attrs {missing}); {FIX}")
@@ -370,14 +378,6 @@ def _check_shape(path, where: str, values: np.ndarray, dtype, length: int, ndim:
         )
     if width is not None and values.shape[-1] != width:
         raise AlterError(f"{path}: {where} is {values.shape} wide, expected {width} in its last axis; {FIX}")
-
-
-def _member(path, group: h5py.Group, key: str, where: str) -> h5py.Group:
-    with _reading(path, where):
-        member = group[key]
-    if not isinstance(member, h5py.Group):
-        raise AlterError(f"{path}: {where} is not a group; {FIX}")
-    return member
 
 
 def _read_checked_demo(path, f: h5py.File, name: str, meta: dict) -> dict:
