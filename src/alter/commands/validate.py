@@ -1,6 +1,6 @@
 """`alter validate FILE...`: check any file the pipeline writes or reads, on request.
 
-By kind (told by the name, then by the content): an episode file (.hdf5: demos or replay, every
+By kind, told by the suffix (a JSON file's kind by its fields): an episode file (.hdf5: demos or replay, every
 dataset read against its checksum), a checkpoint (.safetensors, or a folder holding
 model.safetensors), a resume state (train_state.pt), a results JSON (checksum, and the fields the
 report reads), a scale config (.yaml, validated against the schemas) or a hardware trial log (.csv).

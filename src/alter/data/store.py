@@ -250,6 +250,7 @@ def _open(path) -> h5py.File:
 
 
 def _member(path, group: h5py.Group, key: str, where: str) -> h5py.Group:
+    """Group `key` of `group`; AlterError naming `where` if it cannot be opened or is not a group."""
     with _reading(path, where):
         member = group[key]
     if not isinstance(member, h5py.Group):
