@@ -1,7 +1,7 @@
 """`alter validate FILE...`: check any file the pipeline writes or reads, on request.
 
-By kind, told by the suffix (a JSON file's kind by its fields): an episode file (.hdf5: demos or replay, every
-dataset read against its checksum), a checkpoint (.safetensors, or a folder holding
+By kind, told by the suffix (a JSON file's kind by its fields): an episode file (.hdf5: demos or
+replay, every dataset read against its checksum), a checkpoint (.safetensors, or a folder holding
 model.safetensors), a resume state (train_state.pt), a results JSON (checksum, and the fields the
 report reads), a scale config (.yaml, validated against the schemas) or a hardware trial log (.csv).
 One line per file on stdout when it is sound; the first problem is one error line (exit code 2).
