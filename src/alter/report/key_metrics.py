@@ -50,9 +50,13 @@ def key_metrics(hardware: dict, runs: dict, base: dict, ceiling: dict) -> dict[s
 
 
 def write_key_metrics(rows: dict[str, dict], folder: Path, summary: Path, scale: str) -> None:
-    """One JSON per row under `folder`, and all of them in `summary` (what the HTML report shows)."""
-    from alter.io import write_json_atomic
+    """One JSON per row under `folder`, and all of them in `summary` (what the HTML report shows).
+    The per-row files carry no checksum: they are DVC metrics, whose every key `dvc metrics show`
+    prints as a column."""
+    import json
+
+    from alter.io import write_json_atomic, write_text_atomic
 
     for name, row in rows.items():
-        write_json_atomic(Path(folder) / f"{name}.json", row)
+        write_text_atomic(Path(folder) / f"{name}.json", json.dumps(row, indent=2, sort_keys=True) + "\n")
     write_json_atomic(summary, {"scale": scale, "success_percent": rows})
