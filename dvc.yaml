@@ -15,6 +15,7 @@ stages:
     - src/alter/commands/report.py
     - src/alter/commands/setup.py
     - src/alter/commands/sim.py
+    - src/alter/commands/validate.py
     - src/alter/data/__init__.py
     - src/alter/data/store.py
     - src/alter/envs/__init__.py
@@ -30,6 +31,7 @@ stages:
     - src/alter/experts/motion.py
     - src/alter/experts/rollout.py
     - src/alter/experts/scripts.py
+    - src/alter/integrity.py
     - src/alter/io.py
     - src/alter/logs.py
     - src/alter/provenance.py
@@ -69,6 +71,7 @@ stages:
     - src/alter/commands/report.py
     - src/alter/commands/setup.py
     - src/alter/commands/sim.py
+    - src/alter/commands/validate.py
     - src/alter/data/__init__.py
     - src/alter/data/store.py
     - src/alter/envs/__init__.py
@@ -84,6 +87,7 @@ stages:
     - src/alter/experts/motion.py
     - src/alter/experts/rollout.py
     - src/alter/experts/scripts.py
+    - src/alter/integrity.py
     - src/alter/io.py
     - src/alter/logs.py
     - src/alter/provenance.py
@@ -119,10 +123,21 @@ stages:
     - src/alter/commands/report.py
     - src/alter/commands/setup.py
     - src/alter/commands/sim.py
+    - src/alter/commands/validate.py
     - src/alter/config.py
     - src/alter/data/__init__.py
     - src/alter/data/sampler.py
+    - src/alter/data/store.py
+    - src/alter/envs/__init__.py
+    - src/alter/envs/control.py
+    - src/alter/envs/meshes.py
+    - src/alter/envs/models.py
+    - src/alter/envs/observations.py
+    - src/alter/envs/scene.py
+    - src/alter/envs/tasks.py
+    - src/alter/envs/wrapper.py
     - src/alter/errors.py
+    - src/alter/integrity.py
     - src/alter/io.py
     - src/alter/logs.py
     - src/alter/models/__init__.py
@@ -166,6 +181,7 @@ stages:
     - src/alter/commands/report.py
     - src/alter/commands/setup.py
     - src/alter/commands/sim.py
+    - src/alter/commands/validate.py
     - src/alter/config.py
     - src/alter/data/__init__.py
     - src/alter/data/sampler.py
@@ -183,6 +199,7 @@ stages:
     - src/alter/experts/motion.py
     - src/alter/experts/rollout.py
     - src/alter/experts/scripts.py
+    - src/alter/integrity.py
     - src/alter/io.py
     - src/alter/logs.py
     - src/alter/metrics.py
@@ -231,6 +248,7 @@ stages:
     - src/alter/commands/report.py
     - src/alter/commands/setup.py
     - src/alter/commands/sim.py
+    - src/alter/commands/validate.py
     - src/alter/config.py
     - src/alter/data/__init__.py
     - src/alter/data/sampler.py
@@ -248,6 +266,7 @@ stages:
     - src/alter/experts/motion.py
     - src/alter/experts/rollout.py
     - src/alter/experts/scripts.py
+    - src/alter/integrity.py
     - src/alter/io.py
     - src/alter/logs.py
     - src/alter/metrics.py
@@ -303,6 +322,7 @@ stages:
     - src/alter/commands/report.py
     - src/alter/commands/setup.py
     - src/alter/commands/sim.py
+    - src/alter/commands/validate.py
     - src/alter/config.py
     - src/alter/data/__init__.py
     - src/alter/data/sampler.py
@@ -320,6 +340,7 @@ stages:
     - src/alter/experts/motion.py
     - src/alter/experts/rollout.py
     - src/alter/experts/scripts.py
+    - src/alter/integrity.py
     - src/alter/io.py
     - src/alter/logs.py
     - src/alter/metrics.py
@@ -369,10 +390,21 @@ stages:
     - src/alter/commands/report.py
     - src/alter/commands/setup.py
     - src/alter/commands/sim.py
+    - src/alter/commands/validate.py
     - src/alter/config.py
     - src/alter/data/__init__.py
     - src/alter/data/sampler.py
+    - src/alter/data/store.py
+    - src/alter/envs/__init__.py
+    - src/alter/envs/control.py
+    - src/alter/envs/meshes.py
+    - src/alter/envs/models.py
+    - src/alter/envs/observations.py
+    - src/alter/envs/scene.py
+    - src/alter/envs/tasks.py
+    - src/alter/envs/wrapper.py
     - src/alter/errors.py
+    - src/alter/integrity.py
     - src/alter/io.py
     - src/alter/logs.py
     - src/alter/methods.py
@@ -455,6 +487,7 @@ stages:
     - src/alter/commands/report.py
     - src/alter/commands/setup.py
     - src/alter/commands/sim.py
+    - src/alter/commands/validate.py
     - src/alter/config.py
     - src/alter/data/__init__.py
     - src/alter/data/sampler.py
@@ -472,6 +505,7 @@ stages:
     - src/alter/experts/motion.py
     - src/alter/experts/rollout.py
     - src/alter/experts/scripts.py
+    - src/alter/integrity.py
     - src/alter/io.py
     - src/alter/logs.py
     - src/alter/metrics.py
@@ -578,6 +612,7 @@ stages:
     - src/alter/commands/report.py
     - src/alter/commands/setup.py
     - src/alter/commands/sim.py
+    - src/alter/commands/validate.py
     - src/alter/config.py
     - src/alter/data/__init__.py
     - src/alter/data/sampler.py
@@ -595,6 +630,7 @@ stages:
     - src/alter/experts/motion.py
     - src/alter/experts/rollout.py
     - src/alter/experts/scripts.py
+    - src/alter/integrity.py
     - src/alter/io.py
     - src/alter/logs.py
     - src/alter/metrics.py
@@ -677,6 +713,7 @@ stages:
     - src/alter/commands/report.py
     - src/alter/commands/setup.py
     - src/alter/commands/sim.py
+    - src/alter/commands/validate.py
     - src/alter/config.py
     - src/alter/data/__init__.py
     - src/alter/data/sampler.py
@@ -694,6 +731,7 @@ stages:
     - src/alter/experts/motion.py
     - src/alter/experts/rollout.py
     - src/alter/experts/scripts.py
+    - src/alter/integrity.py
     - src/alter/io.py
     - src/alter/logs.py
     - src/alter/metrics.py
@@ -790,8 +828,10 @@ stages:
     - src/alter/commands/report.py
     - src/alter/commands/setup.py
     - src/alter/commands/sim.py
+    - src/alter/commands/validate.py
     - src/alter/errors.py
     - src/alter/hardware.py
+    - src/alter/integrity.py
     - src/alter/io.py
     - src/alter/logs.py
     - src/alter/metrics.py
@@ -879,7 +919,9 @@ stages:
     - src/alter/commands/report.py
     - src/alter/commands/setup.py
     - src/alter/commands/sim.py
+    - src/alter/commands/validate.py
     - src/alter/errors.py
+    - src/alter/integrity.py
     - src/alter/io.py
     - src/alter/logs.py
     - src/alter/metrics.py
@@ -990,7 +1032,9 @@ stages:
     - src/alter/commands/report.py
     - src/alter/commands/setup.py
     - src/alter/commands/sim.py
+    - src/alter/commands/validate.py
     - src/alter/errors.py
+    - src/alter/integrity.py
     - src/alter/io.py
     - src/alter/logs.py
     - src/alter/metrics.py
@@ -1070,7 +1114,9 @@ stages:
     - src/alter/commands/report.py
     - src/alter/commands/setup.py
     - src/alter/commands/sim.py
+    - src/alter/commands/validate.py
     - src/alter/errors.py
+    - src/alter/integrity.py
     - src/alter/io.py
     - src/alter/logs.py
     - src/alter/report/__init__.py
@@ -1157,7 +1203,9 @@ stages:
     - src/alter/commands/report.py
     - src/alter/commands/setup.py
     - src/alter/commands/sim.py
+    - src/alter/commands/validate.py
     - src/alter/errors.py
+    - src/alter/integrity.py
     - src/alter/io.py
     - src/alter/metrics.py
     - src/alter/report/__init__.py
