@@ -479,3 +479,14 @@ def test_first_substep_goal_and_torques_match_robosuites_set_goal(place_wipe, mo
     assert compared.count(True) == 2 * 29  # robosuite's code alone only on the first step after reset
     grips = np.array(grips)
     assert np.ptp(grips) > 0.01  # the gripper commands did change
+
+
+def test_importing_the_envs_prints_nothing_but_keeps_robosuites_other_warnings():
+    """robosuite's five start-up warnings (files and packages we do not use) are dropped, so a CLI
+    error stays one line; any other robosuite warning still reaches stderr."""
+    import subprocess
+    import sys
+
+    code = "import logging, alter.envs; logging.getLogger('robosuite_logs').warning('kept')"
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert done.stdout == "" and done.stderr.strip().splitlines() == ["[robosuite WARNING] kept (<string>:1)"]

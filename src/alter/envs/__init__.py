@@ -35,9 +35,30 @@ The wrapped robosuite env is `env.env` (privileged state for the scripted expert
 `env.flat_state` and `env.replay_state` serve videos and the episode store.
 """
 
-from alter.envs.observations import PROPRIO_DIM, STATE_DIM, STATE_FIELDS
-from alter.envs.tasks import ENV_CLASSES, PlaceReturn, TwoArmPlaceWipe, WipeReturn
-from alter.envs.wrapper import AlterEnv
+import logging
+
+# robosuite warns on import about files and optional packages this project does not use (a private
+# macros file, robosuite_models, the GR1 robot's IK); those five lines would precede every message of
+# the CLI, whose errors are one line. Every other robosuite message still gets through.
+_IMPORT_NOISE = (
+    "No private macro file found",
+    "It is recommended to use a private macro file",
+    "To setup, run:",
+    "Could not import robosuite_models",
+    "Could not load the mink-based whole-body IK",
+)
+
+
+class _DropImportNoise(logging.Filter):
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not str(record.getMessage()).startswith(_IMPORT_NOISE)
+
+
+logging.getLogger("robosuite_logs").addFilter(_DropImportNoise())
+
+from alter.envs.observations import PROPRIO_DIM, STATE_DIM, STATE_FIELDS  # noqa: E402
+from alter.envs.tasks import ENV_CLASSES, PlaceReturn, TwoArmPlaceWipe, WipeReturn  # noqa: E402
+from alter.envs.wrapper import AlterEnv  # noqa: E402
 
 TASKS = ("place_return", "wipe_return", "place_wipe")
 
