@@ -204,11 +204,14 @@ def test_an_interrupted_evaluation_resumes_without_counting_an_episode_twice(tmp
     assert not out.exists()
     journal = tmp_path / ".eval.json.episodes.jsonl"
     assert len(journal.read_text().splitlines()) == 3
-    with open(journal, "a") as f:
-        f.write('{"panel": {"torn')  # a writer killed mid-line
+    lines = journal.read_text().splitlines()
+    damaged = json.loads(lines[1])
+    damaged["result"]["length"] += 1  # still JSON, but no longer what was written
+    lines[1] = json.dumps(damaged, sort_keys=True)
+    journal.write_text("\n".join(lines) + "\n" + '{"panel": {"torn')  # and a writer killed mid-line
     report = evaluate_panel(policy, "duo", 5, 5, out=out, make_env=counting_env(resets), progress=False)
-    assert resets == [panel[3]["seed"], panel[4]["seed"]]  # only the unfinished episodes ran
-    assert report["resumed_episodes"] == 3 and not journal.exists()
+    assert resets == [panel[i]["seed"] for i in (1, 3, 4)]  # the damaged and the unfinished episodes ran
+    assert report["resumed_episodes"] == 2 and not journal.exists()
     fresh = evaluate_panel(policy, "duo", 5, 5, make_env=make_fake_env, progress=False)
     strip = lambda r: [{k: v for k, v in e.items() if k != "wall_s"} for e in r["per_episode"]]  # noqa: E731
     assert strip(report) == strip(fresh) and report["successes"] == fresh["successes"]

@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from alter.io import with_checksum
 from alter.metrics import subgoal_summary
 from alter.models.config import EvalConfig
 
@@ -318,8 +319,9 @@ def policy_weights_sha256(policy_path: str | os.PathLike) -> str | None:
 class EpisodeJournal:
     """Finished episodes of a panel, one JSON line each, in `.{out name}.episodes.jsonl` beside `out`.
 
-    Lines carry the panel's identity (config hash, policy sha256); `load` keeps only lines of the same
-    panel and drops a torn last line (a process killed mid-write). With `out` None it does nothing.
+    Lines carry the panel's identity (config hash, policy sha256) and a checksum of their content;
+    `load` keeps only intact lines of the same panel: a torn last line (a process killed mid-write) or
+    a damaged one is dropped, and its episode runs again. With `out` None it does nothing.
     """
 
     def __init__(self, out: str | os.PathLike | None, identity: dict[str, Any]):
@@ -335,7 +337,9 @@ class EpisodeJournal:
                 entry = json.loads(line)
             except json.JSONDecodeError:
                 continue  # torn write
-            if not isinstance(entry, dict) or entry.get("panel") != self.identity:
+            if not isinstance(entry, dict) or with_checksum(entry) != entry:
+                continue  # damaged, or written before lines carried a checksum
+            if entry.get("panel") != self.identity:
                 continue
             result = entry.get("result", {})
             if result.get("index") not in seen:
@@ -348,7 +352,9 @@ class EpisodeJournal:
             return
         self.path.parent.mkdir(parents=True, exist_ok=True)
         with open(self.path, "a") as f:
-            f.write(json.dumps({"panel": self.identity, "result": result}, sort_keys=True) + "\n")
+            f.write(
+                json.dumps(with_checksum({"panel": self.identity, "result": result}), sort_keys=True) + "\n"
+            )
             f.flush()
             os.fsync(f.fileno())
 
