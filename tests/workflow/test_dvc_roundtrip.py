@@ -13,24 +13,17 @@ import json
 import os
 import re
 import shlex
-import shutil
 import subprocess
 import sys
 import time
 from pathlib import Path
 
 import pytest
+from checkout import SMOKE_OUTPUTS, tracked_copy
 
 ROOT = Path(__file__).resolve().parents[2]
 BIN = Path(sys.executable).parent
 VENV = BIN.parent
-OUTPUTS = (
-    "results/smoke",
-    "data/demos/smoke",
-    "data/replay/smoke",
-    "paper/build/smoke",
-    ".snakemake/metadata",
-)
 RUN = "ALTER/L/2"  # the smoke scale's ALTER run (workflow/config/smoke.yaml: head L, budget 2)
 
 pytestmark = pytest.mark.skipif(
@@ -65,14 +58,7 @@ def trip(tmp_path_factory) -> dict:
     start = time.monotonic()
     base = tmp_path_factory.mktemp("dvc")
     origin, clone, remote = base / "origin", base / "clone", base / "remote"
-    tracked = run("git", "ls-files", cwd=ROOT).stdout.splitlines()
-    for name in tracked:
-        if (ROOT / name).is_file():
-            (origin / name).parent.mkdir(parents=True, exist_ok=True)
-            shutil.copy2(ROOT / name, origin / name)
-    for name in OUTPUTS:  # with their times and Snakemake's metadata: the DAG is up to date there
-        if (ROOT / name).exists():
-            shutil.copytree(ROOT / name, origin / name, copy_function=shutil.copy2, symlinks=True)
+    tracked_copy(origin, SMOKE_OUTPUTS)  # with their times and Snakemake's metadata: the DAG is up to date
     git("init", "-q", cwd=origin)
     git("add", "-A", cwd=origin)  # dvc.yaml lists what git tracks
     run(str(BIN / "alter"), "dvc", "yaml", "--scale", "smoke", "--out", "dvc.yaml", cwd=origin)

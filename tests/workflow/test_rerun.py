@@ -6,22 +6,15 @@ exactly what a rerun in the checkout would see.
 """
 
 import re
-import shutil
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+from checkout import SMOKE_OUTPUTS, tracked_copy
 
 ROOT = Path(__file__).resolve().parents[2]
 SNAKEMAKE = str(Path(sys.executable).with_name("snakemake"))
-OUTPUTS = (
-    "results/smoke",
-    "data/demos/smoke",
-    "data/replay/smoke",
-    "paper/build/smoke",
-    ".snakemake/metadata",
-)
 
 pytestmark = pytest.mark.skipif(
     not (ROOT / "results/smoke/metrics.json").exists(), reason="needs the smoke DAG's outputs (make smoke)"
@@ -50,17 +43,7 @@ def planned_jobs(workdir: Path, env: dict[str, str] | None = None) -> list[tuple
 
 @pytest.fixture(scope="module")
 def copy(tmp_path_factory) -> Path:
-    work = tmp_path_factory.mktemp("checkout")
-    tracked = subprocess.run(["git", "ls-files"], cwd=ROOT, capture_output=True, text=True, check=True)
-    for name in tracked.stdout.splitlines():
-        source = ROOT / name
-        if source.is_file():
-            (work / name).parent.mkdir(parents=True, exist_ok=True)
-            shutil.copy2(source, work / name)
-    for name in OUTPUTS:
-        if (ROOT / name).exists():
-            shutil.copytree(ROOT / name, work / name, copy_function=shutil.copy2, symlinks=True)
-    return work
+    return tracked_copy(tmp_path_factory.mktemp("checkout"), SMOKE_OUTPUTS)
 
 
 def test_a_completed_run_has_nothing_to_do(copy):
