@@ -166,6 +166,13 @@ def test_env_subgoals_follow_the_live_state(place_wipe, place_return, wipe_retur
     parts = place_wipe.subgoals()
     assert not parts["wiped"] and parts["coverage"] == 0.0  # nothing wiped yet
     assert not place_wipe.success()
+    # the tray starts on the marker it returns to and the sponge on its pad: neither is "home" before
+    # it has moved (the raw scene says both are where they belong)
+    raw = place_wipe.env.subgoals()
+    assert raw["tray_home"] and raw["sponge_home"]
+    assert not parts["tray_home"] and not parts["sponge_home"]
+    wipe_return.reset(seed=3, mode=0)
+    assert wipe_return.env.subgoals()["sponge_home"] and not wipe_return.subgoals()["sponge_home"]
 
 
 def test_objects_must_rest_on_the_table_and_the_right_pad():

@@ -38,7 +38,7 @@ SUBGOALS = {
         "wiped",
     ),
 }  # fmt: skip
-PANEL_REVISION = 1  # bump by hand when a panel's numbers change meaning with the same fields
+PANEL_REVISION = 2  # bump by hand when a panel's numbers change meaning with the same fields
 
 
 def _panel_fingerprint() -> str:

@@ -26,6 +26,11 @@ def episode_streams(seed: int):
     return np.random.default_rng(mode_seq), np.random.default_rng(state_seq)
 
 
+# a return sub-goal -> the milestone that shows its object left its start (tray off the dirt: the
+# two-arm tray starts on the marker it returns to; sponge lifted: it starts on its pad)
+RETURNS_NEED = {"tray_home": "tray_cleared", "sponge_home": "sponge_lifted"}
+
+
 class AlterEnv:
     """One task with one robot per agent; every agent sees only its own sensors."""
 
@@ -120,8 +125,16 @@ class AlterEnv:
     def subgoals(self) -> dict:
         """The task's success split into its parts for the current state (booleans), distances and
         coverage (floats), and the milestones reached at any step since reset (tray / sponge lifted,
-        tray off the dirt): where an unsuccessful episode stopped making progress (alter.envs.scene)."""
-        return {**self.env.subgoals(), **self._reached}
+        tray off the dirt): where an unsuccessful episode stopped making progress (alter.envs.scene).
+
+        A return counts only once its object has left where it started (RETURNS_NEED): the two-arm
+        tray starts on its marker and the sponge on its pad, so an object that never moved is not
+        "home". A successful episode keeps its returns, so the parts' AND is still the success."""
+        parts = {**self.env.subgoals(), **self._reached}
+        for name, moved in RETURNS_NEED.items():
+            if name in parts and moved in parts:
+                parts[name] = bool(parts[name] and (parts[moved] or self._success))
+        return parts
 
     @property
     def mode_name(self) -> str:

@@ -231,7 +231,8 @@ def subgoal_table(runs: dict, primary_size: str) -> Table:
         name="subgoals",
         caption="TwoArmPlaceWipe coordination episodes by sub-goal (%): lifted / off the dirt at any "
         "time, wiped / on pad / on marker at the end; and the tray's median distance from the return "
-        "marker (the tray starts on the marker, over the dirt: 'Tray on marker' alone is no progress).",
+        "marker. A return counts only after its object moved (the tray off the dirt, the sponge lifted): "
+        "both start where they return to.",
         columns=[
             "Multi-agent demos",
             "Method",
