@@ -166,13 +166,23 @@ def test_env_subgoals_follow_the_live_state(place_wipe, place_return, wipe_retur
     parts = place_wipe.subgoals()
     assert not parts["wiped"] and parts["coverage"] == 0.0  # nothing wiped yet
     assert not place_wipe.success()
-    # the tray starts on the marker it returns to and the sponge on its pad: neither is "home" before
-    # it has moved (the raw scene says both are where they belong)
+    # the tray starts on the marker it returns to: it is not "home" before it has left the dirt
+    # (the raw scene says it is where it belongs)
     raw = place_wipe.env.subgoals()
-    assert raw["tray_home"] and raw["sponge_home"]
-    assert not parts["tray_home"] and not parts["sponge_home"]
-    wipe_return.reset(seed=3, mode=0)
-    assert wipe_return.env.subgoals()["sponge_home"] and not wipe_return.subgoals()["sponge_home"]
+    assert raw["tray_home"] and not parts["tray_home"]
+    assert not raw["sponge_home"]  # the sponge spawns across from its pad
+    # a sponge on its pad counts only once it was lifted (not pushed there); the scene's own answer
+    # stands in for a sponge slid onto the pad
+    for env in (place_wipe, wipe_return):
+        env.reset(seed=3, mode=0)
+        scene_parts = env.env.subgoals
+        env.env.subgoals = lambda scene_parts=scene_parts: {**scene_parts(), "sponge_home": True}
+        try:
+            assert not env.subgoals()["sponge_home"], env.task
+            env._reached["sponge_lifted"] = True
+            assert env.subgoals()["sponge_home"], env.task
+        finally:
+            del env.env.subgoals
 
 
 def test_objects_must_rest_on_the_table_and_the_right_pad():

@@ -128,8 +128,9 @@ class AlterEnv:
         tray off the dirt): where an unsuccessful episode stopped making progress (alter.envs.scene).
 
         A return counts only once its object has left where it started (RETURNS_NEED): the two-arm
-        tray starts on its marker and the sponge on its pad, so an object that never moved is not
-        "home". A successful episode keeps its returns, so the parts' AND is still the success."""
+        tray starts on the marker it returns to, so a tray that never moved is not "home"; a sponge
+        counts as home only after it was lifted (not pushed onto its pad). A successful episode keeps
+        its returns, so the parts' AND is still the success."""
         parts = {**self.env.subgoals(), **self._reached}
         for name, moved in RETURNS_NEED.items():
             if name in parts and moved in parts:

@@ -232,7 +232,7 @@ def subgoal_table(runs: dict, primary_size: str) -> Table:
         caption="TwoArmPlaceWipe coordination episodes by sub-goal (%): lifted / off the dirt at any "
         "time, wiped / on pad / on marker at the end; and the tray's median distance from the return "
         "marker. A return counts only after its object moved (the tray off the dirt, the sponge lifted): "
-        "both start where they return to.",
+        "the tray starts on its marker.",
         columns=[
             "Multi-agent demos",
             "Method",
