@@ -1,18 +1,137 @@
+import argparse
 import os
+import re
 import subprocess
 import sys
 
-from alter.cli import main
+import pytest
+
+from alter.cli import COMMAND_ORDER, PIPELINE_STAGES, build_parser, main
 
 
-def test_help_lists_the_commands(capsys):
+def help_pages(parser: argparse.ArgumentParser | None = None, path: tuple[str, ...] = ("alter",)):
+    """(command words, parser) of `alter` and of every command and sub-command below it."""
+    parser = parser or build_parser()
+    yield path, parser
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                yield from help_pages(sub, (*path, name))
+
+
+PAGES = {" ".join(path): parser for path, parser in help_pages()}
+
+
+def options(parser: argparse.ArgumentParser) -> list[argparse.Action]:
+    return [
+        a for a in parser._actions if not isinstance(a, argparse._HelpAction | argparse._SubParsersAction)
+    ]
+
+
+@pytest.fixture
+def wide(monkeypatch):
+    """Help text on one line per option (argparse wraps to COLUMNS)."""
+    monkeypatch.setenv("COLUMNS", "1000")
+
+
+def test_help_lists_every_command_once_in_pipeline_order(capsys):
     try:
         main(["--help"])
     except SystemExit as done:
         assert done.code == 0
     out = capsys.readouterr().out
-    for command in ("check-render", "config", "hardware"):
-        assert command in out
+    listed = re.findall(r"^    (\S+)", out.split("COMMAND\n", 1)[1].split("\n\n", 1)[0], re.MULTILINE)
+    registered = [name.split()[1] for name in PAGES if name.count(" ") == 1]
+    assert len(set(COMMAND_ORDER)) == len(COMMAND_ORDER)
+    assert not set(registered) - set(COMMAND_ORDER), "name the new command in alter.cli.COMMAND_ORDER"
+    assert not set(COMMAND_ORDER) - set(registered), "alter.cli.COMMAND_ORDER names a command that is gone"
+    assert listed == list(COMMAND_ORDER) == registered
+    assert PIPELINE_STAGES[0] == "demos" and PIPELINE_STAGES[-1] == "paper"  # the epilog names the span
+    assert f"{PIPELINE_STAGES[0]} ... {PIPELINE_STAGES[-1]} are the pipeline's stages" in out
+
+
+@pytest.mark.parametrize("command", PAGES)
+def test_every_command_has_a_description_and_a_line_in_its_parents_list(command):
+    parser = PAGES[command]
+    assert parser.description and parser.description.strip(), f"`{command}`: add_parser(description=...)"
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            lines = {pseudo.dest: pseudo.help for pseudo in action._choices_actions}
+            for name in action.choices:
+                assert lines.get(name), (
+                    f"`{command} {name}`: add_parser(help=...), its line in `{command} --help`"
+                )
+
+
+def typed(default) -> str:
+    """A default as one types it: a list as its items."""
+    return " ".join(map(str, default)) if isinstance(default, list | tuple) else str(default)
+
+
+@pytest.mark.parametrize("command", PAGES)
+def test_every_option_shows_its_default_and_its_choices(command, wide):
+    parser = PAGES[command]
+    page = parser.format_help()  # every page renders (a stray % in a help text would raise)
+    assert parser.description.split()[0] in page
+    for action in options(parser):
+        entry = " ".join(parser._get_formatter()._format_action(action).split())  # its lines in `page`
+        name = action.option_strings[-1] if action.option_strings else action.dest
+        default = action.default
+        flag = action.nargs == 0  # store_true: the flag's absence is the default
+        if default not in (None, "", [], argparse.SUPPRESS) and not flag:
+            said = "(default" in (action.help or "")  # in words, e.g. "(default: the current folder)"
+            assert said or f"(default: {typed(default)})" in entry, f"`{command} {name}`: {entry}"
+        else:
+            assert (
+                "(default: None)" not in entry
+                and "(default: [])" not in entry
+                and "(default: False)" not in entry
+            )
+        for choice in action.choices or ():
+            assert str(choice) in entry, f"`{command} {name}`: choice {choice} not listed: {entry}"
+
+
+def test_defaults_show_as_typed_and_only_where_there_is_one(wide):
+    evaluate = PAGES["alter evaluate"].format_help()
+    assert "--task {place_return,wipe_return,place_wipe}" in evaluate
+    assert "--robot {Kinova3,XArm7} the arm model (default: Kinova3)" in " ".join(evaluate.split())
+    bench = " ".join(PAGES["alter bench caps"].format_help().split())
+    assert "(default: 450 600 900 1200 1500 1800)" in bench and "(default: [450" not in bench
+    log = PAGES["alter hardware log"].format_help()
+    assert "(default: )" not in log and "(default: None)" not in log
+    assert "(default: next free index of method and task)" in " ".join(log.split())
+
+
+def test_the_cli_lists_of_names_are_the_librarys():
+    """alter.commands keeps copies (the library's lists import torch or robosuite)."""
+    import alter.envs
+    from alter import commands
+    from alter.envs import scene
+    from alter.methods import METHODS
+    from alter.models.sizing import SIZES
+    from alter.report.results import SOURCE_TASKS
+
+    assert commands.TASKS == alter.envs.TASKS
+    assert commands.SOURCE_TASKS == SOURCE_TASKS
+    assert commands.ROBOTS == scene.ROBOTS
+    assert tuple(METHODS) == commands.METHOD_NAMES
+    assert commands.SIZE_NAMES == SIZES
+
+
+def test_help_imports_neither_torch_nor_robosuite():
+    script = """
+import contextlib, io, sys
+from alter.cli import main
+with contextlib.redirect_stdout(io.StringIO()):
+    for argv in (["--help"], ["evaluate", "--help"], ["bench", "adapt", "--help"]):
+        try:
+            main(argv)
+        except SystemExit:
+            pass
+print(" ".join(sorted({name.split(".")[0] for name in sys.modules} & {"torch", "robosuite", "mujoco"})))
+"""
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True)
+    assert done.stdout.strip() == "", f"`alter --help` imported {done.stdout.strip()}"
 
 
 def test_user_errors_are_one_line_with_exit_code_2():

@@ -2,10 +2,12 @@
 
 Each module in COMMAND_MODULES has `register(subparsers)`, which adds its subcommands and sets
 `func` on each parser. Modules import heavy libraries (torch, robosuite) inside their handlers only,
-so `alter --help` stays fast.
+so `alter --help` stays fast. `alter --help` lists the commands in COMMAND_ORDER; every command's
+own help page shows its description, its options' defaults and their choices (HelpFormatter).
 """
 
 import argparse
+import copy
 import importlib
 import os
 import sys
@@ -23,12 +25,79 @@ COMMAND_MODULES = (
     "alter.commands.provenance",
     "alter.commands.validate",
 )
+# `alter --help` lists the commands in this order (tests/test_cli.py checks it names every command):
+# the pipeline's stages in the order data flows through them, then the tools
+PIPELINE_STAGES = (
+    "demos", "pretrain", "evaluate", "distill", "adapt", "select", "hardware", "tables", "figures", "paper",
+)  # fmt: skip
+TOOLS = ("config", "check-render", "experts", "video", "params", "bench", "trace", "dvc", "validate")
+COMMAND_ORDER = PIPELINE_STAGES + TOOLS
 # the paths a command writes, checked before it starts (alter.io.check_writable): no work is lost to a bad --out
 OUTPUT_ARGUMENTS = ("out", "export")
 
 
+def shown_default(action: argparse.Action) -> str | None:
+    """The "(default: ...)" that an option's help ends with: its default as it is typed (a list as its
+    items); None where there is none to show (None, "", an empty list, a flag's False)."""
+    default = action.default
+    if default is None or default is argparse.SUPPRESS or default == "" or action.nargs == 0:
+        return None
+    if not (action.option_strings or action.nargs in (argparse.OPTIONAL, argparse.ZERO_OR_MORE)):
+        return None  # a required positional argument
+    if isinstance(default, list | tuple):
+        if not default:
+            return None
+        default = " ".join(map(str, default))
+    return f"(default: {str(default).replace('%', '%%')})"
+
+
+class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """The help pages of `alter`: a description keeps its line breaks (each line wrapped to the
+    terminal); every option shows its default (shown_default), unless its help already says it."""
+
+    def _fill_text(self, text: str, width: int, indent: str) -> str:
+        fill = super()._fill_text
+        return "\n".join(fill(line, width, indent) for line in text.splitlines())
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        help, default = action.help or "", shown_default(action)
+        if default is None or "%(default)" in help or "(default" in help:
+            return help
+        return f"{help} {default}".lstrip()
+
+    def _format_action(self, action: argparse.Action) -> str:
+        if not action.help and shown_default(action):  # argparse writes no help line without a help text
+            action = copy.copy(action)
+            action.help = shown_default(action)
+        return super()._format_action(action)
+
+
+class Parser(argparse.ArgumentParser):
+    """An ArgumentParser with HelpFormatter; its subparsers (add_subparsers' parser_class) are too."""
+
+    def __init__(self, *args, formatter_class: type = HelpFormatter, **kwargs):
+        super().__init__(*args, formatter_class=formatter_class, **kwargs)
+
+
+def put_in_order(subparsers: argparse._SubParsersAction, order: tuple[str, ...]) -> None:
+    """List the commands in `order` (in `--help` and in the choices of an error); any command the
+    order lacks comes last, in the order it was added."""
+    rank = {name: index for index, name in enumerate(order)}
+    commands = sorted(subparsers.choices.items(), key=lambda item: rank.get(item[0], len(rank)))
+    subparsers.choices.clear()  # the same dict as subparsers._name_parser_map, which parsing reads
+    subparsers.choices.update(commands)
+    subparsers._choices_actions.sort(key=lambda action: rank.get(action.dest, len(rank)))
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="alter", description=__doc__.splitlines()[0])
+    parser = Parser(
+        prog="alter",
+        description="Reproduce ALTER, a residual coordination head on a frozen single-arm diffusion policy: "
+        "the pipeline's stages and the tools around them.",
+        epilog=f"{PIPELINE_STAGES[0]} ... {PIPELINE_STAGES[-1]} are the pipeline's stages, in the order data "
+        "flows; the rest are tools.\n"
+        "`alter COMMAND --help` describes a command, its options and their defaults.",
+    )
     parser.add_argument("--debug", action="store_true", help="show Python tracebacks on errors")
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for name in COMMAND_MODULES:
@@ -39,6 +108,7 @@ def build_parser() -> argparse.ArgumentParser:
                 raise
             continue
         module.register(subparsers)
+    put_in_order(subparsers, COMMAND_ORDER)
     return parser
 
 

@@ -1,6 +1,19 @@
-"""Subcommands of the `alter` CLI, one module per area (see alter.cli.COMMAND_MODULES)."""
+"""Subcommands of the `alter` CLI, one module per area (see alter.cli.COMMAND_MODULES).
+
+Every parser a module adds needs a `description` (its help page's first sentence, for users) and
+`help` (its line in the parent's list); tests/test_cli.py walks every help page.
+"""
 
 import argparse
+
+# The names the options offer as choices. The library's own lists live in modules that take seconds
+# to import (alter.envs: robosuite; alter.methods and alter.models.sizing: torch), and `alter --help`
+# must stay fast: these are copies, and tests/test_cli.py checks that they equal the library's.
+TASKS = ("place_return", "wipe_return", "place_wipe")  # alter.envs.TASKS
+SOURCE_TASKS = ("place_return", "wipe_return")  # the single-arm tasks (alter.report.results.SOURCE_TASKS)
+ROBOTS = ("Kinova3", "XArm7")  # alter.envs.scene.ROBOTS
+METHOD_NAMES = ("ALTER", "FS", "FT-mixed", "FT-multi")  # alter.methods.METHODS
+SIZE_NAMES = ("XS", "S", "M", "L")  # coordination-head sizes (alter.models.sizing.SIZES)
 
 
 def bench_group(subparsers: argparse._SubParsersAction) -> argparse._SubParsersAction:
@@ -8,7 +21,10 @@ def bench_group(subparsers: argparse._SubParsersAction) -> argparse._SubParsersA
     bench = subparsers.choices.get("bench")
     if bench is None:
         bench = subparsers.add_parser(
-            "bench", help="measure speeds on this machine (JSON under results/bench)"
+            "bench",
+            help="measure speeds on this machine (JSON under results/bench)",
+            description="Measure speeds and diagnostics of the simulator, the policies and the adaptation "
+            "methods on this machine; each writes a JSON file under results/bench.",
         )
         return bench.add_subparsers(dest="bench_command", metavar="WHAT", required=True)
     for action in bench._actions:
@@ -30,9 +46,7 @@ def add_restart_flag(parser: argparse.ArgumentParser) -> None:
 def add_scale_arguments(parser: argparse.ArgumentParser) -> None:
     """`--scale NAME|FILE.yaml` and `--override KEY=VALUE ...` of the training commands
     (alter.config.load_config: the result is validated against the schemas)."""
-    parser.add_argument(
-        "--scale", default="default", help="smoke, default or paper, or a scale YAML file (default: default)"
-    )
+    parser.add_argument("--scale", default="default", help="smoke, default or paper, or a scale YAML file")
     parser.add_argument(
         "--override",
         nargs="+",

@@ -12,9 +12,6 @@ import argparse
 import json
 import sys
 
-METHOD_NAMES = ("ALTER", "FS", "FT-mixed", "FT-multi")
-SIZE_NAMES = ("XS", "S", "M", "L")
-
 
 def adapt(args: argparse.Namespace) -> int:
     from alter.errors import AlterError
@@ -128,11 +125,24 @@ def bench_adapt(args: argparse.Namespace) -> int:
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    from alter.commands import add_restart_flag, add_scale_arguments, bench_group
+    from alter.commands import (
+        METHOD_NAMES,
+        ROBOTS,
+        SIZE_NAMES,
+        SOURCE_TASKS,
+        TASKS,
+        add_restart_flag,
+        add_scale_arguments,
+        bench_group,
+    )
     from alter.config import SCALES
 
-    robots = ("Kinova3", "XArm7")
-    parser = subparsers.add_parser("adapt", help="train ALTER's coordination head or a baseline on a budget")
+    parser = subparsers.add_parser(
+        "adapt",
+        help="train ALTER's coordination head or a baseline on a budget",
+        description="Adapt the pretrained base to the two-arm task from a budget of two-arm demos: ALTER "
+        "trains a coordination head on the frozen base; FS, FT-mixed and FT-multi are the baselines.",
+    )
     parser.add_argument("--method", required=True, choices=METHOD_NAMES)
     parser.add_argument(
         "--base", required=True, metavar="DIR", help="the pretrained base policy (alter pretrain)"
@@ -149,7 +159,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--size", choices=SIZE_NAMES, help="head size (ALTER; FS is matched to it); default adapt.size"
     )
     add_scale_arguments(parser)
-    parser.add_argument("--out", required=True, metavar="DIR")
+    parser.add_argument("--out", required=True, metavar="DIR", help="the run folder")
     parser.add_argument("--steps", type=int, help="override adapt.steps")
     parser.add_argument("--threads", type=int, default=2, help="torch threads (Snakemake passes {threads})")
     parser.add_argument("--seed", type=int, default=0)
@@ -158,10 +168,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=adapt)
 
     parser = subparsers.add_parser(
-        "distill", help="policy-distilled replay: rollouts of the frozen base -> HDF5"
+        "distill",
+        help="policy-distilled replay: rollouts of the frozen base -> HDF5",
+        description="Roll out the frozen base policy on a single-arm task and store its successful "
+        "rollouts as policy-distilled replay (HDF5), which adaptation trains on beside the two-arm demos.",
     )
-    parser.add_argument("--policy", required=True, metavar="DIR")
-    parser.add_argument("--task", required=True, choices=("place_return", "wipe_return"))
+    parser.add_argument("--policy", required=True, metavar="DIR", help="the frozen base policy")
+    parser.add_argument("--task", required=True, choices=SOURCE_TASKS)
     parser.add_argument("--episodes", type=int, required=True, metavar="M", help="episodes to keep")
     parser.add_argument("--seed", type=int, required=True, help="slot k's env seeds derive from it and k")
     parser.add_argument("--out", required=True, metavar="FILE.hdf5", help="written atomically")
@@ -173,21 +186,24 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         action="store_true",
         help="when a slot fails --max-attempts times, keep its last rollout instead of stopping",
     )
-    parser.add_argument("--robot", default="Kinova3", choices=robots)
+    parser.add_argument("--robot", default="Kinova3", choices=ROBOTS, help="the arm model")
     parser.add_argument("--max-steps", type=int, help="episode cap (default: the env's)")
     parser.set_defaults(func=distill)
 
     parser = subparsers.add_parser(
-        "select", help="evaluate every EMA checkpoint of a run, pick the best (JSON)"
+        "select",
+        help="evaluate every EMA checkpoint of a run, pick the best (JSON)",
+        description="Evaluate every EMA checkpoint of an adaptation run on a selection panel, write the "
+        "scores as JSON and pick the best, optionally exported as a self-contained policy.",
     )
     parser.add_argument("--run", required=True, metavar="DIR", help="an `alter adapt` output folder")
     parser.add_argument("--episodes", type=int, required=True, metavar="N")
     parser.add_argument("--seed", type=int, required=True, help="selection panel seed")
     parser.add_argument("--out", required=True, metavar="FILE.json")
     parser.add_argument("--export", metavar="DIR", help="write the chosen policy here (self-contained)")
-    parser.add_argument("--task", default="place_wipe")
-    parser.add_argument("--workers", type=int, default=1)
-    parser.add_argument("--robot", default="Kinova3", choices=robots)
+    parser.add_argument("--task", default="place_wipe", choices=TASKS, help="the selection panel's task")
+    parser.add_argument("--workers", type=int, default=1, help="parallel episode processes")
+    parser.add_argument("--robot", default="Kinova3", choices=ROBOTS, help="the arm model")
     parser.add_argument("--max-steps", type=int, help="override the episode cap")
     parser.add_argument("--sampler-steps", type=int, help="override eval.steps")
     parser.add_argument(
@@ -200,11 +216,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=select)
 
     bench = bench_group(subparsers)
-    parser = bench.add_parser("adapt", help="training samples/s of each adaptation method (JSON)")
+    parser = bench.add_parser(
+        "adapt",
+        help="training samples/s of each adaptation method (JSON)",
+        description="Time the training of each adaptation method on this machine, in samples per second, "
+        "with its trainable and total parameter counts, as JSON.",
+    )
     parser.add_argument("--scale", default="default", choices=list(SCALES))
     parser.add_argument("--methods", nargs="+", default=list(METHOD_NAMES), choices=METHOD_NAMES)
-    parser.add_argument("--size", default="L", choices=SIZE_NAMES)
+    parser.add_argument(
+        "--size", default="L", choices=SIZE_NAMES, help="ALTER's head size (FS matched to it)"
+    )
     parser.add_argument("--steps", type=int, default=20, help="timed steps per method")
-    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--threads", type=int, default=2, help="torch threads")
     parser.add_argument("--out", default="results/bench/adapt.json")
     parser.set_defaults(func=bench_adapt)

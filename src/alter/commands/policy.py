@@ -10,7 +10,7 @@ import argparse
 import json
 import sys
 
-from alter.commands import add_restart_flag, add_scale_arguments, bench_group
+from alter.commands import ROBOTS, SIZE_NAMES, TASKS, add_restart_flag, add_scale_arguments, bench_group
 
 
 def _scale_model(scale: str, state_dim: int | None = None, proprio_dim: int | None = None):
@@ -268,9 +268,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
     scales = list(SCALES)
     parser = subparsers.add_parser(
-        "params", help="parameter counts: base, coordination heads, matched FS (JSON)"
+        "params",
+        help="parameter counts: base, coordination heads, matched FS (JSON)",
+        description="Count the parameters of a scale's base policy, of each coordination-head size and "
+        "of the parameter-matched FS networks, as JSON.",
     )
-    parser.add_argument("--scale", default="paper", choices=scales)
+    parser.add_argument("--scale", default="paper", choices=scales, help="whose model config to count")
     parser.add_argument(
         "--state-dim", type=int, help="length of `state` (default: the scale's, else the env's)"
     )
@@ -279,9 +282,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.set_defaults(func=params)
 
-    parser = subparsers.add_parser("pretrain", help="train the base diffusion policy on single-arm demos")
-    parser.add_argument("--data", nargs="+", required=True, metavar="FILE.hdf5")
-    parser.add_argument("--out", required=True, metavar="DIR")
+    parser = subparsers.add_parser(
+        "pretrain",
+        help="train the base diffusion policy on single-arm demos",
+        description="Train the base diffusion policy on single-arm demonstrations into a run folder of "
+        "checkpoints; rerun after an interruption, it resumes where it stopped.",
+    )
+    parser.add_argument("--data", nargs="+", required=True, metavar="FILE.hdf5", help="demo files")
+    parser.add_argument("--out", required=True, metavar="DIR", help="the run folder")
     add_scale_arguments(parser)
     parser.add_argument("--steps", type=int, help="override train.steps")
     parser.add_argument("--batch-size", type=int, help="override train.batch_size")
@@ -291,21 +299,27 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add_restart_flag(parser)
     parser.set_defaults(func=pretrain)
 
-    parser = subparsers.add_parser("evaluate", help="run an evaluation panel of a policy (JSON)")
+    parser = subparsers.add_parser(
+        "evaluate",
+        help="run an evaluation panel of a policy (JSON)",
+        description="Run a policy (base, ALTER, FS, FT-mixed or FT-multi) on a seeded panel of episodes "
+        "of a task and write its successes and sub-goals as JSON; the same seed gives every method the "
+        "same episodes.",
+    )
     parser.add_argument(
         "--policy", required=True, metavar="DIR", help="checkpoint folder or .safetensors file"
     )
-    parser.add_argument("--task", required=True)
+    parser.add_argument("--task", required=True, choices=TASKS)
     parser.add_argument("--episodes", type=int, required=True)
     parser.add_argument("--seed", type=int, required=True, help="panel seed: the same panel for every method")
     parser.add_argument("--out", required=True, metavar="FILE.json")
     parser.add_argument("--workers", type=int, default=1, help="parallel episode processes")
-    parser.add_argument("--threads-per-worker", type=int, default=1)
+    parser.add_argument("--threads-per-worker", type=int, default=1, help="torch threads of each worker")
     parser.add_argument(
         "--batch-episodes", type=int, default=1,
         help="run fixed groups of K episodes in lockstep, one batched policy call per round (1 = one at a time)",
     )  # fmt: skip
-    parser.add_argument("--robot", default="Kinova3")
+    parser.add_argument("--robot", default="Kinova3", choices=ROBOTS, help="the arm model")
     parser.add_argument("--sampler", choices=("heun", "euler"), help="override the checkpoint's eval.sampler")
     parser.add_argument("--sampler-steps", type=int, help="override eval.steps")
     parser.add_argument("--replan-every", type=int, help="override eval.replan_every")
@@ -332,17 +346,25 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=evaluate)
 
     bench = bench_group(subparsers)
-    parser = bench.add_parser("caps", help="success against the episode cap, from panels run at a long cap")
+    parser = bench.add_parser(
+        "caps",
+        help="success against the episode cap, from panels run at a long cap",
+        description="Re-read evaluation panels run at a long episode cap and count the successes each "
+        "shorter cap would have kept, as JSON.",
+    )
     parser.add_argument(
         "--panels", nargs="+", required=True, metavar="PANEL.json", help="alter evaluate outputs"
     )
-    parser.add_argument("--caps", nargs="+", type=int, default=[450, 600, 900, 1200, 1500, 1800])
+    parser.add_argument("--caps", nargs="+", type=int, default=[450, 600, 900, 1200, 1500, 1800],
+                        help="episode caps in steps, none above the panels' own")  # fmt: skip
     parser.add_argument("--out", default="results/bench/caps.json")
     parser.set_defaults(func=bench_caps)
 
     parser = bench.add_parser(
         "loss",
         help="the denoising objective of policies on an episode file's rows (training fit, held-out demos)",
+        description="Compute policies' denoising loss on the rows of an episode file, per agent: their fit "
+        "to the training demos, or to held-out ones, as JSON.",
     )
     parser.add_argument(
         "--policies", nargs="+", required=True, metavar="DIR", help="policy checkpoints, any kind"
@@ -354,22 +376,32 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--scale", default="default", help="whose train.p_mean / p_std draw the noise levels")
     parser.add_argument("--hide-partner-objects", action="store_true",
                         help="also with each two-arm agent's partner objects hidden (as its source scene)")  # fmt: skip
-    parser.add_argument("--batches", type=int, default=24)
-    parser.add_argument("--rows", type=int, default=64)
+    parser.add_argument(
+        "--batches",
+        type=int,
+        default=24,
+        help="fixed batches per agent: the same rows and noise for every policy",
+    )
+    parser.add_argument("--rows", type=int, default=64, help="rows per batch")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", default="results/bench/loss.json")
     parser.set_defaults(func=bench_loss)
 
-    parser = bench.add_parser("policy", help="training samples/s and inference ms of the diffusion policy")
+    parser = bench.add_parser(
+        "policy",
+        help="training samples/s and inference ms of the diffusion policy",
+        description="Time the diffusion policy per scale on this machine: training samples per second and "
+        "inference milliseconds per action chunk, of the base and with ALTER heads, as JSON.",
+    )
     parser.add_argument("--out", default="results/bench/policy.json")
     parser.add_argument("--scales", nargs="+", default=["default", "paper"], choices=scales)
-    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--threads", type=int, default=2, help="torch threads")
     parser.add_argument("--repeats", type=int, default=3, help="runs per scale; every figure is their median")
     parser.add_argument("--default-steps", type=int, default=30, help="timed training steps at default size")
     parser.add_argument("--paper-steps", type=int, default=3, help="timed training steps at paper size")
     parser.add_argument("--paper-batch", type=int, default=16, help="batch at paper size (CPU)")
     parser.add_argument(
-        "--head-sizes", nargs="*", default=["XS", "L"], choices=["XS", "S", "M", "L"],
+        "--head-sizes", nargs="*", default=["XS", "L"], choices=list(SIZE_NAMES),
         help="also time ALTER with a coordination head of these sizes (none: base only)",
     )  # fmt: skip
     parser.set_defaults(func=bench_policy)

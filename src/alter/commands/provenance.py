@@ -74,18 +74,31 @@ def trace(args: argparse.Namespace) -> int:
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
-        "trace", help="the chain behind a panel JSON: policy, checkpoint, base, demos"
+        "trace",
+        help="the chain behind a panel JSON: policy, checkpoint, base, demos",
+        description="Show the chain of files behind an evaluation panel (policy, checkpoint, base, demos) "
+        "and check each one against dvc.lock.",
     )
     parser.add_argument("panel", help="a panel JSON under results/SCALE/eval/")
     parser.add_argument("--root", default=".", help="the repository (default: the current folder)")
     parser.set_defaults(func=trace)
 
-    parser = subparsers.add_parser("dvc", help="dvc.yaml from the Snakemake DAG, DVC metrics, pull")
+    parser = subparsers.add_parser(
+        "dvc",
+        help="dvc.yaml from the Snakemake DAG, DVC metrics, pull",
+        description="Keep DVC's view of the pipeline in step with Snakemake: write dvc.yaml from the DAG, "
+        "write the metrics DVC tracks, and pull recorded results.",
+    )
     commands = parser.add_subparsers(dest="dvc_command", metavar="ACTION", required=True)
 
-    make = commands.add_parser("yaml", help="write dvc.yaml from the DAG of a scale (or check it)")
+    make = commands.add_parser(
+        "yaml",
+        help="write dvc.yaml from the DAG of a scale (or check it)",
+        description="Write dvc.yaml from the Snakemake DAG of a scale, one stage per rule, or check that "
+        "an existing one still matches the DAG.",
+    )
     make.add_argument("--scale", help="smoke, default or paper (default: default; with --check, the file's)")
-    make.add_argument("--out", default="dvc.yaml", help="where to write it; - for stdout (default: dvc.yaml)")
+    make.add_argument("--out", default="dvc.yaml", help="where to write it; - for stdout")
     make.add_argument(
         "--check", metavar="DVC_YAML", help="write nothing: exit 2 unless this file is what the DAG says"
     )
@@ -93,7 +106,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     make.add_argument("--workers", type=int, help="processes that measure which keys each rule reads")
     make.set_defaults(func=dvc_yaml)
 
-    rates = commands.add_parser("metrics", help="key success rates, one flat JSON per panel (DVC metrics)")
+    rates = commands.add_parser(
+        "metrics",
+        help="key success rates, one flat JSON per panel (DVC metrics)",
+        description="Write the key success rates of a scale's panels, one flat JSON file per panel that "
+        "DVC tracks as metrics, and all of them in one summary JSON.",
+    )
     rates.add_argument("--scale", required=True)
     rates.add_argument("--hardware", required=True, help="summary JSON of the hardware_trials rule")
     rates.add_argument("--results", help="the scale's results folder (eval/, models/)")
@@ -104,7 +122,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     rates.set_defaults(func=metrics)
 
     fetch = commands.add_parser(
-        "pull", help="dvc pull, then retime the outputs so Snakemake has nothing to do"
+        "pull",
+        help="dvc pull, then retime the outputs so Snakemake has nothing to do",
+        description="Fetch the results recorded in dvc.lock with dvc pull, then retime the outputs so "
+        "that Snakemake finds nothing to rerun.",
     )
     fetch.add_argument("--scale", default="default")
     fetch.add_argument("--remote", help="a DVC remote other than the default")

@@ -81,17 +81,28 @@ def paper(args: argparse.Namespace) -> int:
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    for name, func, what in (("tables", tables, "booktabs .tex + .csv"), ("figures", figures, "PDF + PNG")):
-        parser = subparsers.add_parser(name, help=f"the paper's {name} ({what}) from results JSON files")
+    from alter.commands import SIZE_NAMES
+
+    for name, func, what, description in (
+        ("tables", tables, "booktabs .tex + .csv",
+         "Write the paper's tables, each as a booktabs .tex and a .csv file, from a scale's results JSON files."),
+        ("figures", figures, "PDF + PNG",
+         "Draw the paper's figures, each as a PDF and a PNG, from a scale's results JSON files."),
+    ):  # fmt: skip
+        parser = subparsers.add_parser(
+            name, help=f"the paper's {name} ({what}) from results JSON files", description=description
+        )
         parser.add_argument(
             "--scale", required=True, help="the scale that produced the results (shown in headers)"
         )
         parser.add_argument("--hardware", required=True, help="summary JSON of the hardware_trials rule")
-        parser.add_argument("--reference", default="data/reference/paper.csv")
+        parser.add_argument("--reference", default="data/reference/paper.csv", help="the paper's numbers")
         parser.add_argument("--results", help="the scale's results folder (eval/, models/)")
         parser.add_argument("--runs", nargs="*", default=[], metavar="METHOD/SIZE/BUDGET",
                             help="adaptation runs to tabulate (the pipeline's list)")  # fmt: skip
-        parser.add_argument("--primary-size", default="L", help="head size of the main study")
+        parser.add_argument(
+            "--primary-size", default="L", choices=SIZE_NAMES, help="head size of the main study"
+        )
         parser.add_argument("--ablation-budget", type=int, default=20, help="budget of the head-size study")
         parser.add_argument("--out", required=True, help="output folder")
         if name == "tables":
@@ -99,9 +110,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                                 help="ceiling-diagnostic panels (base, expert0, expert1, experts, *_hidden .json)")  # fmt: skip
         parser.set_defaults(func=func)
 
-    parser = subparsers.add_parser("paper", help="build the LaTeX reproduction report with latexmk")
-    parser.add_argument("--scale", required=True)
-    parser.add_argument("--source", default="paper/alter-reproduction.tex")
+    parser = subparsers.add_parser(
+        "paper",
+        help="build the LaTeX reproduction report with latexmk",
+        description="Build the reproduction report, a PDF, from its LaTeX source and a scale's tables and "
+        "figures, with latexmk.",
+    )
+    parser.add_argument(
+        "--scale", required=True, help="the scale that produced the results (named in the report)"
+    )
+    parser.add_argument("--source", default="paper/alter-reproduction.tex", help="the report's LaTeX source")
     parser.add_argument("--results", required=True, help="the scale's results folder (tables/, figures/)")
     parser.add_argument("--out", required=True, help="the PDF to write")
     parser.set_defaults(func=paper)

@@ -51,11 +51,21 @@ def show_config(args: argparse.Namespace) -> int:
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    parser = subparsers.add_parser("check-render", help="render one offscreen frame to prove rendering works")
-    parser.add_argument("--size", type=int, default=64)
+    parser = subparsers.add_parser(
+        "check-render",
+        help="render one offscreen frame to prove rendering works",
+        description="Render one offscreen MuJoCo frame of a lit box and check that it is not blank: the "
+        "proof that headless rendering works on this machine (MUJOCO_GL picks the backend, default egl).",
+    )
+    parser.add_argument("--size", type=int, default=64, help="frame width and height in pixels")
     parser.set_defaults(func=check_render)
 
-    parser = subparsers.add_parser("config", help="print the validated configuration of a scale")
+    parser = subparsers.add_parser(
+        "config",
+        help="print the validated configuration of a scale",
+        description="Print a scale's configuration as JSON, validated against workflow/schemas with every "
+        "default filled in, after any dotted overrides.",
+    )
     parser.add_argument("--scale", default="default", help="smoke, default or paper (or a YAML file)")
     parser.add_argument("--override", nargs="*", default=[], metavar="KEY=VALUE",
                         help="dotted overrides, e.g. train.steps=100")  # fmt: skip

@@ -5,9 +5,8 @@ import argparse
 import json
 import sys
 
-from alter.commands import bench_group
+from alter.commands import ROBOTS, TASKS, bench_group
 
-TASKS = ("place_return", "wipe_return", "place_wipe")
 MAX_ATTEMPTS = 10  # per episode slot before `alter demos` gives up on the expert
 
 
@@ -223,18 +222,20 @@ def bench_sim(args: argparse.Namespace) -> int:
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    robots = ("Kinova3", "XArm7")
     parser = subparsers.add_parser(
-        "demos", help="scripted expert demonstrations -> HDF5 (successful episodes only)"
+        "demos",
+        help="scripted expert demonstrations -> HDF5 (successful episodes only)",
+        description="Record a task's scripted-expert demonstrations into an HDF5 episode file, keeping "
+        f"successful episodes only (up to {MAX_ATTEMPTS} attempts per episode).",
     )
     parser.add_argument("--task", required=True, choices=TASKS)
     parser.add_argument("--episodes", type=int, required=True, help="successful episodes to keep")
     parser.add_argument("--seed", type=int, required=True, help="base seed; episode k's seed derives from it")
     parser.add_argument("--out", required=True, help="output .hdf5 (written atomically)")
-    parser.add_argument("--obs", default="state", help="'state' or 'state,rgb' (default: state)")
-    parser.add_argument("--image-size", type=int, default=84)
-    parser.add_argument("--robot", default="Kinova3", choices=robots)
-    parser.add_argument("--max-steps", type=int, default=None, help="episode cap (default 1800)")
+    parser.add_argument("--obs", default="state", help="'state' or 'state,rgb'")
+    parser.add_argument("--image-size", type=int, default=84, help="camera image size in pixels (with rgb)")
+    parser.add_argument("--robot", default="Kinova3", choices=ROBOTS, help="the arm model")
+    parser.add_argument("--max-steps", type=int, default=None, help="episode cap (default: 1800)")
     parser.add_argument(
         "--action-noise",
         type=float,
@@ -268,18 +269,24 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=demos)
 
     parser = subparsers.add_parser(
-        "experts", help="scripted-expert success rate and episode length per mode (JSON)"
+        "experts",
+        help="scripted-expert success rate and episode length per mode (JSON)",
+        description="Run a task's scripted expert and report its success rate and mean episode length "
+        "per mode, as JSON.",
     )
     parser.add_argument("--task", required=True, choices=TASKS)
-    parser.add_argument("--episodes", type=int, default=60)
+    parser.add_argument("--episodes", type=int, default=60, help="episodes in all, spread over the modes")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--robot", default="Kinova3", choices=robots)
-    parser.add_argument("--max-steps", type=int, default=None, help="episode cap (default 1800)")
+    parser.add_argument("--robot", default="Kinova3", choices=ROBOTS, help="the arm model")
+    parser.add_argument("--max-steps", type=int, default=None, help="episode cap (default: 1800)")
     parser.add_argument("--out", default=None, help="also write the JSON here")
     parser.set_defaults(func=experts)
 
     parser = subparsers.add_parser(
-        "video", help="replay a stored episode: both shoulder views + a front view"
+        "video",
+        help="replay a stored episode: both shoulder views + a front view",
+        description="Replay a stored episode of an episode file into a GIF or an MP4 that shows the "
+        "robots' shoulder cameras beside a front view.",
     )
     parser.add_argument("--demo", required=True, help="episode file (.hdf5)")
     parser.add_argument("--index", type=int, default=0, help="demo index K (data/demo_K)")
@@ -289,12 +296,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=video)
 
     bench = bench_group(subparsers)
-    parser = bench.add_parser("sim", help="env steps/s, render ms/frame, reset ms, physics bound (JSON)")
+    parser = bench.add_parser(
+        "sim",
+        help="env steps/s, render ms/frame, reset ms, physics bound (JSON)",
+        description="Time the simulated tasks on this machine: environment steps per second, rendering "
+        "and reset times, and the bound that physics alone sets, as JSON.",
+    )
     parser.add_argument("--out", default="results/bench/sim.json")
-    parser.add_argument("--robot", default="Kinova3", choices=robots)
+    parser.add_argument("--robot", default="Kinova3", choices=ROBOTS, help="the arm model")
     parser.add_argument("--tasks", nargs="+", default=list(TASKS), choices=TASKS)
     parser.add_argument("--steps", type=int, default=200, help="env steps timed per measurement")
-    parser.add_argument("--image-size", type=int, default=84)
+    parser.add_argument("--image-size", type=int, default=84, help="rendered frame size in pixels")
     parser.add_argument(
         "--frames",
         default=None,

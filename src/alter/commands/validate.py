@@ -95,7 +95,11 @@ def validate(args: argparse.Namespace) -> int:
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
-        "validate", help="check files the pipeline writes or reads: checksums, format, fields"
+        "validate",
+        help="check files the pipeline writes or reads: checksums, format, fields",
+        description="Check files the pipeline writes or reads (episode files, checkpoints, resume states, "
+        "results JSON, scale configs, trial logs): their checksums, format and the fields readers need; "
+        "one line per sound file, exit code 2 at the first problem.",
     )
     parser.add_argument("files", nargs="+", metavar="FILE", help=".hdf5, .safetensors (or a policy folder), "
                         "train_state.pt, .json, .yaml or .csv")  # fmt: skip
