@@ -110,6 +110,18 @@ def test_batches_split_1_to_1_and_ft_multi_never_sees_replay(files):
     assert paper.train_config(TrainConfig(), METHODS["FT-multi"]).batch_size == 256
 
 
+def test_adapt_lr_sets_each_named_methods_peak_rate_and_the_rest_keep_train_lr():
+    base = TrainConfig(lr=0.001)
+    config = AdaptConfig.from_dict({"lr": {"ALTER": 0.01, "FS": 0.003}}, "adapt")
+    rates = {name: config.train_config(base, method).lr for name, method in METHODS.items()}
+    assert rates == {"ALTER": 0.01, "FS": 0.003, "FT-mixed": 0.001, "FT-multi": 0.001}
+    assert AdaptConfig().train_config(base, METHODS["ALTER"]).lr == 0.001
+    with pytest.raises(AlterError, match=r"adapt\.lr names method 'BC'"):
+        AdaptConfig.from_dict({"lr": {"BC": 0.01}}, "adapt")
+    with pytest.raises(AlterError, match="lr"):  # the schema refuses a rate that is not positive
+        adapt_section({"adapt": {"lr": {"ALTER": 0}}})
+
+
 def test_pooled_two_arm_samples_never_hold_the_partners_observation(files):
     data = adaptation_data(METHODS["ALTER"], files["collab"], 8, files["replay"], TINY.obs_keys)
     batch = batch_sampler(METHODS["ALTER"], data, TINY.horizon, CONFIG.replace(collab_batch=4000), seed=1)(0)

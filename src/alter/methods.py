@@ -28,7 +28,7 @@ files), e.g. 10 place-return + 10 wipe-return rollouts at B = 20. FT-multi reads
 
 import os
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -84,8 +84,12 @@ class AdaptConfig(_Config):
     checkpoint_every: int = 600
     log_every: int = 20
     size: str = "L"  # head size of the main comparison (FS is matched to base + this head)
+    lr: dict = field(default_factory=dict)  # method -> its peak lr; a method not named: train.lr
 
     def __post_init__(self) -> None:
+        unknown = sorted(set(self.lr) - set(METHODS))
+        if unknown:
+            raise AlterError(f"adapt.lr names method {unknown[0]!r}: choose from {', '.join(METHODS)}")
         if self.checkpoint_every % self.log_every:
             raise AlterError(
                 f"adapt.checkpoint_every = {self.checkpoint_every} is not a multiple of "
@@ -93,8 +97,8 @@ class AdaptConfig(_Config):
             )
 
     def train_config(self, base: TrainConfig, method: Method, steps: int | None = None) -> TrainConfig:
-        """The scale's TrainConfig (lr and its schedule, weight decay, clipping, EMA, noise levels) with this
-        run's length; the warm-up is capped at a tenth of the run."""
+        """The scale's TrainConfig (lr schedule, weight decay, clipping, EMA, noise levels) with this run's
+        length and the method's peak lr (adapt.lr, else train.lr); the warm-up is capped at a tenth of the run."""
         steps = steps or self.steps
         every = min(self.checkpoint_every, steps)
         log_every = min(self.log_every, every)
@@ -102,6 +106,7 @@ class AdaptConfig(_Config):
         batch = self.collab_batch + (self.replay_batch if method.uses_replay else 0)
         return base.replace(
             steps=steps,
+            lr=float(self.lr.get(method.name, base.lr)),
             batch_size=batch,
             checkpoint_every=every,
             log_every=log_every,

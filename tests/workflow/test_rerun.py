@@ -69,6 +69,19 @@ def test_changing_one_methods_setting_reruns_only_that_method(copy):
     assert all("method=ALTER" in w for w in evaluated)
 
 
+def test_one_methods_learning_rate_reruns_only_that_methods_runs(copy):
+    config = copy / "workflow/config/smoke.yaml"
+    original = config.read_text()
+    assert re.search(r"^adapt:.*\n", original, re.M) and "  lr:" not in original
+    config.write_text(re.sub(r"^(adapt:.*\n)", r"\1  lr: {FS: 0.003}\n", original, count=1, flags=re.M))
+    try:
+        jobs = planned_jobs(copy)
+    finally:
+        config.write_text(original)
+    trained = {wildcards for rule, wildcards in jobs if rule == "adapt"}
+    assert trained and all(w.startswith("method=FS,") for w in trained)  # the others keep train.lr
+
+
 def test_a_new_data_version_remakes_the_demos_and_what_learns_from_them(copy):
     """Files written by older library code are remade: the demo rules carry DATA_VERSION."""
     import os

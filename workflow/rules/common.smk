@@ -42,6 +42,10 @@ def adapt_settings(wildcards):
     """The adapt settings one method's training reads (see IGNORED_BY)."""
     ignored = RUN_PICKERS | IGNORED_BY[wildcards.method]
     section = {k: v for k, v in config["adapt"].items() if k not in ignored}
+    # only this method's own learning rate (adapt.lr maps methods to rates), and none when unset
+    rate = section.pop("lr", {}).get(wildcards.method)
+    if rate is not None:
+        section["lr"] = rate
     return json.dumps(section, sort_keys=True)
 
 

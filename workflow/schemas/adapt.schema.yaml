@@ -46,6 +46,14 @@ $defs:
         description: Head size of the main comparison; FS is matched to base + this head.
         enum: [XS, S, M, L]
         default: L
+      lr:
+        description: >
+          Peak learning rate of each named method's adaptation (same warm-up and schedule as `train`);
+          a method not named trains at train.lr. docs/method.md, "Learning rate per method".
+        type: object
+        propertyNames: {enum: [ALTER, FS, FT-mixed, FT-multi]}
+        additionalProperties: {type: number, exclusiveMinimum: 0}
+        default: {}
       sizes:
         description: Head sizes of the ablation (ALTER and its matched FS at ablation_budget).
         type: array
