@@ -12,7 +12,7 @@ export PYTHONHASHSEED := 0
 # Rules call `alter`, `snakemake` calls itself: the venv comes first on PATH.
 export PATH := $(abspath $(BIN)):$(PATH)
 
-.PHONY: setup reproduce test lint pytest smoke workflow-check notebooks report test-slurm lock dag dvc-yaml pull
+.PHONY: setup reproduce test lint pytest smoke workflow-check notebooks report test-slow test-slurm lock dag dvc-yaml pull
 
 setup: $(STAMP)
 	@requirements/system-packages.sh
@@ -57,6 +57,11 @@ notebooks: smoke
 report: $(STAMP)
 	@mkdir -p results/$(SCALE)
 	$(BIN)/snakemake --cores 1 --config scale=$(SCALE) --report results/$(SCALE)/report.html
+
+# The very slow tests, not part of `make test`: the paper-tiny DAG (the paper's architecture and RGB
+# observations through every rule, tiny steps and panels) end to end in a copy of the checkout.
+test-slow: $(STAMP)
+	$(BIN)/pytest -q -p no:cacheprovider --very-slow tests/workflow/test_paper_tiny.py
 
 # The smoke DAG through profiles/slurm on a one-node SLURM cluster on loopback (root, apt; ~0.5-2 min).
 test-slurm: $(STAMP)

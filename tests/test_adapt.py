@@ -296,6 +296,39 @@ def _two_arm_base(tmp_path, monkeypatch) -> list:
     return seen
 
 
+def test_hidden_partner_objects_leave_an_rgb_policys_camera(tmp_path, monkeypatch):
+    """An RGB policy (the paper's observations) with `hide_partner`: the hidden arm's first image is
+    re-rendered without the partner's objects, so it differs from the plain panel's, while the other
+    arm's image and both arms' proprio are the same as there."""
+    from alter.envs import PROPRIO_DIM
+    from alter.models.config import EvalConfig, ModelConfig
+
+    model = ModelConfig(obs_keys=("rgb", "proprio"), image_size=32, resnet_width=16, proprio_dim=PROPRIO_DIM,
+                        d_model=32, depth=1, heads=2, ff_dim=64, horizon=20)  # fmt: skip
+    torch.manual_seed(0)
+    DiffusionPolicy(model, EvalConfig(steps=2)).save(tmp_path / "base")
+    seen: list = []
+    real_act = DiffusionPolicy.act
+
+    def act(self, obs, *args, **kwargs):
+        seen.append([(o["rgb"].copy(), o["proprio"].copy()) for o in obs])
+        return real_act(self, obs, *args, **kwargs)
+
+    monkeypatch.setattr(DiffusionPolicy, "act", act)
+    sampling = EvalConfig(steps=2, max_steps=15)
+    rollout.evaluate_panel(tmp_path / "base", "place_wipe", 1, 5, progress=False, sampling=sampling)
+    (plain0, proprio0), (plain1, proprio1) = seen[0]
+    seen.clear()
+    hidden = rollout.evaluate_panel(tmp_path / "base", "place_wipe", 1, 5, progress=False, hide_partner=[0],
+                                    sampling=sampling)  # fmt: skip
+    (hidden0, hproprio0), (same1, hproprio1) = seen[0]
+    assert hidden0.shape == plain0.shape == (32, 32, 3) and (hidden0 != plain0).any()
+    np.testing.assert_array_equal(same1, plain1)
+    np.testing.assert_array_equal(hproprio0, proprio0)
+    np.testing.assert_array_equal(hproprio1, proprio1)
+    assert hidden["hide_partner"] == [0]
+
+
 def test_ceiling_panels_hand_arms_to_the_scripted_expert(tmp_path, monkeypatch, capsys):
     """`expert_agents`: the scripted experts alone succeed in the two-arm task without calling the
     policy; beside one scripted arm the policy plans for its own arm only; the panel records who drove."""

@@ -366,6 +366,42 @@ def test_rgb_observation(place_return):
         env.close()
 
 
+@pytest.mark.parametrize("lowpoly", [True, False])
+def test_hiding_the_partners_objects_from_a_camera(lowpoly):
+    """`render(hide=partner_geoms(agent))`: each two-arm agent's camera without its partner's objects
+    (robot 0: sponge, sponge pad, dirt; robot 1: tray and its pads), at the same state; the next frame
+    and the live model's colours are as before, and a single-arm scene has no partner."""
+    import mujoco
+
+    env = envs.make("place_wipe", obs=("state", "rgb"), image_size=48, lowpoly=lowpoly)
+    try:
+        obs = env.reset(seed=3, mode=1)
+        model = env.env.sim.model._model
+        colours = model.geom_rgba.copy()
+        named = lambda ids: {mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g) for g in ids}  # noqa: E731
+        expected = {
+            0: {"sponge_pad", "sponge_g0_vis", *(f"dirt_tile{i}" for i in range(scene.N_TILES))},
+            1: {"dest_pad0", "dest_pad1", "return_pad", "tray_base_vis", "tray_bar_vis"},
+        }
+        for agent in (0, 1):
+            ids = env.partner_geoms(agent)
+            assert expected[agent] <= named(ids)
+            assert not any(name.startswith(("robot", "gripper", "table")) for name in named(ids))
+            camera = env.cameras[agent]
+            hidden = env.render(camera, hide=ids)
+            assert hidden.shape == obs[agent]["rgb"].shape and (hidden != obs[agent]["rgb"]).any()
+            np.testing.assert_array_equal(env.render(camera), obs[agent]["rgb"])  # nothing stays hidden
+        np.testing.assert_array_equal(model.geom_rgba, colours)
+    finally:
+        env.close()
+    single = envs.make("place_return")
+    try:
+        with pytest.raises(ValueError, match="two-arm"):
+            single.partner_geoms(0)
+    finally:
+        single.close()
+
+
 # --- seeding -----------------------------------------------------------------------------------------
 def _random_rollout(env, seed, mode, steps=15):
     actions = np.random.default_rng(123).uniform(-1, 1, size=(steps, env.n_agents, 7))

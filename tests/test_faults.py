@@ -163,7 +163,10 @@ def test_an_override_error_names_the_command_line_not_the_file():
 
 def test_an_unknown_scale_names_the_scales_there_are(tmp_path):
     code, err = run_cli("config", "--scale", "bogus")
-    assert code == 2 and "unknown scale 'bogus'; allowed: smoke, default, paper or a YAML file" in err
+    assert (
+        code == 2
+        and "unknown scale 'bogus'; allowed: smoke, default, paper, paper-tiny or a YAML file" in err
+    )
     snakemake = Path(sys.executable).with_name("snakemake")
     root = Path(__file__).resolve().parents[1]
     done = subprocess.run(
@@ -171,7 +174,7 @@ def test_an_unknown_scale_names_the_scales_there_are(tmp_path):
     )
     assert done.returncode != 0
     assert (
-        "--config scale=bogus: no workflow/config/bogus.yaml; the scales are default, paper, smoke"
+        "--config scale=bogus: no workflow/config/bogus.yaml; the scales are default, paper, paper-tiny, smoke"
         in done.stdout + done.stderr
     )
 

@@ -345,6 +345,23 @@ def test_batched_episodes_give_the_panel_of_one_episode_at_a_time(tmp_path):
     assert run(batch_episodes=1)["config_hash"] == one["config_hash"]
 
 
+def test_a_panel_smaller_than_its_batch_builds_only_the_envs_it_runs(tmp_path):
+    """K = 16 for a 3-episode panel builds 3 envs, not 16 (with images each holds a renderer: the
+    paper-tiny panels' processes took 2.9 GB before), and its episodes are those of K = 3."""
+    policy = saved_policy(tmp_path, mean=0.0, std=1.0)
+    strip = lambda r: [{k: v for k, v in e.items() if k != "wall_s"} for e in r["per_episode"]]  # noqa: E731
+    built = []
+
+    def make_env(task, **kwargs):
+        built.append(task)
+        return make_drift_env(task, **kwargs)
+
+    wide = evaluate_panel(policy, "duo", 3, 3, make_env=make_env, progress=False, batch_episodes=16)
+    assert len(built) == 3 and wide["batch_episodes"] == 16
+    exact = evaluate_panel(policy, "duo", 3, 3, make_env=make_drift_env, progress=False, batch_episodes=3)
+    assert strip(wide) == strip(exact)
+
+
 def test_a_batched_panel_resumes_whole_groups(tmp_path):
     policy = saved_policy(tmp_path)
     panel = make_panel(5, 5, FakeEnv("duo").modes)

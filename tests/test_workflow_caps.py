@@ -32,7 +32,7 @@ def task_of(command: str) -> str:
     return match.group(1) if match else "place_wipe"  # `alter select` runs the coordination panel
 
 
-@pytest.mark.parametrize("scale", ["smoke", "default"])
+@pytest.mark.parametrize("scale", ["smoke", "default", "paper-tiny"])
 def test_every_episode_runs_under_the_scales_cap(scale):
     config = yaml.safe_load((ROOT / "workflow/config" / f"{scale}.yaml").read_text())
     caps = config["sim"]["max_steps"]

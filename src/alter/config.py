@@ -18,7 +18,7 @@ from alter.errors import AlterError
 ROOT = Path(__file__).resolve().parents[2]
 SCHEMA_DIR = ROOT / "workflow" / "schemas"
 CONFIG_DIR = ROOT / "workflow" / "config"
-SCALES = ("smoke", "default", "paper")
+SCALES = ("smoke", "default", "paper", "paper-tiny")
 
 
 def _read_yaml(path: Path) -> Any:
@@ -142,7 +142,7 @@ def _override_source(overrides: list[str] | tuple[str, ...], problem: str) -> st
 
 
 def load_config(scale_or_path: str = "default", overrides: list[str] | tuple[str, ...] = ()) -> dict:
-    """Load a scale by name (smoke/default/paper) or a YAML file, apply KEY=VALUE overrides, validate."""
+    """Load a scale by name (smoke/default/paper/paper-tiny) or a YAML file, apply KEY=VALUE overrides, validate."""
     if scale_or_path in SCALES:
         path = CONFIG_DIR / f"{scale_or_path}.yaml"
     elif scale_or_path.endswith((".yaml", ".yml")):

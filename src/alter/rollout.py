@@ -133,6 +133,20 @@ def run_episode(
     return result
 
 
+def _partner_hidden(obs: dict[str, Any], env: Any, agent: int) -> dict[str, Any]:
+    """One two-arm agent's observation with its partner's objects absent: its state as
+    `observations.hide_partner_objects` writes it and, when it has an image, its camera re-rendered
+    at the same state without the partner's objects (`AlterEnv.partner_geoms`); a policy that reads
+    `rgb` would otherwise still see them."""
+    from alter.envs.observations import hide_partner_objects
+
+    out = {**obs, "state": hide_partner_objects(obs["state"], agent)}
+    if "rgb" in obs:
+        image = obs["rgb"]
+        out["rgb"] = env.render(env.cameras[agent], size=image.shape[0], hide=env.partner_geoms(agent))
+    return out
+
+
 def run_episodes(
     envs: Sequence[Any],
     policy: Any,
@@ -153,12 +167,11 @@ def run_episodes(
     (alter.experts), which acts closed loop every step from the simulator state; the policy plans for
     the other agents only (with no policy agent left, it is not called).
 
-    `hide_partner` (a diagnostic of the two-arm task) shows those policy agents their state with the
-    partner's objects absent, as their source scene would (`observations.hide_partner_objects`).
+    `hide_partner` (a diagnostic of the two-arm task) shows those policy agents their state, and
+    their camera image when they observe one, with the partner's objects absent, as their source
+    scene would (`_partner_hidden`).
     """
     start = time.perf_counter()
-    if hide_partner:
-        from alter.envs.observations import hide_partner_objects
     if len(envs) < len(jobs):
         raise ValueError(f"{len(jobs)} episodes need as many envs, got {len(envs)}")
     live = []
@@ -181,10 +194,10 @@ def run_episodes(
         if any(planned):
             observations = [e["obs"][a] for e, agents in zip(active, planned, strict=True) for a in agents]
             if hide_partner:
-                agent_of_row = [a for agents in planned for a in agents]
+                rows = [(e["env"], a) for e, agents in zip(active, planned, strict=True) for a in agents]
                 observations = [
-                    {**obs, "state": hide_partner_objects(obs["state"], a)} if a in hide_partner else obs
-                    for obs, a in zip(observations, agent_of_row, strict=True)
+                    _partner_hidden(obs, env, a) if a in hide_partner else obs
+                    for obs, (env, a) in zip(observations, rows, strict=True)
                 ]
             chunks = policy.act(
                 observations,
@@ -395,8 +408,8 @@ def evaluate_panel(
     the ceiling diagnostic of the frozen skills with a perfect partner. Such a panel runs in this
     process, in groups of K, and records the agents in its identity.
 
-    `hide_partner` shows those (policy) agents of the two-arm task their state without the partner's
-    objects (`run_episodes`): the diagnostic of the frozen skills when nothing new is in view. It runs
+    `hide_partner` shows those (policy) agents of the two-arm task their state, and their image if
+    they read one, without the partner's objects (`run_episodes`): the diagnostic of the frozen skills when nothing new is in view. It runs
     like `expert_agents` and is recorded the same way.
     """
     from tqdm import tqdm
@@ -516,13 +529,16 @@ def evaluate_panel(
         if env is not None:
             env.close()
     elif batch_episodes > 1 or expert_agents or hide_partner:
-        if workers <= 1:  # in this process: the policy and env already loaded, K - 1 more envs
+        if batch_episodes == 1:  # expert agents or hidden objects: one episode at a time
+            groups = [[job] for job in jobs]
+        # one env per episode of the largest group left: a panel smaller than K (or the last groups of
+        # a resumed one) builds no env it would not use (with images, each holds a renderer)
+        n_envs = max(len(group) for group in groups)
+        if workers <= 1:  # in this process: the policy and env already loaded, n_envs - 1 more
             policy.eval_config = sampling
             torch.set_num_threads(threads_per_worker)
-            envs = [env] + [make_env(task, **env_kwargs) for _ in range(batch_episodes - 1)]
+            envs = [env] + [make_env(task, **env_kwargs) for _ in range(n_envs - 1)]
             try:
-                if batch_episodes == 1:  # expert agents or hidden objects: one episode at a time
-                    groups = [[job] for job in jobs]
                 for group in groups:
                     for result in run_episodes(
                         envs, policy, group, sampling.replan_every, max_steps, expert_agents=expert_agents,
@@ -534,7 +550,7 @@ def evaluate_panel(
                     e.close()
         else:
             init_args = (make_env, load_policy, task, env_kwargs, policy_path, sampling, threads_per_worker,
-                         batch_episodes)  # fmt: skip
+                         n_envs)  # fmt: skip
             with _worker_pool(min(workers, len(groups)), init_args) as pool:
                 for group_results in pool.imap_unordered(_run_panel_group, groups):
                     for result in group_results:

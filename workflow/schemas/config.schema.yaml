@@ -9,7 +9,7 @@ required: [scale]
 properties:
   scale:
     description: Which scale this file describes (selects workflow/config/SCALE.yaml).
-    enum: [smoke, default, paper]
+    enum: [smoke, default, paper, paper-tiny]
   seed:
     description: Root seed of the pipeline; every stage derives its own seeds from it.
     type: integer

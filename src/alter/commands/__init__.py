@@ -46,7 +46,9 @@ def add_restart_flag(parser: argparse.ArgumentParser) -> None:
 def add_scale_arguments(parser: argparse.ArgumentParser) -> None:
     """`--scale NAME|FILE.yaml` and `--override KEY=VALUE ...` of the training commands
     (alter.config.load_config: the result is validated against the schemas)."""
-    parser.add_argument("--scale", default="default", help="smoke, default or paper, or a scale YAML file")
+    parser.add_argument(
+        "--scale", default="default", help="smoke, default, paper or paper-tiny, or a scale YAML file"
+    )
     parser.add_argument(
         "--override",
         nargs="+",

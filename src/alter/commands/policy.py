@@ -340,8 +340,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         nargs="+",
         default=[],
         metavar="AGENT",
-        help="two-arm task, a diagnostic: these policy agents see their state without the partner's objects, "
-        "as in their source scene (robot 0 without sponge and dirt, robot 1 without tray and pads)",
+        help="two-arm task, a diagnostic: these policy agents see their state (and camera image) without the "
+        "partner's objects, as in their source scene (robot 0 without sponge and dirt, robot 1 without tray "
+        "and pads)",
     )
     parser.set_defaults(func=evaluate)
 

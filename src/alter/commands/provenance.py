@@ -97,7 +97,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Write dvc.yaml from the Snakemake DAG of a scale, one stage per rule, or check that "
         "an existing one still matches the DAG.",
     )
-    make.add_argument("--scale", help="smoke, default or paper (default: default; with --check, the file's)")
+    make.add_argument(
+        "--scale", help="smoke, default, paper or paper-tiny (default: default; with --check, the file's)"
+    )
     make.add_argument("--out", default="dvc.yaml", help="where to write it; - for stdout")
     make.add_argument(
         "--check", metavar="DVC_YAML", help="write nothing: exit 2 unless this file is what the DAG says"

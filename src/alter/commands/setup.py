@@ -66,7 +66,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Print a scale's configuration as JSON, validated against workflow/schemas with every "
         "default filled in, after any dotted overrides.",
     )
-    parser.add_argument("--scale", default="default", help="smoke, default or paper (or a YAML file)")
+    parser.add_argument(
+        "--scale", default="default", help="smoke, default, paper or paper-tiny (or a YAML file)"
+    )
     parser.add_argument("--override", nargs="*", default=[], metavar="KEY=VALUE",
                         help="dotted overrides, e.g. train.steps=100")  # fmt: skip
     parser.set_defaults(func=show_config)

@@ -10,6 +10,10 @@ from alter.errors import AlterError
 
 OBS_KEYS = ("state", "rgb")
 FRONT_CAMERA = "frontview"
+# In the two-arm task, the geoms (name prefixes) of each agent's partner's objects, as they show in
+# its camera: what observations.PARTNER_FIELDS are in its state (robot 0 carries the tray, robot 1
+# the sponge; the dirt is the sponge's task). Hidden, the table reads as that agent's source scene.
+PARTNER_GEOM_PREFIXES = {0: ("sponge", "dirt_tile"), 1: ("tray", "dest_pad", "return_pad")}
 
 
 def apply_fast_render(model) -> None:
@@ -154,12 +158,14 @@ class AlterEnv:
             out.append(o)
         return out
 
-    def render(self, camera: str, size: int | None = None) -> np.ndarray:
+    def render(self, camera: str, size: int | None = None, hide=()) -> np.ndarray:
         """RGB image (uint8, H x W x 3, right side up) from a named camera of the scene.
 
         With `lowpoly` (the default with `fast_render`), the frame comes from a render-only copy of
         the scene whose robot visual meshes are simplified (alter.envs.meshes), posed like the live
-        one: ~2x faster on llvmpipe; the simulation itself is untouched."""
+        one: ~2x faster on llvmpipe; the simulation itself is untouched. `hide` (geom ids, e.g.
+        `partner_geoms(agent)`) leaves those geoms out of this frame only (alpha 0 while the scene is
+        built, then restored; colours do not enter the physics)."""
         size = int(size or self.image_size)
         model, data = self.env.sim.model._model, self.env.sim.data._data
         if self.lowpoly:
@@ -173,8 +179,27 @@ class AlterEnv:
             model.vis.global_.offwidth = max(model.vis.global_.offwidth, size)
             model.vis.global_.offheight = max(model.vis.global_.offheight, size)
             renderer = self._renderers[size] = mujoco.Renderer(model, size, size)
-        renderer.update_scene(data, camera=camera, scene_option=self._scene_option)
+        hidden = np.asarray(hide, dtype=np.int64)
+        alpha = model.geom_rgba[hidden, 3].copy()
+        model.geom_rgba[hidden, 3] = 0.0  # MuJoCo leaves fully transparent geoms out of the scene
+        try:
+            renderer.update_scene(data, camera=camera, scene_option=self._scene_option)
+        finally:
+            model.geom_rgba[hidden, 3] = alpha
         return renderer.render()
+
+    def partner_geoms(self, agent: int) -> np.ndarray:
+        """Ids of the geoms of a two-arm agent's partner's objects (PARTNER_GEOM_PREFIXES): what
+        `render(..., hide=...)` leaves out so that the agent's camera shows its source scene's objects
+        only, as `observations.hide_partner_objects` does for its state (a diagnostic only)."""
+        if self.n_agents != 2 or agent not in PARTNER_GEOM_PREFIXES:
+            raise ValueError(f"agent {agent}: only the two-arm task's agents 0 and 1 have a partner")
+        model = self.env.sim.model._model
+        names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g) or "" for g in range(model.ngeom)]
+        return np.array(
+            [g for g, name in enumerate(names) if name.startswith(PARTNER_GEOM_PREFIXES[agent])],
+            dtype=np.int64,
+        )
 
     # --- simulator state ---------------------------------------------------------------------------
     def flat_state(self) -> np.ndarray:

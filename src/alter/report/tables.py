@@ -340,9 +340,9 @@ def ceiling_table(ceiling: dict) -> Table:
     return Table(
         name="ceiling",
         caption="TwoArmPlaceWipe without coordination head: the frozen base beside itself, beside the "
-        "scripted expert, and the experts together; 'partner hidden': that arm's state without the "
-        "partner's objects, as in its source scene (%; same coordination panel, sub-goals as in the "
-        "sub-goal table).",
+        "scripted expert, and the experts together; 'partner hidden': that arm's state (and camera "
+        "image, if it reads one) without the partner's objects, as in its source scene (%; same "
+        "coordination panel, sub-goals as in the sub-goal table).",
         columns=["Robot 0 (tray)", "Robot 1 (sponge)", *[title for _, title in SUBGOALS], "All (success)"],
         rows=rows,
         groups=None,
