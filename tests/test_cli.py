@@ -102,22 +102,6 @@ def test_defaults_show_as_typed_and_only_where_there_is_one(wide):
     assert "(default: next free index of method and task)" in " ".join(log.split())
 
 
-def test_the_cli_lists_of_names_are_the_librarys():
-    """alter.commands keeps copies (the library's lists import torch or robosuite)."""
-    import alter.envs
-    from alter import commands
-    from alter.envs import scene
-    from alter.methods import METHODS
-    from alter.models.sizing import SIZES
-    from alter.report.results import SOURCE_TASKS
-
-    assert commands.TASKS == alter.envs.TASKS
-    assert commands.SOURCE_TASKS == SOURCE_TASKS
-    assert commands.ROBOTS == scene.ROBOTS
-    assert tuple(METHODS) == commands.METHOD_NAMES
-    assert commands.SIZE_NAMES == SIZES
-
-
 def test_help_imports_neither_torch_nor_robosuite():
     script = """
 import contextlib, io, sys

@@ -27,10 +27,11 @@ from pathlib import Path
 
 from alter.errors import AlterError
 from alter.metrics import success_summary
+from alter.study import BASE, METHOD_NAMES
 
 COLUMNS = ("method", "task", "trial", "success", "duration_s", "timestamp", "operator", "note", "video")
 REQUIRED = ("method", "task", "trial", "success")
-METHODS = ("Base", "ALTER", "FS", "FT-mixed", "FT-multi")
+METHODS = (BASE, *METHOD_NAMES)  # what a trial log may name
 TASKS = ("coordination", "lid_removal", "lid_replacement", "bird_pick_place")
 BOOLEAN = {"yes": True, "no": False}
 

@@ -40,31 +40,9 @@ from alter.data.sampler import ChunkSampler, MixedSampler, Stream, read_streams
 from alter.errors import AlterError
 from alter.models import edm
 from alter.models.config import TrainConfig, _Config
+from alter.study import COLLAB_TASK, METHODS, PRIMARY_SIZE, Method
 
 COLLAB, REPLAY = 0, 1  # batch["source"]: which stream a row came from
-
-
-@dataclass(frozen=True)
-class Method:
-    """What distinguishes one adaptation method from another (nothing else does)."""
-
-    name: str
-    start: str  # "base+head": frozen base + fresh head; "base": the base's weights; "fresh": a new DiT
-    trains: str  # "head" or "all"
-    streams: tuple[str, ...]  # ("collab", "replay") or ("collab",)
-    loss: str  # "alter": L_coord + lambda_ret L_replay; "denoising": the plain EDM loss on every row
-
-    @property
-    def uses_replay(self) -> bool:
-        return "replay" in self.streams
-
-
-METHODS = {
-    "ALTER": Method("ALTER", "base+head", "head", ("collab", "replay"), "alter"),
-    "FS": Method("FS", "fresh", "all", ("collab", "replay"), "denoising"),
-    "FT-mixed": Method("FT-mixed", "base", "all", ("collab", "replay"), "denoising"),
-    "FT-multi": Method("FT-multi", "base", "all", ("collab",), "denoising"),
-}
 
 
 def get_method(name: str) -> Method:
@@ -83,7 +61,7 @@ class AdaptConfig(_Config):
     replay_batch: int = 64  # replay rows per step (methods with replay)
     checkpoint_every: int = 600
     log_every: int = 20
-    size: str = "L"  # head size of the main comparison (FS is matched to base + this head)
+    size: str = PRIMARY_SIZE  # head size of the main comparison (FS is matched to base + this head)
     lr: dict = field(default_factory=dict)  # method -> its peak lr; a method not named: train.lr
 
     def __post_init__(self) -> None:
@@ -409,7 +387,7 @@ def adapt(
             "adapt": {
                 "method": method.name,
                 "budget": budget,
-                "size": size if method.start != "base" else None,  # FT-* have no head to size
+                "size": size if method.has_head_size else None,  # FT-* have no head to size
                 "retention_weight": config.retention_weight if method.loss == "alter" else None,
                 "collab_batch": config.collab_batch,
                 "replay_batch": config.replay_batch if method.uses_replay else 0,
@@ -463,8 +441,8 @@ def synthetic_data(model, episodes: int = 8, length: int = 100, seed: int = 0) -
     collab = []
     for index, (first, second) in enumerate(pairs):
         name = f"collab:demo_{index}"
-        collab += [dataclasses.replace(first, task="place_wipe", episode=name, agent=0),
-                   dataclasses.replace(second, task="place_wipe", episode=name, agent=1)]  # fmt: skip
+        collab += [dataclasses.replace(first, task=COLLAB_TASK, episode=name, agent=0),
+                   dataclasses.replace(second, task=COLLAB_TASK, episode=name, agent=1)]  # fmt: skip
     replay = [dataclasses.replace(s, task="replay", episode=f"replay:demo_{i}")
               for i, s in enumerate(synthetic_streams(model, episodes, length, seed + 2))]  # fmt: skip
     return AdaptationData(collab, replay, "synthetic", ["synthetic"], [episodes])
@@ -473,7 +451,7 @@ def synthetic_data(model, episodes: int = 8, length: int = 100, seed: int = 0) -
 def benchmark_methods(
     scale: str,
     methods: Sequence[str] = tuple(METHODS),
-    size: str = "L",
+    size: str = PRIMARY_SIZE,
     steps: int = 20,
     threads: int | None = None,
     config: AdaptConfig | None = None,
@@ -483,9 +461,8 @@ def benchmark_methods(
     import tempfile
     import time
 
-    from alter.commands.policy import _scale_model
     from alter.models.config import get_scale
-    from alter.policy import build_policy
+    from alter.policy import build_policy, scale_model
     from alter.provenance import package_versions
     from alter.train import train
 
@@ -493,7 +470,7 @@ def benchmark_methods(
         torch.set_num_threads(threads)
     config = config or adapt_config(scale)
     scale_config = get_scale(scale)
-    model = _scale_model(scale)
+    model = scale_model(scale)
     data = synthetic_data(model)
     report: dict[str, Any] = {"scale": scale, "size": size, "threads": torch.get_num_threads(),
                               "adapt": config.to_dict(), "versions": package_versions(), "methods": {}}  # fmt: skip

@@ -31,16 +31,17 @@ from torch import Tensor, nn
 from alter.data.sampler import ACTION_DIM, LOW_DIM_KEYS, Normaliser
 from alter.errors import AlterError
 from alter.models import edm
-from alter.models.config import EvalConfig, ModelConfig, TrainConfig
+from alter.models.config import EvalConfig, ModelConfig, TrainConfig, get_scale
 from alter.models.dit import DiT, ObservationContext
 from alter.models.encoders import images_to_float, random_resized_crop
+from alter.study import ALTER, METHOD_NAMES
 
 if TYPE_CHECKING:
     from alter.models.residual import HeadConfig, HeadContext
 
 CHECKPOINT_FORMAT = "alter.diffusion_policy/1"
 ADAPTED_FORMAT = "alter.adapted_policy/1"
-POLICY_KINDS = ("base", "ALTER", "FS", "FT-mixed", "FT-multi")
+POLICY_KINDS = ("base", *METHOD_NAMES)
 
 
 class DiffusionPolicy(nn.Module):
@@ -259,7 +260,7 @@ class AdaptedPolicy(DiffusionPolicy):
     ):
         from alter.models.residual import CoordinationHead
 
-        super().__init__(model, sampling, kind="ALTER")
+        super().__init__(model, sampling, kind=ALTER)
         self.head_config = head
         self.head = CoordinationHead(model, head)
         self.base_reference = dict(base_reference or {})
@@ -543,6 +544,24 @@ def held_out_loss(
         "batches": batches,
         "rows": rows,
     }
+
+
+def scale_model(scale: str, state_dim: int | None = None, proprio_dim: int | None = None):
+    """The scale's ModelConfig with observation sizes filled (flags, else the env's layout)."""
+    model = get_scale(scale).model
+    changes = {}
+    if state_dim is not None:
+        changes["state_dim"] = state_dim
+    if proprio_dim is not None:
+        changes["proprio_dim"] = proprio_dim
+    model = model.replace(**changes)
+    needs = {"state_dim": "state" in model.obs_keys, "proprio_dim": "proprio" in model.obs_keys}
+    if any(needs[key] and getattr(model, key) == 0 for key in needs):
+        from alter.envs import PROPRIO_DIM, STATE_DIM
+
+        env_dims = {"state_dim": STATE_DIM, "proprio_dim": PROPRIO_DIM}
+        model = model.replace(**{k: env_dims[k] for k in needs if needs[k] and getattr(model, k) == 0})
+    return model
 
 
 def build_policy(

@@ -39,6 +39,7 @@ import torch
 from alter.io import with_checksum
 from alter.metrics import subgoal_summary
 from alter.models.config import EvalConfig
+from alter.study import COLLAB_TASK, ROBOT
 
 LOG = logging.getLogger("alter")
 
@@ -384,7 +385,7 @@ def evaluate_panel(
     out: str | os.PathLike | None = None,
     workers: int = 1,
     sampling: EvalConfig | None = None,
-    robot: str = "Kinova3",
+    robot: str = ROBOT,
     threads_per_worker: int = 1,
     make_env: EnvFactory | None = None,
     load_policy: PolicyLoader | None = None,
@@ -433,7 +434,7 @@ def evaluate_panel(
         raise AlterError(
             f"--hide-partner-objects {list(hide_partner)}: such a panel runs in one process (--workers 1)"
         )
-    if hide_partner and task != "place_wipe":
+    if hide_partner and task != COLLAB_TASK:
         raise AlterError(
             f"--hide-partner-objects {list(hide_partner)}: only the two-arm task (place_wipe) has a partner"
         )
@@ -657,7 +658,7 @@ def distill_replay(
     workers: int = 1,
     max_attempts: int = DISTILL_MAX_ATTEMPTS,
     fallback_failed: bool = False,
-    robot: str = "Kinova3",
+    robot: str = ROBOT,
     max_steps: int | None = None,
     threads_per_worker: int = 1,
     make_env: EnvFactory | None = None,
@@ -775,10 +776,10 @@ def select_checkpoint(
     episodes: int,
     panel_seed: int,
     out: str | os.PathLike | None = None,
-    task: str = "place_wipe",
+    task: str = COLLAB_TASK,
     workers: int = 1,
     sampling: EvalConfig | None = None,
-    robot: str = "Kinova3",
+    robot: str = ROBOT,
     make_env: EnvFactory | None = None,
     load_policy: PolicyLoader | None = None,
     progress: bool = True,

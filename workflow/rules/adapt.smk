@@ -7,7 +7,7 @@ rule distill_replay:
     log:
         f"{LOGS}/distill_replay_{{task}}.log",
     wildcard_constraints:
-        task="place_return|wipe_return",
+        task="|".join(SOURCE_TASKS),
     conda:
         "../envs/alter.yaml"
     threads: config["panels"]["workers"]
@@ -40,8 +40,8 @@ rule adapt:
     log:
         f"{LOGS}/adapt_{{method}}_{{size}}_{{budget}}.log",
     wildcard_constraints:
-        method="ALTER|FS|FT-mixed|FT-multi",
-        size="XS|S|M|L|full",
+        method="|".join(METHOD_NAMES),
+        size="|".join([*SIZES, FULL]),
         budget=r"\d+",
     conda:
         "../envs/alter.yaml"
@@ -84,7 +84,7 @@ rule select_checkpoint:
         robot=config["sim"]["robot"],
         workers=config["panels"]["workers"],
         batch=config["panels"]["selection_batch_episodes"],
-        max_steps=episode_cap("place_wipe"),
+        max_steps=episode_cap(COLLAB_TASK),
     shell:
         "alter select --run {params.run} --episodes {params.episodes} --seed {params.seed}"
         " --robot {params.robot} --workers {params.workers} --max-steps {params.max_steps}"
@@ -110,7 +110,7 @@ rule eval_coord:
         robot=config["sim"]["robot"],
         workers=config["panels"]["workers"],
         batch=config["panels"]["batch_episodes"],
-        max_steps=episode_cap("place_wipe"),
+        max_steps=episode_cap(COLLAB_TASK),
         panel_version=PANEL_VERSION,
     shell:
         "alter evaluate --policy {params.policy} --task place_wipe --episodes {params.episodes}"
@@ -128,7 +128,7 @@ rule eval_source:
     log:
         f"{LOGS}/eval_source_{{method}}_{{size}}_{{budget}}_{{task}}.log",
     wildcard_constraints:
-        task="place_return|wipe_return",
+        task="|".join(SOURCE_TASKS),
     conda:
         "../envs/alter.yaml"
     threads: config["panels"]["workers"]

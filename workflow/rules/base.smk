@@ -29,7 +29,7 @@ rule eval_base:
     log:
         f"{LOGS}/eval_base_{{task}}.log",
     wildcard_constraints:
-        task="place_return|wipe_return",
+        task="|".join(SOURCE_TASKS),
     conda:
         "../envs/alter.yaml"
     threads: config["panels"]["workers"]

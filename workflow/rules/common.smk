@@ -4,10 +4,20 @@ import json
 # in the demo / replay rules' and the eval rules' params: a new layout or panel format reruns them
 from alter.data.layout import DATA_VERSION, PANEL_VERSION
 
-# alter.envs.scene.EPISODE_CAP, not imported: building the DAG must not load robosuite
-PAPER_EPISODE_CAP = 1800
+# the study's names (tasks, methods, sizes, run folders): alter.study, which loads neither robosuite nor torch
+from alter.study import (
+    COLLAB_TASK,
+    FULL,
+    METHOD_NAMES,
+    METHODS,
+    PAPER_EPISODE_CAP,
+    RUN_PICKERS,
+    SIZES,
+    SOURCE_TASKS,
+    ablation_runs,
+    primary_runs,
+)
 
-SOURCE_TASKS = ["place_return", "wipe_return"]
 # The ceiling diagnostic's panels: the `alter evaluate` options that hand arms to the scripted expert
 # and hide the partner's objects from the base's arms (names as in alter.report.tables.CEILING_PANELS).
 CEILING_PARTNERS = {
@@ -20,16 +30,6 @@ CEILING_PARTNERS = {
     "expert0_hidden": "--expert-agents 0 --hide-partner-objects 1",
 }
 
-# Settings an adaptation run of each method does not read (so changing them leaves its runs alone).
-IGNORED_BY = {
-    "ALTER": set(),
-    "FS": {"retention_weight"},
-    "FT-mixed": {"retention_weight"},
-    "FT-multi": {"retention_weight", "replay_batch"},
-}
-# Keys of the adapt section that pick runs or feed other rules, not the training of one run.
-RUN_PICKERS = {"size", "sizes", "ablation_budget", "budgets", "methods", "replay"}
-
 
 def settings(*sections):
     """The named config sections as one JSON string: a rule parameter, so that Snakemake reruns a job
@@ -39,8 +39,8 @@ def settings(*sections):
 
 
 def adapt_settings(wildcards):
-    """The adapt settings one method's training reads (see IGNORED_BY)."""
-    ignored = RUN_PICKERS | IGNORED_BY[wildcards.method]
+    """The adapt settings one method's training reads (alter.study.Method.ignored_settings)."""
+    ignored = RUN_PICKERS | METHODS[wildcards.method].ignored_settings()
     section = {k: v for k, v in config["adapt"].items() if k not in ignored}
     # only this method's own learning rate (adapt.lr maps methods to rates), and none when unset
     rate = section.pop("lr", {}).get(wildcards.method)
@@ -60,34 +60,21 @@ def ceiling_cap():
     return config["eval"]["max_steps"] or PAPER_EPISODE_CAP
 
 
-# Adaptation runs: {method}/{size}/{budget}. ALTER and FS carry a head size (FS is matched to base +
-# head); the fine-tuning baselines have none ("full"). The primary study trains every method at
-# every budget with the main head size; the ablation adds ALTER and its matched FS at the other
-# sizes at the ablation budget.
+# Adaptation runs: {method}/{size}/{budget} (alter.study.run_id). The primary study trains every
+# method at every budget with the main head size; the ablation adds ALTER and its matched FS at the
+# other sizes at the ablation budget.
 ADAPT = config["adapt"]
-
-
-def run_size(method, size):
-    return size if method in ("ALTER", "FS") else "full"
-
-
-PRIMARY_RUNS = [
-    f"{method}/{run_size(method, ADAPT['size'])}/{budget}"
-    for method in ADAPT["methods"]
-    for budget in ADAPT["budgets"]
-]
-ABLATION_RUNS = [
-    f"{method}/{size}/{ADAPT['ablation_budget']}"
-    for method in ("ALTER", "FS")
-    if method in ADAPT["methods"]
-    for size in ADAPT["sizes"]
-    if size != ADAPT["size"]
-]
+PRIMARY_RUNS = primary_runs(ADAPT["methods"], ADAPT["budgets"], ADAPT["size"])
+ABLATION_RUNS = ablation_runs(
+    ADAPT["methods"], ADAPT["sizes"], ADAPT["ablation_budget"], ADAPT["size"]
+)
 RUNS = PRIMARY_RUNS + ABLATION_RUNS
+# the evaluation files of each run (results/SCALE/eval/RUN/PANEL.json)
+RUN_PANELS = ["coordination", "selection", *(f"source_{task}" for task in SOURCE_TASKS)]
 
 
 def replay_inputs(wildcards):
-    """Replay files of a run: none for FT-multi (two-arm demos only)."""
-    if wildcards.method == "FT-multi":
+    """Replay files of a run: none for a method without the replay stream (FT-multi)."""
+    if not METHODS[wildcards.method].uses_replay:
         return []
     return expand(f"data/replay/{SCALE}/{{task}}.hdf5", task=SOURCE_TASKS)

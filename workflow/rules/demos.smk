@@ -5,7 +5,7 @@ rule expert_demos:
     log:
         f"{LOGS}/expert_demos_{{task}}.log",
     wildcard_constraints:
-        task="place_return|wipe_return",
+        task="|".join(SOURCE_TASKS),
     conda:
         "../envs/alter.yaml"
     params:
@@ -42,7 +42,7 @@ rule collab_demos:
         obs=",".join(config["sim"]["obs"]),
         image_size=config["sim"]["image_size"],
         robot=config["sim"]["robot"],
-        max_steps=config["sim"]["max_steps"]["place_wipe"],
+        max_steps=config["sim"]["max_steps"][COLLAB_TASK],
         pace=(
             f"--pace {config['demos']['collab_pace'][0]} {config['demos']['collab_pace'][1]}"
             if config["demos"]["collab_pace"]

@@ -1,5 +1,23 @@
 # `snakemake --report FILE.html` collects the outputs flagged with report() below (captions in
 # workflow/report/); `make report` writes results/SCALE/report.html.
+# The files the tables, the figures and the metrics read (report_inputs picks each rule's).
+REPORT_INPUTS = {
+    "hardware": f"{RESULTS}/eval/hardware/summary.json",
+    "reference": "data/reference/paper.csv",
+    "runs": expand(
+        f"{RESULTS}/eval/{{run}}/{{panel}}.json", run=RUNS, panel=RUN_PANELS
+    ),
+    "base": expand(f"{RESULTS}/eval/base/source_{{task}}.json", task=SOURCE_TASKS),
+    "ceiling": expand(
+        f"{RESULTS}/eval/ceiling/{{partner}}.json", partner=CEILING_PARTNERS
+    ),
+}
+
+
+def report_inputs(*names):
+    return {name: REPORT_INPUTS[name] for name in names}
+
+
 TABLES = ["hardware", "coordination", "subgoals", "retention", "head_size", "ceiling"]
 FIGURES = ["hardware", "coordination", "retention", "head_size", "learning_curves"]
 
@@ -7,22 +25,7 @@ FIGURES = ["hardware", "coordination", "retention", "head_size", "learning_curve
 rule tables:
     """The paper's tables as booktabs .tex and .csv, from the results JSON files only."""
     input:
-        hardware=f"{RESULTS}/eval/hardware/summary.json",
-        reference="data/reference/paper.csv",
-        runs=expand(
-            f"{RESULTS}/eval/{{run}}/{{panel}}.json",
-            run=RUNS,
-            panel=[
-                "coordination",
-                "selection",
-                "source_place_return",
-                "source_wipe_return",
-            ],
-        ),
-        base=expand(f"{RESULTS}/eval/base/source_{{task}}.json", task=SOURCE_TASKS),
-        ceiling=expand(
-            f"{RESULTS}/eval/ceiling/{{partner}}.json", partner=CEILING_PARTNERS
-        ),
+        **report_inputs("hardware", "reference", "runs", "base", "ceiling"),
     output:
         report(
             expand(f"{RESULTS}/tables/{{table}}.csv", table=TABLES),
@@ -52,19 +55,7 @@ rule tables:
 rule figures:
     """The paper's figures as PDF and PNG (byte-identical on rerun)."""
     input:
-        hardware=f"{RESULTS}/eval/hardware/summary.json",
-        reference="data/reference/paper.csv",
-        runs=expand(
-            f"{RESULTS}/eval/{{run}}/{{panel}}.json",
-            run=RUNS,
-            panel=[
-                "coordination",
-                "selection",
-                "source_place_return",
-                "source_wipe_return",
-            ],
-        ),
-        base=expand(f"{RESULTS}/eval/base/source_{{task}}.json", task=SOURCE_TASKS),
+        **report_inputs("hardware", "reference", "runs", "base"),
     output:
         [
             report(
@@ -125,10 +116,7 @@ rule metrics:
     """Key success rates, one flat JSON per panel (what `dvc metrics show` and `dvc metrics diff` report;
     git tracks the folder) and all of them in one file for the HTML report."""
     input:
-        hardware=f"{RESULTS}/eval/hardware/summary.json",
-        runs=rules.tables.input.runs,
-        base=rules.tables.input.base,
-        ceiling=rules.tables.input.ceiling,
+        **report_inputs("hardware", "runs", "base", "ceiling"),
     output:
         panels=directory(f"{RESULTS}/metrics"),
         summary=report(

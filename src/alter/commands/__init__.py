@@ -6,14 +6,11 @@ Every parser a module adds needs a `description` (its help page's first sentence
 
 import argparse
 
-# The names the options offer as choices. The library's own lists live in modules that take seconds
-# to import (alter.envs: robosuite; alter.methods and alter.models.sizing: torch), and `alter --help`
-# must stay fast: these are copies, and tests/test_cli.py checks that they equal the library's.
-TASKS = ("place_return", "wipe_return", "place_wipe")  # alter.envs.TASKS
-SOURCE_TASKS = ("place_return", "wipe_return")  # the single-arm tasks (alter.report.results.SOURCE_TASKS)
-ROBOTS = ("Kinova3", "XArm7")  # alter.envs.scene.ROBOTS
-METHOD_NAMES = ("ALTER", "FS", "FT-mixed", "FT-multi")  # alter.methods.METHODS
-SIZE_NAMES = ("XS", "S", "M", "L")  # coordination-head sizes (alter.models.sizing.SIZES)
+# The names the options offer as choices and their defaults: alter.study, which imports neither
+# robosuite nor torch, so `alter --help` stays fast.
+from alter.study import COLLAB_TASK, METHOD_NAMES, PRIMARY_SIZE, ROBOT, ROBOTS, SIZES, SOURCE_TASKS, TASKS
+
+__all__ = ["COLLAB_TASK", "METHOD_NAMES", "PRIMARY_SIZE", "ROBOT", "ROBOTS", "SIZES", "SOURCE_TASKS", "TASKS"]
 
 
 def bench_group(subparsers: argparse._SubParsersAction) -> argparse._SubParsersAction:

@@ -126,9 +126,12 @@ def bench_adapt(args: argparse.Namespace) -> int:
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     from alter.commands import (
+        COLLAB_TASK,
         METHOD_NAMES,
+        PRIMARY_SIZE,
+        ROBOT,
         ROBOTS,
-        SIZE_NAMES,
+        SIZES,
         SOURCE_TASKS,
         TASKS,
         add_restart_flag,
@@ -156,7 +159,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--replay", nargs="+", metavar="FILE.hdf5",
                         help="policy-distilled replay files; B episodes in all, split evenly (ignored by FT-multi)")  # fmt: skip
     parser.add_argument(
-        "--size", choices=SIZE_NAMES, help="head size (ALTER; FS is matched to it); default adapt.size"
+        "--size", choices=SIZES, help="head size (ALTER; FS is matched to it); default adapt.size"
     )
     add_scale_arguments(parser)
     parser.add_argument("--out", required=True, metavar="DIR", help="the run folder")
@@ -186,7 +189,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         action="store_true",
         help="when a slot fails --max-attempts times, keep its last rollout instead of stopping",
     )
-    parser.add_argument("--robot", default="Kinova3", choices=ROBOTS, help="the arm model")
+    parser.add_argument("--robot", default=ROBOT, choices=ROBOTS, help="the arm model")
     parser.add_argument("--max-steps", type=int, help="episode cap (default: the env's)")
     parser.set_defaults(func=distill)
 
@@ -201,9 +204,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--seed", type=int, required=True, help="selection panel seed")
     parser.add_argument("--out", required=True, metavar="FILE.json")
     parser.add_argument("--export", metavar="DIR", help="write the chosen policy here (self-contained)")
-    parser.add_argument("--task", default="place_wipe", choices=TASKS, help="the selection panel's task")
+    parser.add_argument("--task", default=COLLAB_TASK, choices=TASKS, help="the selection panel's task")
     parser.add_argument("--workers", type=int, default=1, help="parallel episode processes")
-    parser.add_argument("--robot", default="Kinova3", choices=ROBOTS, help="the arm model")
+    parser.add_argument("--robot", default=ROBOT, choices=ROBOTS, help="the arm model")
     parser.add_argument("--max-steps", type=int, help="override the episode cap")
     parser.add_argument("--sampler-steps", type=int, help="override eval.steps")
     parser.add_argument(
@@ -225,7 +228,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--scale", default="default", choices=list(SCALES))
     parser.add_argument("--methods", nargs="+", default=list(METHOD_NAMES), choices=METHOD_NAMES)
     parser.add_argument(
-        "--size", default="L", choices=SIZE_NAMES, help="ALTER's head size (FS matched to it)"
+        "--size", default=PRIMARY_SIZE, choices=SIZES, help="ALTER's head size (FS matched to it)"
     )
     parser.add_argument("--steps", type=int, default=20, help="timed steps per method")
     parser.add_argument("--threads", type=int, default=2, help="torch threads")

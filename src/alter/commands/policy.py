@@ -10,34 +10,15 @@ import argparse
 import json
 import sys
 
-from alter.commands import ROBOTS, SIZE_NAMES, TASKS, add_restart_flag, add_scale_arguments, bench_group
-
-
-def _scale_model(scale: str, state_dim: int | None = None, proprio_dim: int | None = None):
-    """The scale's ModelConfig with observation sizes filled (flags, else the env's layout)."""
-    from alter.models.config import get_scale
-
-    model = get_scale(scale).model
-    changes = {}
-    if state_dim is not None:
-        changes["state_dim"] = state_dim
-    if proprio_dim is not None:
-        changes["proprio_dim"] = proprio_dim
-    model = model.replace(**changes)
-    needs = {"state_dim": "state" in model.obs_keys, "proprio_dim": "proprio" in model.obs_keys}
-    if any(needs[key] and getattr(model, key) == 0 for key in needs):
-        from alter.envs import PROPRIO_DIM, STATE_DIM
-
-        env_dims = {"state_dim": STATE_DIM, "proprio_dim": PROPRIO_DIM}
-        model = model.replace(**{k: env_dims[k] for k in needs if needs[k] and getattr(model, k) == 0})
-    return model
+from alter.commands import ROBOT, ROBOTS, SIZES, TASKS, add_restart_flag, add_scale_arguments, bench_group
 
 
 def params(args: argparse.Namespace) -> int:
     from alter.models.dit import DiT, parameter_breakdown
     from alter.models.sizing import sizes_report
+    from alter.policy import scale_model
 
-    model = _scale_model(args.scale, args.state_dim, args.proprio_dim)
+    model = scale_model(args.scale, args.state_dim, args.proprio_dim)
     counts = parameter_breakdown(DiT(model))
     report = {
         "scale": args.scale,
@@ -158,14 +139,14 @@ def bench_policy(args: argparse.Namespace) -> int:
         "paper": (args.paper_steps, args.paper_batch),
         "smoke": (10, None),
     }
-    from alter.policy import benchmark
+    from alter.policy import benchmark, scale_model
 
     for name in args.scales:
         scale = get_scale(name)
         steps, batch = plan.get(name, (args.default_steps, None))
         batch = batch or scale.train.batch_size
         with stage(f"bench {name}: {args.repeats} x ({steps} training steps of batch {batch}, inference)"):
-            model = _scale_model(name)
+            model = scale_model(name)
             runs = []
             for _ in range(args.repeats):
                 runs.append(benchmark(model, scale.train, scale.eval, steps, batch, threads=args.threads,
@@ -319,7 +300,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--batch-episodes", type=int, default=1,
         help="run fixed groups of K episodes in lockstep, one batched policy call per round (1 = one at a time)",
     )  # fmt: skip
-    parser.add_argument("--robot", default="Kinova3", choices=ROBOTS, help="the arm model")
+    parser.add_argument("--robot", default=ROBOT, choices=ROBOTS, help="the arm model")
     parser.add_argument("--sampler", choices=("heun", "euler"), help="override the checkpoint's eval.sampler")
     parser.add_argument("--sampler-steps", type=int, help="override eval.steps")
     parser.add_argument("--replan-every", type=int, help="override eval.replan_every")
@@ -402,7 +383,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--paper-steps", type=int, default=3, help="timed training steps at paper size")
     parser.add_argument("--paper-batch", type=int, default=16, help="batch at paper size (CPU)")
     parser.add_argument(
-        "--head-sizes", nargs="*", default=["XS", "L"], choices=list(SIZE_NAMES),
+        "--head-sizes", nargs="*", default=[SIZES[0], SIZES[-1]], choices=list(SIZES),
         help="also time ALTER with a coordination head of these sizes (none: base only)",
     )  # fmt: skip
     parser.set_defaults(func=bench_policy)

@@ -81,7 +81,7 @@ def paper(args: argparse.Namespace) -> int:
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    from alter.commands import SIZE_NAMES
+    from alter.commands import PRIMARY_SIZE, SIZES
 
     for name, func, what, description in (
         ("tables", tables, "booktabs .tex + .csv",
@@ -101,7 +101,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         parser.add_argument("--runs", nargs="*", default=[], metavar="METHOD/SIZE/BUDGET",
                             help="adaptation runs to tabulate (the pipeline's list)")  # fmt: skip
         parser.add_argument(
-            "--primary-size", default="L", choices=SIZE_NAMES, help="head size of the main study"
+            "--primary-size", default=PRIMARY_SIZE, choices=SIZES, help="head size of the main study"
         )
         parser.add_argument("--ablation-budget", type=int, default=20, help="budget of the head-size study")
         parser.add_argument("--out", required=True, help="output folder")

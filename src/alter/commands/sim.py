@@ -5,7 +5,7 @@ import argparse
 import json
 import sys
 
-from alter.commands import ROBOTS, TASKS, bench_group
+from alter.commands import COLLAB_TASK, ROBOT, ROBOTS, TASKS, bench_group
 
 MAX_ATTEMPTS = 10  # per episode slot before `alter demos` gives up on the expert
 
@@ -44,7 +44,7 @@ def demos(args: argparse.Namespace) -> int:
         )
     pace = args.pace
     if pace is not None:
-        if args.task != "place_wipe":
+        if args.task != COLLAB_TASK:
             raise AlterError(
                 f"--pace: only the two-arm task (place_wipe) has arms that wait, not {args.task}"
             )
@@ -175,7 +175,7 @@ def video(args: argparse.Namespace) -> int:
     meta = validate(args.demo)
     demo = read_demo(args.demo, args.index)
     attrs = demo["attrs"]
-    env = envs.make(meta["task"], robot=meta.get("robot", "Kinova3"), max_steps=meta.get("max_steps"))
+    env = envs.make(meta["task"], robot=meta.get("robot", ROBOT), max_steps=meta.get("max_steps"))
     try:
         env.reset(seed=attrs["seed"], mode=attrs["mode_index"])
         if not np.allclose(env.flat_state(), demo["states"][0]):
@@ -234,7 +234,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--out", required=True, help="output .hdf5 (written atomically)")
     parser.add_argument("--obs", default="state", help="'state' or 'state,rgb'")
     parser.add_argument("--image-size", type=int, default=84, help="camera image size in pixels (with rgb)")
-    parser.add_argument("--robot", default="Kinova3", choices=ROBOTS, help="the arm model")
+    parser.add_argument("--robot", default=ROBOT, choices=ROBOTS, help="the arm model")
     parser.add_argument("--max-steps", type=int, default=None, help="episode cap (default: 1800)")
     parser.add_argument(
         "--action-noise",
@@ -277,7 +277,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--task", required=True, choices=TASKS)
     parser.add_argument("--episodes", type=int, default=60, help="episodes in all, spread over the modes")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--robot", default="Kinova3", choices=ROBOTS, help="the arm model")
+    parser.add_argument("--robot", default=ROBOT, choices=ROBOTS, help="the arm model")
     parser.add_argument("--max-steps", type=int, default=None, help="episode cap (default: 1800)")
     parser.add_argument("--out", default=None, help="also write the JSON here")
     parser.set_defaults(func=experts)
@@ -303,7 +303,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "and reset times, and the bound that physics alone sets, as JSON.",
     )
     parser.add_argument("--out", default="results/bench/sim.json")
-    parser.add_argument("--robot", default="Kinova3", choices=ROBOTS, help="the arm model")
+    parser.add_argument("--robot", default=ROBOT, choices=ROBOTS, help="the arm model")
     parser.add_argument("--tasks", nargs="+", default=list(TASKS), choices=TASKS)
     parser.add_argument("--steps", type=int, default=200, help="env steps timed per measurement")
     parser.add_argument("--image-size", type=int, default=84, help="rendered frame size in pixels")

@@ -16,6 +16,8 @@ PANEL_VERSION does the same for the evaluation rules, RESULTS_VERSION for the ha
 This module imports nothing heavy: the Snakefile reads it when it builds the DAG.
 """
 
+from alter.study import COLLAB_TASK, PLACE_RETURN, WIPE_RETURN
+
 DATA_REVISION = 3
 LAYOUT_FINGERPRINT = "7c6f0680"  # format version 2: checksums on every dataset and group
 DATA_VERSION = f"r{DATA_REVISION}-{LAYOUT_FINGERPRINT}"
@@ -31,9 +33,9 @@ PANEL_FIELDS = (
 )  # fmt: skip
 EPISODE_FIELDS = ("index", "length", "mode", "plans", "seed", "subgoals", "success", "wall_s")
 SUBGOALS = {
-    "place_return": ("tray_error_cm", "tray_home", "tray_lifted"),
-    "wipe_return": ("coverage", "sponge_home", "sponge_lifted", "wiped"),
-    "place_wipe": (
+    PLACE_RETURN: ("tray_error_cm", "tray_home", "tray_lifted"),
+    WIPE_RETURN: ("coverage", "sponge_home", "sponge_lifted", "wiped"),
+    COLLAB_TASK: (
         "coverage", "sponge_home", "sponge_lifted", "tray_cleared", "tray_error_cm", "tray_home", "tray_lifted",
         "wiped",
     ),

@@ -59,13 +59,12 @@ logging.getLogger("robosuite_logs").addFilter(_DropImportNoise())
 from alter.envs.observations import PROPRIO_DIM, STATE_DIM, STATE_FIELDS  # noqa: E402
 from alter.envs.tasks import ENV_CLASSES, PlaceReturn, TwoArmPlaceWipe, WipeReturn  # noqa: E402
 from alter.envs.wrapper import AlterEnv  # noqa: E402
-
-TASKS = ("place_return", "wipe_return", "place_wipe")
+from alter.study import ROBOT, TASKS  # noqa: E402
 
 
 def make(
     task: str,
-    robot: str = "Kinova3",
+    robot: str = ROBOT,
     obs=("state",),
     image_size: int = 84,
     seed: int | None = None,

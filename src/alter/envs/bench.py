@@ -18,6 +18,7 @@ from robosuite import macros
 from alter.envs import TASKS, make, scene
 from alter.experts import make_expert
 from alter.provenance import package_versions
+from alter.study import COLLAB_TASK, PLACE_RETURN, ROBOT, WIPE_RETURN
 
 SUBSTEPS = round(1.0 / scene.CONTROL_FREQ / macros.SIMULATION_TIMESTEP)
 
@@ -122,9 +123,7 @@ def benchmark_task(task: str, robot: str, steps: int, image_size: int) -> dict:
     return out
 
 
-def benchmark(
-    robot: str = "Kinova3", tasks=TASKS, steps: int = 200, image_size: int = scene.IMAGE_SIZE
-) -> dict:
+def benchmark(robot: str = ROBOT, tasks=TASKS, steps: int = 200, image_size: int = scene.IMAGE_SIZE) -> dict:
     start = time.perf_counter()
     report = {
         "robot": robot,
@@ -143,7 +142,7 @@ def benchmark(
     return report
 
 
-SAMPLE_FRAME_STEPS = {"place_return": 20, "wipe_return": 20, "place_wipe": 110}
+SAMPLE_FRAME_STEPS = {PLACE_RETURN: 20, WIPE_RETURN: 20, COLLAB_TASK: 110}
 
 
 def _expert_mid_episode(task: str, steps: int, robot: str, **make_kwargs):
@@ -157,7 +156,7 @@ def _expert_mid_episode(task: str, steps: int, robot: str, **make_kwargs):
     return env
 
 
-def write_sample_frames(out_dir, size: int = 256, robot: str = "Kinova3") -> list[str]:
+def write_sample_frames(out_dir, size: int = 256, robot: str = ROBOT) -> list[str]:
     """One PNG per task and shoulder camera, mid-episode (expert driving): docs/frames/."""
     from pathlib import Path
 
@@ -179,7 +178,7 @@ def write_sample_frames(out_dir, size: int = 256, robot: str = "Kinova3") -> lis
     return written
 
 
-def write_render_comparison(out_dir, size: int = 128, robot: str = "Kinova3") -> list[str]:
+def write_render_comparison(out_dir, size: int = 128, robot: str = ROBOT) -> list[str]:
     """One PNG per task: agent 0's shoulder frame from the stock scene, the fast scene with the
     arms' full meshes, and the fast scene as rendered (low-poly arms), side by side, same state."""
     from pathlib import Path

@@ -8,6 +8,8 @@ that tests can check them on constructed states.
 
 import numpy as np
 
+from alter.study import COLLAB_TASK, PAPER_EPISODE_CAP, PLACE_RETURN, ROBOTS, WIPE_RETURN
+
 # --- table -------------------------------------------------------------------------------------------
 TABLE_FULL_SIZE = (0.95, 1.4, 0.05)  # x, y, z (m)
 TABLE_TOP_Z = 0.8
@@ -25,10 +27,9 @@ BASE_Z = 0.912  # height of the arm's base frame (robosuite's default with its p
 BASE_POS = (np.array((0.0, -BASE_DISTANCE, BASE_Z)), np.array((0.0, BASE_DISTANCE, BASE_Z)))
 BASE_YAW = (np.pi / 2, -np.pi / 2)
 PEDESTAL_RADIUS = 0.09  # plain visual cylinder standing in for robosuite's pedestal meshes
-ROBOTS = ("Kinova3", "XArm7")
 # Gripper per robot. robosuite's Kinova3 default, the Robotiq 85, stops half closed (its inner
 # fingers collide with their knuckles; the pads stay 6 cm apart), so it cannot pinch the 12 mm bar.
-GRIPPERS = {"Kinova3": "PandaGripper", "XArm7": "default"}
+GRIPPERS = dict(zip(ROBOTS, ("PandaGripper", "default"), strict=True))  # Kinova3, XArm7
 
 # --- handled tray ("handle cube") -----------------------------------------------------------------
 TRAY_BASE_HALF = (0.05, 0.05, 0.02)
@@ -76,7 +77,7 @@ REST_HEIGHT_TOL = 0.005
 
 # --- control and episodes -------------------------------------------------------------------------
 CONTROL_FREQ = 20  # Hz; robosuite's physics timestep is 2 ms, so 25 substeps per env step
-EPISODE_CAP = 1800  # the paper's hard cutoff (env steps)
+EPISODE_CAP = PAPER_EPISODE_CAP  # the paper's hard cutoff (env steps)
 
 # --- cameras ---------------------------------------------------------------------------------------
 SHOULDER_OFFSET = (0.3, 0.0, 1.0)  # in the robot's base frame
@@ -89,7 +90,7 @@ TWO_ARM_MODES = ("pad0_side0", "pad0_side1", "pad1_side0", "pad1_side1")
 PLACE_MODES = ("forward_pad0", "forward_pad1", "backward_pad0", "backward_pad1")
 WIPE_MODES = ("side0", "side1")
 # each task's modes (the env classes' MODES, tests/test_envs.py), readable without robosuite
-TASK_MODES = {"place_wipe": TWO_ARM_MODES, "place_return": PLACE_MODES, "wipe_return": WIPE_MODES}
+TASK_MODES = {COLLAB_TASK: TWO_ARM_MODES, PLACE_RETURN: PLACE_MODES, WIPE_RETURN: WIPE_MODES}
 
 
 def table_point(offset_xy, z=TABLE_TOP_Z) -> np.ndarray:

@@ -17,6 +17,7 @@ from robosuite.models.tasks import ManipulationTask
 
 from alter.envs import models, scene
 from alter.envs.control import ArmTorques, full_mass_matrix
+from alter.study import COLLAB_TASK, PLACE_RETURN, ROBOT, WIPE_RETURN
 
 logging.getLogger("robosuite_logs").setLevel(logging.WARNING)  # one INFO line per controller load otherwise
 
@@ -34,7 +35,7 @@ class AlterScene:
 
     def __init__(
         self,
-        robot="Kinova3",
+        robot=ROBOT,
         control_freq=scene.CONTROL_FREQ,
         horizon=scene.EPISODE_CAP,
         fast_render=True,
@@ -121,20 +122,20 @@ class AlterScene:
     @property
     def target_pad(self) -> int:
         """Destination pad the tray visits in this mode (tray tasks only)."""
-        return self.mode % 2 if self.TASK == "place_return" else self.mode // 2
+        return self.mode % 2 if self.TASK == PLACE_RETURN else self.mode // 2
 
     @property
     def tray_returns(self) -> bool:
         """The tray's goal is now the return pad: place-return's backward modes from the start; the
         two-arm task once robot 0 has set the tray down on its waiting pad (update_tray_goal)."""
-        if self.TASK == "place_return":
+        if self.TASK == PLACE_RETURN:
             return self.mode >= 2
         return self.tray_parked
 
     def update_tray_goal(self) -> None:
         """Latch `tray_parked` when the two-arm task's tray first rests on its waiting pad, and redraw
         the pads then (called after every step and by AlterEnv.replay_state)."""
-        if self.TASK != "place_wipe" or self.tray_parked:
+        if self.TASK != COLLAB_TASK or self.tray_parked:
             return
         pad = scene.table_point(scene.DEST_PAD_OFFSETS[self.target_pad])
         if scene.tray_on(self.tray_pos(), pad, scene.DEST_PAD_HALF):
@@ -304,7 +305,7 @@ def _fingerpad_geoms(model, gripper) -> tuple[int, int]:
 class TwoArmPlaceWipe(AlterScene, TwoArmEnv):
     """Robot 0 parks the tray on a waiting pad and returns it; robot 1 wipes the dirt under it."""
 
-    TASK = "place_wipe"
+    TASK = COLLAB_TASK
     MODES = scene.TWO_ARM_MODES
     SLOTS = (0, 1)
     HAS_TRAY = True
@@ -320,7 +321,7 @@ class TwoArmPlaceWipe(AlterScene, TwoArmEnv):
 class PlaceReturn(AlterScene, ManipulationEnv):
     """Source task in robot 0's slot: tray from the centre to a pad (forward) or back (backward)."""
 
-    TASK = "place_return"
+    TASK = PLACE_RETURN
     MODES = scene.PLACE_MODES
     SLOTS = (0,)
     HAS_TRAY = True
@@ -338,7 +339,7 @@ class PlaceReturn(AlterScene, ManipulationEnv):
 class WipeReturn(AlterScene, ManipulationEnv):
     """Source task in robot 1's slot: pick the sponge, wipe the dirt, put the sponge on its pad."""
 
-    TASK = "wipe_return"
+    TASK = WIPE_RETURN
     MODES = scene.WIPE_MODES
     SLOTS = (1,)
     HAS_SPONGE = True

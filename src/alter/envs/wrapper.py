@@ -7,6 +7,7 @@ from alter.envs import meshes, observations, scene
 from alter.envs.models import shoulder_camera_name
 from alter.envs.tasks import ENV_CLASSES
 from alter.errors import AlterError
+from alter.study import ROBOT
 
 OBS_KEYS = ("state", "rgb")
 FRONT_CAMERA = "frontview"
@@ -41,7 +42,7 @@ class AlterEnv:
     def __init__(
         self,
         task: str,
-        robot: str = "Kinova3",
+        robot: str = ROBOT,
         obs=("state",),
         image_size: int = scene.IMAGE_SIZE,
         seed: int | None = None,

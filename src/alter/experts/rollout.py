@@ -7,6 +7,7 @@ import numpy as np
 from alter.envs import scene
 from alter.experts.motion import CLOSE, OPEN
 from alter.experts.scripts import SPONGE_CLEAR, make_expert
+from alter.study import COLLAB_TASK
 
 
 class CoordinationTimer:
@@ -114,7 +115,7 @@ def run_episode(
     obs = env.reset(seed=seed, mode=mode)
     expert.reset()
     ep = Episode(task=env.task, mode=env.mode, mode_name=env.mode_name, seed=env.seed, success=False)
-    timer = CoordinationTimer() if env.task == "place_wipe" else None
+    timer = CoordinationTimer() if env.task == COLLAB_TASK else None
     done = False
     while not done:
         actions = expert.act()

@@ -14,6 +14,7 @@ import numpy as np
 
 from alter.envs import scene
 from alter.experts.motion import CLOSE, OPEN, ArmScript, Phase
+from alter.study import COLLAB_TASK, PLACE_RETURN, WIPE_RETURN
 
 UP = np.array((0.0, 0.0, 1.0))
 BAR_ABOVE_BASE = scene.TRAY_BAR_Z - scene.TRAY_REST_Z  # bar centre above the tray's base centre
@@ -302,7 +303,7 @@ class PlaceWipeExpert(Expert):
         )
 
 
-EXPERTS = {"place_return": PlaceReturnExpert, "wipe_return": WipeReturnExpert, "place_wipe": PlaceWipeExpert}
+EXPERTS = {PLACE_RETURN: PlaceReturnExpert, WIPE_RETURN: WipeReturnExpert, COLLAB_TASK: PlaceWipeExpert}
 
 
 def make_expert(env) -> Expert:

@@ -46,22 +46,24 @@ from torch import nn
 from alter.errors import AlterError
 from alter.models.config import ModelConfig
 from alter.models.residual import CoordinationHead, HeadConfig
+from alter.study import SIZES
 
-SIZES = ("XS", "S", "M", "L")
 FS_TOLERANCE = 1.3e-5  # 0.0013 %
 HEAD_TOLERANCE = 5e-3  # 0.5 %
 
 # trainable and total parameters of the published heads (paper Table 3 and its released counts)
-PAPER_HEAD_PARAMETERS = {
-    "XS": {"trainable": 435_000, "total": 17_881_000},
-    "S": {"trainable": 1_630_000, "total": 19_077_000},
-    "M": {"trainable": 3_369_000, "total": 20_815_000},
-    "L": {"trainable": 7_400_000, "total": 24_846_000},
-}
+PAPER_HEAD_PARAMETERS = dict(zip(SIZES, (  # XS, S, M, L
+    {"trainable": 435_000, "total": 17_881_000},
+    {"trainable": 1_630_000, "total": 19_077_000},
+    {"trainable": 3_369_000, "total": 20_815_000},
+    {"trainable": 7_400_000, "total": 24_846_000},
+), strict=True))  # fmt: skip
 
 PAPER_SIDE_CNN = (32, 64, 96, 128)
 # (d_model, depth, ff_dim) per size at the paper configuration (base d_model 256, depth 3, ResNet width 64)
-PAPER_HEAD_SHAPES = {"XS": (36, 6, 146), "S": (64, 13, 255), "M": (96, 13, 384), "L": (128, 17, 512)}
+PAPER_HEAD_SHAPES = dict(
+    zip(SIZES, ((36, 6, 146), (64, 13, 255), (96, 13, 384), (128, 17, 512)), strict=True)
+)
 PAPER_BASE = {"d_model": 256, "depth": 3, "resnet_width": 64}
 HEAD_HEADS = 4
 

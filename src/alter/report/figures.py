@@ -8,8 +8,11 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
 from alter.io import atomic_path
-from alter.report.results import METHOD_ORDER, SIZE_ORDER, combined, run_size
-from alter.report.tables import HARDWARE_METHODS, HARDWARE_TASKS
+from alter.report.results import combined, run_size
+from alter.report.tables import HARDWARE_TASKS
+from alter.study import HARDWARE_METHODS
+from alter.study import METHOD_NAMES as METHOD_ORDER
+from alter.study import SIZES as SIZE_ORDER
 
 METHOD_COLOURS = {
     "Base": "#7f7f7f",

@@ -11,7 +11,7 @@ episodes (trials on hardware), the success rate and its 95 % Wilson interval, in
 from pathlib import Path
 
 from alter.metrics import success_summary
-from alter.report.results import SOURCE_TASKS, combined
+from alter.report.results import SOURCE_TASKS, combined_source
 
 
 def panel_row(successes: int, episodes: int) -> dict[str, float | int]:
@@ -39,13 +39,13 @@ def key_metrics(hardware: dict, runs: dict, base: dict, ceiling: dict) -> dict[s
     if base:
         for task in SOURCE_TASKS:
             rows[f"base/{task}"] = _row(base[task])
-        rows["base/source"] = _row(combined(base["place_return"], base["wipe_return"]))
+        rows["base/source"] = _row(combined_source(base))
     for name, result in ceiling.items():
         rows[f"ceiling/{name}"] = _row(result)
     for (method, size, budget), run in runs.items():
         for panel in ("coordination", *SOURCE_TASKS):
             rows[f"{method}/{size}/{budget}/{panel}"] = _row(run[panel])
-        rows[f"{method}/{size}/{budget}/source"] = _row(combined(run["place_return"], run["wipe_return"]))
+        rows[f"{method}/{size}/{budget}/source"] = _row(combined_source(run))
     return dict(sorted(rows.items()))
 
 

@@ -4,33 +4,30 @@ from pathlib import Path
 
 from alter.errors import AlterError
 from alter.io import read_json
-
-SOURCE_TASKS = ("place_return", "wipe_return")
-METHOD_ORDER = ("ALTER", "FS", "FT-mixed", "FT-multi")
-SIZE_ORDER = ("XS", "S", "M", "L")
-
-
-def run_size(method: str, primary_size: str) -> str:
-    """Folder size of a main-study run: ALTER and FS carry the head size, the fine-tuning baselines none."""
-    return primary_size if method in ("ALTER", "FS") else "full"
+from alter.study import METHOD_NAMES, SOURCE_TASKS, run_size
 
 
 def primary_runs(runs: dict, primary_size: str) -> dict[int, list[tuple[str, dict]]]:
-    """The main study by budget: {budget: [(method, run), ...]} in METHOD_ORDER."""
+    """The main study by budget: {budget: [(method, run), ...]} in the study's order (alter.study.METHOD_NAMES)."""
     budgets = sorted({budget for (_, size, budget) in runs if size in (primary_size, "full")})
     by_budget = {}
     for budget in budgets:
-        keys = [(method, run_size(method, primary_size), budget) for method in METHOD_ORDER]
+        keys = [(method, run_size(method, primary_size), budget) for method in METHOD_NAMES]
         by_budget[budget] = [(key[0], runs[key]) for key in keys if key in runs]
     return by_budget
 
 
-def combined(first: dict, second: dict) -> dict:
-    """Successes and episodes of two panels together (the combined source success)."""
+def combined(*panels: dict) -> dict:
+    """Successes and episodes of panels together."""
     return {
-        "successes": first["successes"] + second["successes"],
-        "episodes": first["episodes"] + second["episodes"],
+        "successes": sum(panel["successes"] for panel in panels),
+        "episodes": sum(panel["episodes"] for panel in panels),
     }
+
+
+def combined_source(run: dict) -> dict:
+    """The combined source success of a run (or the base): its source-task panels together."""
+    return combined(*(run[task] for task in SOURCE_TASKS))
 
 
 _COUNT = {"type": "integer", "minimum": 0}

@@ -11,7 +11,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from alter.report.reference import Reported
-from alter.report.results import SIZE_ORDER, combined, primary_runs
+from alter.report.results import combined, combined_source, primary_runs
+from alter.study import BASE, HARDWARE_METHODS, METHODS, SIZES, SOURCE_TASKS
 
 
 @dataclass(frozen=True)
@@ -142,7 +143,6 @@ HARDWARE_TASKS = (
     ("lid_replacement", "Lid replacement"),
     ("bird_pick_place", "Bird pick-place"),
 )
-HARDWARE_METHODS = ("Base", "ALTER", "FS", "FT-mixed")
 
 
 def hardware_table(hardware: dict, reference: dict) -> Table:
@@ -152,7 +152,7 @@ def hardware_table(hardware: dict, reference: dict) -> Table:
         logged = hardware["summary"].get(method, {})
         row: list = [method]
         for task, _ in HARDWARE_TASKS:
-            paper = reference.get(("hardware", method, 69 if method != "Base" else 0, f"{task}_success"))
+            paper = reference.get(("hardware", method, 69 if method != BASE else 0, f"{task}_success"))
             ours = Measured.from_summary(logged[task]) if task in logged else None
             row.append((ours, paper) if ours or paper else "--")
         rows.append(row)
@@ -181,7 +181,7 @@ def coordination_table(runs: dict, primary_size: str, reference: dict) -> Table:
     rows, groups = [], []
     for budget, methods in primary_runs(runs, primary_size).items():
         for method, run in methods:
-            replay = 0 if method == "FT-multi" else budget
+            replay = budget if METHODS[method].uses_replay else 0
             paper = reference.get(("twoarm_primary", method, budget, "coordination_success"))
             rows.append([str(budget), str(replay), method, str(run["selection"]["chosen"]["step"]),
                          (_summary(run["coordination"]), paper)])  # fmt: skip
@@ -249,20 +249,19 @@ def retention_table(runs: dict, base: dict, primary_size: str, reference: dict) 
     """Table II: source-task success after adaptation (head active), beside the base policy."""
     metrics = ("place_return_success", "wipe_success", "combined_source_success")
 
-    def cells(method: str, budget: int, place: dict, wipe: dict) -> list:
+    def cells(method: str, budget: int, panels: dict) -> list:
+        place, wipe = (panels[task] for task in SOURCE_TASKS)
         values = (_summary(place), _summary(wipe), _summary(combined(place, wipe)))
         return [
             (v, reference.get(("source_retention", method, budget, m)))
             for v, m in zip(values, metrics, strict=True)
         ]
 
-    rows = [["0", "Base", *cells("Base", 0, base["place_return"], base["wipe_return"])]]
+    rows = [["0", BASE, *cells(BASE, 0, base)]]
     groups = [0]
     for budget, methods in primary_runs(runs, primary_size).items():
         for method, run in methods:
-            rows.append(
-                [str(budget), method, *cells(method, budget, run["place_return"], run["wipe_return"])]
-            )
+            rows.append([str(budget), method, *cells(method, budget, run)])
         groups.append(len(rows) - 1)
     return Table(
         name="retention",
@@ -276,8 +275,8 @@ def retention_table(runs: dict, base: dict, primary_size: str, reference: dict) 
 def head_size_table(runs: dict, budget: int, reference: dict) -> Table:
     """Table III: coordination and combined source success per head size, ALTER vs matched FS."""
     rows, groups = [], []
-    for size in SIZE_ORDER:
-        for method in ("ALTER", "FS"):
+    for size in SIZES:
+        for method in (name for name, m in METHODS.items() if m.has_head_size):
             run = runs.get((method, size, budget))
             if run is None:
                 continue
@@ -290,7 +289,7 @@ def head_size_table(runs: dict, budget: int, reference: dict) -> Table:
                 f"{total / 1e6:.3f}",
                 f"{fraction:.1f}",
                 (_summary(run["coordination"]), reference.get(("head_size", tag, budget, "coordination_success"))),
-                (_summary(combined(run["place_return"], run["wipe_return"])),
+                (_summary(combined_source(run)),
                  reference.get(("head_size", tag, budget, "combined_source_success"))),
             ])  # fmt: skip
         if rows:

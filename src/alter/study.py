@@ -1,0 +1,100 @@
+"""The study, named once: its tasks, robots, adaptation methods, head sizes and runs.
+
+Every other module, the workflow's rule files, the report and the benchmarks take these names from
+here. The module imports nothing but the standard library, so the CLI's option choices and the
+Snakefile read it without loading robosuite or torch.
+
+    tasks     place_return, wipe_return (single-arm sources), place_wipe (the two-arm coordination task)
+    robots    Kinova3 (default), XArm7 (docs/simulation.md says why)
+    methods   ALTER, FS, FT-mixed, FT-multi (paper Sec. VI-B; alter.methods trains them)
+    sizes     XS, S, M, L coordination heads (paper Table 3; alter.models.sizing builds them)
+    runs      "{method}/{size}/{budget}": ALTER and FS carry a head size (FS is matched to base + head),
+              the fine-tuning baselines "full"
+"""
+
+from dataclasses import dataclass
+
+PLACE_RETURN = "place_return"  # source task of robot 0's skill: carry the tray to a pad and back
+WIPE_RETURN = "wipe_return"  # source task of robot 1's skill: wipe the dirt, bring the sponge to its pad
+SOURCE_TASKS = (PLACE_RETURN, WIPE_RETURN)
+COLLAB_TASK = "place_wipe"  # the two-arm task: robot 0 holds the tray off the dirt while robot 1 wipes
+TASKS = (*SOURCE_TASKS, COLLAB_TASK)
+
+ROBOTS = ("Kinova3", "XArm7")
+ROBOT = "Kinova3"
+
+PAPER_EPISODE_CAP = 1800  # the paper's hard cutoff in env steps (alter.envs.scene.EPISODE_CAP)
+
+
+@dataclass(frozen=True)
+class Method:
+    """What distinguishes one adaptation method from another (nothing else does)."""
+
+    name: str
+    start: str  # "base+head": frozen base + fresh head; "base": the base's weights; "fresh": a new DiT
+    trains: str  # "head" or "all"
+    streams: tuple[str, ...]  # ("collab", "replay") or ("collab",)
+    loss: str  # "alter": L_coord + lambda_ret L_replay; "denoising": the plain EDM loss on every row
+
+    @property
+    def uses_replay(self) -> bool:
+        return "replay" in self.streams
+
+    @property
+    def has_head_size(self) -> bool:
+        """ALTER's head has a size, and FS is matched to base + that head; the fine-tunes have none."""
+        return self.start in ("base+head", "fresh")
+
+    def ignored_settings(self) -> frozenset[str]:
+        """The keys of the `adapt` config section this method's training does not read."""
+        ignored = set()
+        if self.loss != "alter":
+            ignored.add("retention_weight")
+        if not self.uses_replay:
+            ignored.add("replay_batch")
+        return frozenset(ignored)
+
+
+ALTER = "ALTER"  # the method of the paper; the others are its baselines
+METHODS = {
+    ALTER: Method(ALTER, "base+head", "head", ("collab", "replay"), "alter"),
+    "FS": Method("FS", "fresh", "all", ("collab", "replay"), "denoising"),
+    "FT-mixed": Method("FT-mixed", "base", "all", ("collab", "replay"), "denoising"),
+    "FT-multi": Method("FT-multi", "base", "all", ("collab",), "denoising"),
+}
+METHOD_NAMES = tuple(METHODS)  # the tables' and figures' order
+BASE = "Base"  # the frozen source policy, as tables and trial logs name it
+HARDWARE_METHODS = (BASE, "ALTER", "FS", "FT-mixed")  # the policies of the paper's xArm trials (Table IV)
+
+SIZES = ("XS", "S", "M", "L")
+PRIMARY_SIZE = "L"  # the head of the paper's main experiments
+FULL = "full"  # the size folder of a run without a head size (the fine-tuning baselines)
+
+# Keys of the `adapt` config section that choose runs or feed other rules, not the training of one run.
+RUN_PICKERS = frozenset({"size", "sizes", "ablation_budget", "budgets", "methods", "replay"})
+
+
+def run_size(method: str, size: str) -> str:
+    """The size folder of a run of `method` with head size `size`."""
+    return size if METHODS[method].has_head_size else FULL
+
+
+def run_id(method: str, size: str, budget: int) -> str:
+    """A run's folder under results/SCALE/models and results/SCALE/eval: "{method}/{size}/{budget}"."""
+    return f"{method}/{run_size(method, size)}/{budget}"
+
+
+def primary_runs(methods, budgets, size: str) -> list[str]:
+    """The main study: every method at every budget, with the main head size."""
+    return [run_id(method, size, budget) for method in methods for budget in budgets]
+
+
+def ablation_runs(methods, sizes, budget: int, primary_size: str) -> list[str]:
+    """The head-size ablation: the sized methods (ALTER, FS) at the other sizes, at one budget."""
+    return [
+        run_id(method, size, budget)
+        for method in methods
+        if METHODS[method].has_head_size
+        for size in sizes
+        if size != primary_size
+    ]
