@@ -308,6 +308,8 @@ def test_frames_match_the_smoke_runs_tables():
     results = frames.load_results(SMOKE, REFERENCE)
     tables = _read_tables(SMOKE / "tables")
     assert results.notes == []
+    on_disk = {str(p.parent.relative_to(SMOKE / "eval")) for p in SMOKE.glob("eval/*/*/*/coordination.json")}
+    assert on_disk == set(results.run_ids)  # run_ids lists the runs the pipeline made
     coordination = frames.coordination_frame(results)
     for (_, row), csv_row in zip(coordination.iterrows(), tables["coordination"], strict=True):
         _agrees(row, csv_row, "Coordination success")
