@@ -65,6 +65,7 @@ METHODS = {
 METHOD_NAMES = tuple(METHODS)  # the tables' and figures' order
 BASE = "Base"  # the frozen source policy, as tables and trial logs name it
 HARDWARE_METHODS = (BASE, "ALTER", "FS", "FT-mixed")  # the policies of the paper's xArm trials (Table IV)
+HARDWARE_DEMOS = 69  # two-arm demos behind each adapted policy of those trials (the paper's hardware section)
 
 SIZES = ("XS", "S", "M", "L")
 PRIMARY_SIZE = "L"  # the head of the paper's main experiments
@@ -87,6 +88,12 @@ def run_id(method: str, size: str, budget: int) -> str:
 def primary_runs(methods, budgets, size: str) -> list[str]:
     """The main study: every method at every budget, with the main head size."""
     return [run_id(method, size, budget) for method in methods for budget in budgets]
+
+
+def scale_runs(adapt: dict) -> list[str]:
+    """Every adaptation run of a scale, from its `adapt` config section: the main study, then the ablation."""
+    primary = primary_runs(adapt["methods"], adapt["budgets"], adapt["size"])
+    return primary + ablation_runs(adapt["methods"], adapt["sizes"], adapt["ablation_budget"], adapt["size"])
 
 
 def ablation_runs(methods, sizes, budget: int, primary_size: str) -> list[str]:

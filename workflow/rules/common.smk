@@ -14,8 +14,7 @@ from alter.study import (
     RUN_PICKERS,
     SIZES,
     SOURCE_TASKS,
-    ablation_runs,
-    primary_runs,
+    scale_runs,
 )
 
 # The ceiling diagnostic's panels: the `alter evaluate` options that hand arms to the scripted expert
@@ -64,11 +63,7 @@ def ceiling_cap():
 # method at every budget with the main head size; the ablation adds ALTER and its matched FS at the
 # other sizes at the ablation budget.
 ADAPT = config["adapt"]
-PRIMARY_RUNS = primary_runs(ADAPT["methods"], ADAPT["budgets"], ADAPT["size"])
-ABLATION_RUNS = ablation_runs(
-    ADAPT["methods"], ADAPT["sizes"], ADAPT["ablation_budget"], ADAPT["size"]
-)
-RUNS = PRIMARY_RUNS + ABLATION_RUNS
+RUNS = scale_runs(ADAPT)
 # the evaluation files of each run (results/SCALE/eval/RUN/PANEL.json)
 RUN_PANELS = ["coordination", "selection", *(f"source_{task}" for task in SOURCE_TASKS)]
 

@@ -15,8 +15,9 @@ import pandas as pd
 
 from alter.errors import AlterError
 from alter.report import tables
-from alter.report.reference import load_reference
-from alter.report.results import SOURCE_TASKS, read_result, run_size
+from alter.report.reference import hardware_key, load_reference
+from alter.report.results import read_result
+from alter.study import BASE, SOURCE_TASKS, run_size, scale_runs
 
 MEASURE_COLUMNS = ["successes", "episodes", "rate", "ci95_low", "ci95_high", "paper"]
 
@@ -46,21 +47,8 @@ class Results:
 
 
 def run_ids(config: dict) -> list[str]:
-    """The adaptation runs a scale's pipeline makes (METHOD/SIZE/BUDGET), as workflow/rules/common.smk lists them."""
-    adapt = config["adapt"]
-    primary = [
-        f"{method}/{run_size(method, adapt['size'])}/{budget}"
-        for method in adapt["methods"]
-        for budget in adapt["budgets"]
-    ]
-    ablation = [
-        f"{method}/{size}/{adapt['ablation_budget']}"
-        for method in ("ALTER", "FS")
-        if method in adapt["methods"]
-        for size in adapt["sizes"]
-        if size != adapt["size"]
-    ]
-    return primary + ablation
+    """The adaptation runs a scale's pipeline makes (METHOD/SIZE/BUDGET), as the workflow lists them."""
+    return scale_runs(config["adapt"])
 
 
 def load_results(folder: str | Path, reference: str | Path, config: dict | None = None) -> Results:
@@ -178,7 +166,7 @@ def subgoal_frame(results: Results) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=columns) if rows else _empty(columns, "no adaptation runs read")
 
 
-RETENTION_TASKS = ("place_return", "wipe_return", "combined")
+RETENTION_TASKS = (*SOURCE_TASKS, "combined")
 
 
 def retention_frame(results: Results) -> pd.DataFrame:
@@ -256,9 +244,7 @@ def hardware_frame(results: Results) -> pd.DataFrame:
     rows = []
     for method, task_cells in results.hardware["summary"].items():
         for task, cell in task_cells.items():
-            paper = results.reference.get(
-                ("hardware", method, 0 if method == "Base" else 69, f"{task}_success")
-            )
+            paper = results.reference.get(hardware_key(method, task))
             rows.append({
                 "method": method,
                 "task": task,
@@ -277,7 +263,7 @@ def _panels(results: Results):
     """(run, method, size, budget, panel name, panel) of every evaluation panel read."""
     if results.base is not None:
         for task in SOURCE_TASKS:
-            yield "base", "Base", None, 0, f"source_{task}", results.base[task]
+            yield "base", BASE, None, 0, f"source_{task}", results.base[task]
     for (method, size, budget), run in results.runs.items():
         for name in ("coordination", *SOURCE_TASKS):
             panel = "coordination" if name == "coordination" else f"source_{name}"

@@ -5,6 +5,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from alter.errors import AlterError
+from alter.study import BASE, HARDWARE_DEMOS
 
 COLUMNS = ("table", "setting", "multi_demos", "single_demos", "method", "metric", "value", "unit", "trials")
 
@@ -19,6 +20,11 @@ class Reported:
         if self.unit == "count":
             return f"{self.value:g}/{self.trials}"
         return f"{self.value:.1f}"
+
+
+def hardware_key(method: str, task: str) -> tuple[str, str, int, str]:
+    """The reference key of a hardware trial result: the base used no two-arm demos, the rest 69."""
+    return ("hardware", method, 0 if method == BASE else HARDWARE_DEMOS, f"{task}_success")
 
 
 def load_reference(path: str | Path) -> dict[tuple[str, str, int, str], Reported]:

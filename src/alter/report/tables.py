@@ -10,7 +10,7 @@ import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from alter.report.reference import Reported
+from alter.report.reference import Reported, hardware_key
 from alter.report.results import combined, combined_source, primary_runs
 from alter.study import BASE, HARDWARE_METHODS, METHODS, SIZES, SOURCE_TASKS
 
@@ -152,7 +152,7 @@ def hardware_table(hardware: dict, reference: dict) -> Table:
         logged = hardware["summary"].get(method, {})
         row: list = [method]
         for task, _ in HARDWARE_TASKS:
-            paper = reference.get(("hardware", method, 69 if method != BASE else 0, f"{task}_success"))
+            paper = reference.get(hardware_key(method, task))
             ours = Measured.from_summary(logged[task]) if task in logged else None
             row.append((ours, paper) if ours or paper else "--")
         rows.append(row)
