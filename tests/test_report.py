@@ -265,3 +265,118 @@ def test_error_bars_are_never_negative_at_zero_or_all_successes():
         rate, below, above = _rate({"successes": successes, "episodes": episodes})
         assert below >= 0.0 and above >= 0.0
         assert rate - below >= -1e-9 and rate + above <= 100.0 + 1e-9
+
+
+# The report: its LaTeX source, and the text of the PDF built from it.
+
+REPORT_SOURCE = ROOT / "paper/alter-reproduction.tex"
+REPORT_TABLES = ("coordination", "subgoals", "ceiling", "retention", "head_size", "hardware")
+REPORT_FIGURES = ("coordination", "learning_curves", "retention", "head_size", "hardware")
+PDF_LIGATURES = {
+    "\x0b": "ff",
+    "\x0c": "fi",
+    "\x0d": "fl",
+    "\x0e": "ffi",
+    "\x0f": "ffl",
+}  # Computer Modern (OT1)
+
+
+def _pdf_string(raw: bytes) -> str:
+    r"""A PDF string operand's characters: escapes (\ooo octal, \( and the like) undone, ligatures spelt out."""
+    import re
+
+    text = re.sub(rb"\\([0-7]{1,3}|.)", lambda m: bytes([int(m[1], 8)]) if m[1].isdigit() else m[1], raw)
+    return "".join(PDF_LIGATURES.get(ch, ch) for ch in text.decode("latin-1"))
+
+
+def pdf_text(pdf: bytes) -> str:
+    """The text that pdfTeX's compressed content streams show (Tj and TJ operands, in stream order), a
+    space for each kern wider than a fifth of an em: enough to search a pdflatex report for words
+    without poppler. Stream order is page order, the included figures' streams in between."""
+    import re
+    import zlib
+
+    parts = []
+    for stream in re.findall(rb"stream\r?\n(.*?)endstream", pdf, re.S):
+        try:
+            content = zlib.decompress(stream)
+        except zlib.error:
+            continue
+        for array, single in re.findall(
+            rb"\[((?:[^\]\\]|\\.)*)\]\s*TJ|\(((?:[^)\\]|\\.)*)\)\s*Tj", content, re.S
+        ):
+            if single:
+                parts.append(_pdf_string(single))
+            for text, kern in re.findall(rb"\(((?:[^)\\]|\\.)*)\)|(-?[\d.]+)", array):
+                parts.append((" " if float(kern) < -200 else "") if kern else _pdf_string(text))
+            parts.append(" ")
+    return re.sub(r"\s+", " ", "".join(parts))
+
+
+def _report_results(folder: Path) -> Path:
+    """A results folder with every table and figure the report includes (placeholders: one cell, a dot)."""
+    import matplotlib.pyplot as plt
+
+    for name in REPORT_TABLES:
+        path = folder / "tables" / f"{name}.tex"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text("\\begin{tabular}{l}\nplaceholder cell \\\\\n\\end{tabular}\n")
+    (folder / "figures").mkdir(parents=True)
+    figure = plt.figure(figsize=(1, 1))
+    for name in REPORT_FIGURES:
+        figure.savefig(folder / "figures" / f"{name}.pdf", metadata={"CreationDate": None, "ModDate": None})
+    plt.close(figure)
+    return folder
+
+
+def test_report_source_sections_all_have_text_and_no_numbers_of_its_own():
+    import re
+
+    source = REPORT_SOURCE.read_text()
+    assert "Stages join" not in source
+    body = re.sub(r"(?<!\\)%.*", "", source[source.index(r"\begin{document}") :])
+    for heading, after in re.findall(r"\\section\{([^}]*)\}\s*(\S[^\n]*)", body):
+        assert not after.startswith(("\\begin", "\\section", "\\end")), f"section {heading!r} has no text"
+    # every number in the text comes from the generated tables: none is typed in, apart from the
+    # interval level and the robot's name (and the boxes' and include commands' widths)
+    prose = re.sub(
+        r"\\(includegraphics|resizebox)(\[[^]]*\])?(\{[^}]*\})*|\\(input|parbox)\{[^}]*\}", "", body
+    )
+    assert re.findall(r"\d", prose.replace(r"95\,\%", "").replace("xArm7", "")) == []
+
+
+def test_report_definitions_print_no_absolute_path(tmp_path):
+    from alter.report.paper import SCALE_NOTICES, display_path, report_definitions, scale_title
+
+    inside = tmp_path / "repo" / "results" / "smoke"
+    inside.mkdir(parents=True)
+    assert display_path(inside, tmp_path / "repo") == "results/smoke"
+    assert display_path(inside, tmp_path / "elsewhere") == "smoke"  # outside the repository: its name
+    definitions = report_definitions(inside, "smoke", tmp_path / "repo")
+    assert r"\def\resultsname{results/smoke}" in definitions
+    assert rf"\def\scalenotice{{{SCALE_NOTICES['smoke']}}}" in definitions
+    assert r"\scalenotice" not in report_definitions(inside, "paper", tmp_path / "repo")
+    assert scale_title(str(tmp_path / "my_scale.yaml")) == "my_scale"
+    assert r"\def\scalename{my\_scale}" in report_definitions(inside, str(tmp_path / "my_scale.yaml"))
+    assert set(SCALE_NOTICES) == {"smoke", "default", "paper-tiny"}  # every scale but paper
+
+
+@pytest.mark.skipif(not __import__("alter.report.paper").report.paper.tex_available(), reason="no TeX")
+def test_report_pdf_names_its_scale_and_no_machine_path(tmp_path):
+    from alter.report.paper import SCALE_NOTICES, build_report
+
+    results = _report_results(tmp_path / "results" / "smoke")
+    first = build_report(REPORT_SOURCE, results, "smoke", tmp_path / "a" / "report.pdf").read_bytes()
+    text = pdf_text(first)
+    assert "Not the paper's experiment. This report was built at the smoke scale, which" in text
+    assert SCALE_NOTICES["smoke"] in text
+    assert text.index("Not the paper's experiment") < text.index("What is reproduced here")  # page one
+    assert "Stages join" not in text and "placeholder cell" in text
+    for path in ("/work/", "/tmp/", "/home/", "/root/", str(Path.home()), str(tmp_path)):
+        assert path not in text, path
+        assert path.encode() not in first, path  # nor anywhere in the file (e.g. /PTEX.FileName)
+    assert build_report(REPORT_SOURCE, results, "smoke", tmp_path / "b" / "report.pdf").read_bytes() == first
+    paper = pdf_text(
+        build_report(REPORT_SOURCE, results, "paper", tmp_path / "c" / "report.pdf").read_bytes()
+    )
+    assert "Not the paper's experiment" not in paper and "(scale: paper )" in paper
