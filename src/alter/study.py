@@ -63,6 +63,7 @@ METHODS = {
     "FT-multi": Method("FT-multi", "base", "all", ("collab",), "denoising"),
 }
 METHOD_NAMES = tuple(METHODS)  # the tables' and figures' order
+SIZED_METHODS = tuple(name for name, method in METHODS.items() if method.has_head_size)  # ALTER, FS
 BASE = "Base"  # the frozen source policy, as tables and trial logs name it
 HARDWARE_METHODS = (BASE, "ALTER", "FS", "FT-mixed")  # the policies of the paper's xArm trials (Table IV)
 HARDWARE_DEMOS = 69  # two-arm demos behind each adapted policy of those trials (the paper's hardware section)

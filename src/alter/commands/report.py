@@ -62,8 +62,8 @@ def figures(args: argparse.Namespace) -> int:
         if args.runs:
             runs, base = collect_runs(args.results, args.runs)
             f.coordination_figure(runs, args.primary_size, reference, out / "coordination", args.scale)
-            f.retention_figure(runs, base, args.primary_size, out / "retention", args.scale)
-            f.head_size_figure(runs, args.ablation_budget, out / "head_size", args.scale)
+            f.retention_figure(runs, base, args.primary_size, out / "retention", args.scale, reference)
+            f.head_size_figure(runs, args.ablation_budget, out / "head_size", args.scale, reference)
             f.learning_curves_figure(runs, args.primary_size, out / "learning_curves", args.scale)
             made += ["coordination", "retention", "head_size", "learning_curves"]
     print(f"figures: {', '.join(made)} -> {out}")

@@ -16,19 +16,16 @@ from matplotlib.lines import Line2D
 from matplotlib.ticker import MaxNLocator
 
 from alter.io import atomic_path
-from alter.report.results import combined, run_size
+from alter.report.reference import hardware_key
+from alter.report.results import combined_source, run_size
 from alter.report.tables import HARDWARE_TASKS
-from alter.study import HARDWARE_METHODS
+from alter.study import BASE, HARDWARE_METHODS, SIZED_METHODS
 from alter.study import METHOD_NAMES as METHOD_ORDER
 from alter.study import SIZES as SIZE_ORDER
 
-METHOD_COLOURS = {
-    "Base": "#7f7f7f",
-    "ALTER": "#2ca02c",
-    "FS": "#d62728",
-    "FT-mixed": "#1f77b4",
-    "FT-multi": "#9467bd",
-}
+METHOD_COLOURS = dict(  # the base grey; ALTER, FS, FT-mixed, FT-multi green, red, blue, purple
+    zip((BASE, *METHOD_ORDER), ("#7f7f7f", "#2ca02c", "#d62728", "#1f77b4", "#9467bd"), strict=True)
+)
 STYLE = {
     "pdf.fonttype": 42,
     "ps.fonttype": 42,
@@ -113,7 +110,7 @@ def build_hardware(hardware: dict, reference: dict, scale: str) -> Figure:
                     label = None
                     axis.errorbar(x, cell["rate"], yerr=[[cell["rate"] - low], [high - cell["rate"]]],
                                   color="black", capsize=2, linewidth=0.8)  # fmt: skip
-                paper = reference.get(("hardware", method, 69 if method != "Base" else 0, f"{task}_success"))
+                paper = reference.get(hardware_key(method, task))
                 if paper is not None:
                     axis.plot(x, 100 * paper.value / paper.trials, marker="D", color="black", markersize=3,
                               linestyle="none", gid=PAPER)  # fmt: skip
@@ -211,15 +208,15 @@ def build_retention(
     reference = reference or {}
     with plt.rc_context(STYLE):
         figure, axis = plt.subplots(figsize=(3.4, 2.4))
-        base_rate = _rate(combined(base["place_return"], base["wipe_return"]))[0]
-        axis.axhline(base_rate, color=METHOD_COLOURS["Base"], linestyle="--", linewidth=0.8, label="Base")
-        paper_base = reference.get(("source_retention", "Base", 0, "combined_source_success"))
+        base_rate = _rate(combined_source(base))[0]
+        axis.axhline(base_rate, color=METHOD_COLOURS[BASE], linestyle="--", linewidth=0.8, label=BASE)
+        paper_base = reference.get(("source_retention", BASE, 0, "combined_source_success"))
         if paper_base is not None:
-            axis.axhline(paper_base.value, color=METHOD_COLOURS["Base"], linestyle=":", linewidth=0.8,
+            axis.axhline(paper_base.value, color=METHOD_COLOURS[BASE], linestyle=":", linewidth=0.8,
                          label="Base, paper")  # fmt: skip
         drew_paper = _budget_panel(
             axis, _main_study(runs, primary_size),
-            lambda run: _rate(combined(run["place_return"], run["wipe_return"])),
+            lambda run: _rate(combined_source(run)),
             lambda method, budget: reference.get(("source_retention", method, budget, "combined_source_success")),
         )  # fmt: skip
         axis.set_ylabel("combined source success (%)")
@@ -235,10 +232,13 @@ def retention_figure(
     return save(build_retention(runs, base, primary_size, scale, reference), out_stem)
 
 
-HEAD_MARKERS = {  # ALTER filled, FS open and larger: where both coincide, both stay visible
-    "ALTER": {"marker": "o", "markersize": 4},
-    "FS": {"marker": "s", "markersize": 6, "markerfacecolor": "none"},
-}
+HEAD_MARKERS = dict(  # ALTER filled, FS open and larger: where both coincide, both stay visible
+    zip(
+        SIZED_METHODS,
+        ({"marker": "o", "markersize": 4}, {"marker": "s", "markersize": 6, "markerfacecolor": "none"}),
+        strict=True,
+    )
+)
 
 
 def _place_labels(figure: Figure, axis, labels: list[tuple[str, tuple[float, float], str]]) -> None:
@@ -300,7 +300,7 @@ def build_head_size(runs: dict, budget: int, scale: str, reference: dict | None 
                 run = runs.get((method, size, budget))
                 if run is None:
                     continue
-                ours.append((size, _rate(combined(run["place_return"], run["wipe_return"]))[0],
+                ours.append((size, _rate(combined_source(run))[0],
                              _rate(run["coordination"])[0]))  # fmt: skip
                 tag = f"{method}-{size}"
                 source = reference.get(("head_size", tag, budget, "combined_source_success"))

@@ -4,12 +4,12 @@ from pathlib import Path
 
 from alter.errors import AlterError
 from alter.io import read_json
-from alter.study import METHOD_NAMES, SOURCE_TASKS, run_size
+from alter.study import FULL, METHOD_NAMES, SOURCE_TASKS, run_size
 
 
 def primary_runs(runs: dict, primary_size: str) -> dict[int, list[tuple[str, dict]]]:
     """The main study by budget: {budget: [(method, run), ...]} in the study's order (alter.study.METHOD_NAMES)."""
-    budgets = sorted({budget for (_, size, budget) in runs if size in (primary_size, "full")})
+    budgets = sorted({budget for (_, size, budget) in runs if size in (primary_size, FULL)})
     by_budget = {}
     for budget in budgets:
         keys = [(method, run_size(method, primary_size), budget) for method in METHOD_NAMES]

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 from alter.report.reference import Reported, hardware_key
 from alter.report.results import combined, combined_source, primary_runs
-from alter.study import BASE, HARDWARE_METHODS, METHODS, SIZES, SOURCE_TASKS
+from alter.study import BASE, HARDWARE_METHODS, METHODS, SIZED_METHODS, SIZES, SOURCE_TASKS
 
 
 @dataclass(frozen=True)
@@ -276,7 +276,7 @@ def head_size_table(runs: dict, budget: int, reference: dict) -> Table:
     """Table III: coordination and combined source success per head size, ALTER vs matched FS."""
     rows, groups = [], []
     for size in SIZES:
-        for method in (name for name, m in METHODS.items() if m.has_head_size):
+        for method in SIZED_METHODS:
             run = runs.get((method, size, budget))
             if run is None:
                 continue
