@@ -24,13 +24,25 @@ COMMAND_MODULES = (
     "alter.commands.adapt",
     "alter.commands.provenance",
     "alter.commands.validate",
+    "alter.commands.export",
 )
 # `alter --help` lists the commands in this order (tests/test_cli.py checks it names every command):
 # the pipeline's stages in the order data flows through them, then the tools
 PIPELINE_STAGES = (
     "demos", "pretrain", "evaluate", "distill", "adapt", "select", "hardware", "tables", "figures", "paper",
 )  # fmt: skip
-TOOLS = ("config", "check-render", "experts", "video", "params", "bench", "trace", "dvc", "validate")
+TOOLS = (
+    "config",
+    "check-render",
+    "experts",
+    "video",
+    "params",
+    "bench",
+    "trace",
+    "dvc",
+    "validate",
+    "export",
+)
 COMMAND_ORDER = PIPELINE_STAGES + TOOLS
 # the paths a command writes, checked before it starts (alter.io.check_writable): no work is lost to a bad --out
 OUTPUT_ARGUMENTS = ("out", "export")
