@@ -467,7 +467,7 @@ def evaluate_panel(
         if workers > 1:
             env.close()
             env = None
-    max_steps = min(sampling.max_steps or env_cap, env_cap)
+    max_steps = episode_cap(sampling.max_steps, env_cap)
     for option, agents in (("--expert-agents", expert_agents), ("--hide-partner-objects", hide_partner)):
         bad = [a for a in agents if not 0 <= int(a) < (env.n_agents if env is not None else 1)]
         if bad:
@@ -635,6 +635,13 @@ def _run_distill_slot(job: dict[str, Any]) -> dict[str, Any]:
     return _distill_slot(_WORKER["env"], _WORKER["policy"], job)
 
 
+def episode_cap(requested: int | None, env_cap: int) -> int:
+    """The step cap of a policy's episodes: `requested` (eval.max_steps, or a command's --max-steps),
+    never above the env's own cap (env.max_steps, by default alter.envs.scene.EPISODE_CAP); the
+    env's cap where none is requested."""
+    return min(requested or env_cap, env_cap)
+
+
 def policy_env_kwargs(model: Any, robot: str, max_steps: int | None = None) -> dict[str, Any]:
     """alter.envs.make arguments for a policy: `state` always, `rgb` (at its image size) when it sees images."""
     kwargs: dict[str, Any] = {
@@ -690,7 +697,7 @@ def distill_replay(
     env_kwargs = policy_env_kwargs(policy.model_config, robot, max_steps)
     env = make_env(task, **env_kwargs)
     modes, env_cap = list(env.modes), int(env.max_steps)
-    cap = min(sampling.max_steps or env_cap, env_cap)
+    cap = episode_cap(sampling.max_steps, env_cap)
     meta = env_metadata(env)
     jobs = [
         {"index": k, "mode": modes[k % len(modes)], "seed": seed, "max_attempts": max_attempts,
