@@ -22,6 +22,7 @@ COMMAND_MODULES = (
     "alter.commands.sim",
     "alter.commands.policy",
     "alter.commands.adapt",
+    "alter.commands.diagnostics",
     "alter.commands.provenance",
     "alter.commands.validate",
     "alter.commands.export",

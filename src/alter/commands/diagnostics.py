@@ -1,0 +1,223 @@
+"""`alter bench episode-ends`, `plan-consistency`, `denoiser-fit`, `action-noise` (diagnostics of policies and
+demos, alter.diagnostics) and `eval-scaling`, `gpu-estimate` (what the study costs to compute, alter.cost),
+each writing JSON under results/bench."""
+
+import argparse
+import json
+import sys
+
+from alter.commands import SOURCE_TASKS, TASKS, bench_group
+from alter.study import PLACE_RETURN
+
+
+def _write(out: str, report: dict) -> None:
+    from alter.io import write_json_atomic
+    from alter.provenance import package_versions
+
+    write_json_atomic(out, report | {"versions": package_versions()})
+    print(f"wrote {out}", file=sys.stderr)
+
+
+def _threads(count: int) -> None:
+    import torch
+
+    torch.set_num_threads(count)
+
+
+def bench_ends(args: argparse.Namespace) -> int:
+    from alter.diagnostics import EXPERT_NOISE, episode_ends
+
+    _threads(args.threads)
+    noise = {key: getattr(args, key) for key in EXPERT_NOISE} if args.expert else None
+    report = episode_ends(args.task, args.episodes, args.seed, args.policy, noise, args.max_steps)
+    _write(args.out or f"results/bench/episode_ends_{args.task}.json", report)
+    print(json.dumps({k: report[k] for k in ("task", "episodes", "successes", "ends", "wall_s")}))
+    return 0
+
+
+def bench_plans(args: argparse.Namespace) -> int:
+    from alter.diagnostics import plan_consistency
+
+    _threads(args.threads)
+    report = plan_consistency(args.policy, args.data, args.episodes, args.seed)
+    _write(args.out, report)
+    for k, v in report["z_squared_gap_by_offset_and_dim"].items():
+        mean = report["z_squared_gap_by_offset"][k]
+        print(f"offset {int(k):2d}: mean squared z gap {mean:.3f}  per dim {[round(x, 2) for x in v]}")
+    return 0
+
+
+def bench_denoiser(args: argparse.Namespace) -> int:
+    from alter.diagnostics import denoiser_fit
+
+    _threads(args.threads)
+    report = denoiser_fit(args.policy, args.data, args.rows, args.sigmas)
+    _write(args.out, report)
+    print(f"one-step mse {report['one_step_mse']}; sampled chunk mse {report['sampled_chunk_mse']:.3f} "
+          f"(first action {report['sampled_first_action_mse']:.3f}; "
+          f"action variance {report['action_variance']:.3f})")  # fmt: skip
+    return 0
+
+
+def bench_noise(args: argparse.Namespace) -> int:
+    from alter.diagnostics import action_noise_closed_loop, action_noise_open_loop
+
+    if args.demos:
+        report = action_noise_open_loop(args.demos, args.episodes, args.sigmas)
+    else:
+        report = action_noise_closed_loop(
+            args.expert, args.episodes, args.sigmas, args.correlation, args.precise_noise, args.seed
+        )
+    _write(args.out, report)
+    for sigma, result in report["results"].items():
+        print(f"{report['task']}: sigma={sigma}: {result['successes']}/{result['episodes']} succeed "
+              f"{report['mode'].replace('_', ' ')}")  # fmt: skip
+    return 0
+
+
+def bench_eval_scaling(args: argparse.Namespace) -> int:
+    from alter.cost import eval_scaling
+
+    report = eval_scaling(args.policy, args.task, args.episodes, args.seed, args.workers, args.repeats,
+                          args.batch_episodes, args.max_steps, args.jobs, args.scale)  # fmt: skip
+    _write(args.out, report)
+    for key, value in report["speedup"].items():
+        print(f"speed-up of {key} over {next(iter(report['runs']))} (per panel): {value:.2f}x")
+    return 0
+
+
+def bench_gpu(args: argparse.Namespace) -> int:
+    from alter.cost import gpu_estimate
+
+    _threads(args.threads)
+    report = gpu_estimate(args.scale, args.tflops, args.batch)
+    _write(args.out, report)
+    shown = ("train_flops_per_sample", "training_gpu_hours", "episodes")
+    print(json.dumps({k: report[k] for k in shown}, indent=2))
+    return 0
+
+
+def _add_threads(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--threads", type=int, default=1, help="torch threads")
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    from alter.config import SCALES
+
+    bench = bench_group(subparsers)
+    parser = bench.add_parser(
+        "episode-ends",
+        help="how a policy's (or the expert's) source-task episodes end: final pose, sub-goal steps",
+        description="Roll out the episodes of `alter evaluate --episodes N --seed S` one at a time, replay "
+        "each state by state, and record where the task's object ends (position, tilt, still held) and when "
+        "each sub-goal was first reached; failures are counted by how they end (alter.diagnostics.ENDS).\n"
+        "With --expert the scripted expert runs the same episodes with the demos' noise settings.",
+    )
+    who = parser.add_mutually_exclusive_group(required=True)
+    who.add_argument("--policy", metavar="DIR", help="policy folder or .safetensors")
+    who.add_argument("--expert", action="store_true", help="the scripted expert, with the noise below")
+    parser.add_argument("--action-noise", type=float, default=0.0, help="expert only (as `alter demos`)")
+    parser.add_argument("--noise-correlation", type=float, default=0.0, help="expert only")
+    parser.add_argument("--gripper-noise", type=float, default=0.0, help="expert only")
+    parser.add_argument("--precise-noise", type=float, default=1.0, help="expert only")
+    parser.add_argument("--task", required=True, choices=SOURCE_TASKS)
+    parser.add_argument("--episodes", type=int, default=50)
+    parser.add_argument("--seed", type=int, default=101, help="panel seed (as `alter evaluate --seed`)")
+    parser.add_argument("--max-steps", type=int, help="episode cap (as `alter evaluate --max-steps`)")
+    _add_threads(parser)
+    parser.add_argument("--out", help="the JSON to write (default: results/bench/episode_ends_TASK.json)")
+    parser.set_defaults(func=bench_ends)
+
+    parser = bench.add_parser(
+        "plan-consistency",
+        help="a policy's executed actions in its rollouts against its own fresh plans",
+        description="At every step of a rollout file of `alter distill`, compare the executed action (k "
+        "steps into its plan) with the first action of a fresh plan from the recorded observation, in "
+        "z-scored units, per plan offset k and action dimension: a gap that grows with k means the "
+        "open-loop part of each chunk drifts from the closed-loop policy.",
+    )
+    parser.add_argument("--policy", required=True, metavar="DIR", help="policy folder or .safetensors")
+    parser.add_argument(
+        "--data", required=True, metavar="FILE.hdf5", help="a rollout file of `alter distill`"
+    )
+    parser.add_argument("--episodes", type=int, default=4, help="the first N episodes of the file")
+    parser.add_argument("--seed", type=int, default=0, help="sampler noise")
+    _add_threads(parser)
+    parser.add_argument("--out", default="results/bench/plan_consistency.json")
+    parser.set_defaults(func=bench_plans)
+
+    parser = bench.add_parser(
+        "denoiser-fit",
+        help="does a policy use its observation? one-step denoising vs sampled-chunk error",
+        description="On one batch of training chunks (z-scored actions), the mean squared error of the "
+        "denoiser at fixed noise levels and of chunks sampled from pure noise: a small error at large "
+        "sigma and of the sampled chunks (not ~2x the action variance) shows the observation is used.",
+    )
+    parser.add_argument("--policy", required=True, metavar="DIR", help="policy folder or .safetensors")
+    parser.add_argument("--data", nargs="+", required=True, metavar="FILE.hdf5", help="episode files")
+    parser.add_argument("--rows", type=int, default=256, help="chunks in the batch")
+    parser.add_argument("--sigmas", type=float, nargs="+", default=[0.05, 0.2, 1.0, 3.0, 10.0, 50.0])
+    _add_threads(parser)
+    parser.add_argument("--out", default="results/bench/denoiser_fit.json")
+    parser.set_defaults(func=bench_denoiser)
+
+    parser = bench.add_parser(
+        "action-noise",
+        help="how precise must a policy be? expert episodes under Gaussian action noise",
+        description="Open loop (--demos): replay stored noise-free expert demos with i.i.d. noise N(0, "
+        "sigma^2) on every action, an upper bound for a policy with per-step errors of that size. Closed "
+        "loop (--expert TASK): the scripted expert reacts while the noise perturbs what is executed, as "
+        "`alter demos --action-noise` collects demos; its success rate is the share of attempts kept.",
+    )
+    source = parser.add_mutually_exclusive_group(required=True)
+    source.add_argument("--demos", metavar="FILE.hdf5", help="stored noise-free expert demos (open loop)")
+    source.add_argument("--expert", choices=TASKS, help="run the scripted expert on this task (closed loop)")
+    parser.add_argument("--episodes", type=int, default=10)
+    parser.add_argument("--sigmas", type=float, nargs="+", default=[0.0, 0.02, 0.05])
+    parser.add_argument("--correlation", type=float, default=0.0, help="AR(1) coefficient (closed loop)")
+    parser.add_argument(
+        "--precise-noise", type=float, default=1.0, help="noise factor in the precise phases (closed loop)"
+    )
+    parser.add_argument("--seed", type=int, default=7, help="episode seeds (closed loop)")
+    parser.add_argument("--out", default="results/bench/action_noise.json")
+    parser.set_defaults(func=bench_noise)
+
+    parser = bench.add_parser(
+        "eval-scaling",
+        help="wall time of an evaluation panel against worker processes, batched episodes and jobs",
+        description="Run fresh evaluation panels (alter.rollout.evaluate_panel, one torch thread per worker, "
+        "as the DAG's eval rules) and report the median wall time per worker count and batch size and the "
+        "speed-up over the first; the successes must not depend on the worker count. --jobs 2 runs two "
+        "one-process copies at once (as Snakemake runs two evaluation jobs). Run it on idle cores.",
+    )
+    parser.add_argument("--policy", required=True, metavar="DIR", help="policy folder or .safetensors")
+    parser.add_argument("--task", default=PLACE_RETURN, choices=TASKS)
+    parser.add_argument("--episodes", type=int, default=8)
+    parser.add_argument("--seed", type=int, default=101, help="panel seed")
+    parser.add_argument("--workers", type=int, nargs="+", default=[1, 2], help="worker counts to time")
+    parser.add_argument("--repeats", type=int, default=3, help="runs per setting; the median is reported")
+    parser.add_argument("--batch-episodes", type=int, nargs="+", default=[1], help="episodes in lockstep")
+    parser.add_argument("--max-steps", type=int, help="episode cap (default: the scale's sim.max_steps)")
+    parser.add_argument("--scale", default="default", choices=list(SCALES), help="whose sim.max_steps")
+    parser.add_argument(
+        "--jobs", type=int, default=1, help="copies of the panel run at once (one process each)"
+    )
+    parser.add_argument("--out", default="results/bench/eval_scaling.json")
+    parser.set_defaults(func=bench_eval_scaling)
+
+    parser = bench.add_parser(
+        "gpu-estimate",
+        help="GPU-hours of a scale's training, estimated from counted FLOPs",
+        description="Count the FLOPs of one training step per sample (forward + backward) of each method's "
+        "real network at a scale and of one action chunk at inference, and multiply by the runs of the "
+        "scale's `adapt` section (alter.study.scale_runs), their steps and batches, at an assumed sustained "
+        "throughput. Simulation and rendering run on CPUs: their episodes are counted, not timed.",
+    )
+    parser.add_argument("--scale", default="paper", choices=list(SCALES), help="whose models and runs")
+    parser.add_argument("--tflops", type=float, default=100.0, help="assumed sustained TFLOP/s per GPU")
+    parser.add_argument(
+        "--batch", type=int, default=2, help="samples in the counted step (FLOPs scale linearly)"
+    )
+    _add_threads(parser)
+    parser.add_argument("--out", default="results/bench/gpu_estimate.json")
+    parser.set_defaults(func=bench_gpu)

@@ -1,0 +1,207 @@
+"""What the study costs to compute, behind `alter bench gpu-estimate` and `alter bench eval-scaling`.
+
+    gpu_estimate(scale, tflops)      a scale's training GPU-hours: counted FLOPs, an assumed throughput
+    eval_scaling(policy, task, ...)  a panel's wall time against workers, batched episodes and jobs
+
+Each returns the report its command writes (without the package versions, which the command adds).
+"""
+
+import multiprocessing
+import os
+import statistics
+import tempfile
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+from alter.errors import AlterError
+from alter.study import PLACE_RETURN, SOURCE_TASKS, scale_runs
+
+# --- GPU-hours from counted FLOPs ---------------------------------------------------------------
+
+BASE_RUN = "base"  # the pretraining of the base policy, beside the adaptation runs
+
+
+def count_flops(fn) -> int:
+    """Floating-point operations of fn() (torch.utils.flop_counter: matmuls and convolutions)."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    with FlopCounterMode(display=False) as counter:
+        fn()
+    return counter.get_total_flops()
+
+
+def _random_batch(model, rows: int, source: list[int] | None = None) -> dict:
+    """A training batch of the model's observation shapes (FLOPs do not depend on the values)."""
+    import torch
+
+    out = {"actions": torch.rand(rows, model.horizon, model.action_dim) * 2 - 1}
+    if "rgb" in model.obs_keys:
+        out["rgb"] = torch.randint(0, 256, (rows, model.image_size, model.image_size, 3), dtype=torch.uint8)
+    if "state" in model.obs_keys:
+        out["state"] = torch.randn(rows, model.state_dim)
+    if "proprio" in model.obs_keys:
+        out["proprio"] = torch.randn(rows, model.proprio_dim)
+    if source is not None:
+        out["source"] = torch.tensor(source)
+    return out
+
+
+def _method_policy(method, model, size: str, sampling):
+    """The network a method trains, as its runs build it: the base (fine-tunes), the base with a head of
+    `size` (ALTER), or a fresh DiT matched to base + head (FS); random weights (FLOPs only)."""
+    from alter.models.sizing import base_parameters, head_config, head_parameters, match_from_scratch
+    from alter.policy import AdaptedPolicy, DiffusionPolicy
+
+    if method.start == "base+head":
+        return AdaptedPolicy(model, head_config(model, size), sampling)
+    if method.start == "fresh":
+        target = base_parameters(model) + head_parameters(model, head_config(model, size))
+        return DiffusionPolicy(match_from_scratch(model, target).model, sampling)
+    return DiffusionPolicy(model, sampling)
+
+
+def train_flops_per_sample(policy, loss_fn, model, rows: int, mixed: bool) -> float:
+    """FLOPs of one training step (forward + backward) per sample; `mixed`: half the rows replay."""
+    import torch
+
+    from alter.methods import COLLAB, REPLAY
+
+    source = [COLLAB] * (rows // 2) + [REPLAY] * (rows - rows // 2) if mixed else None
+    data, generator = _random_batch(model, rows, source), torch.Generator().manual_seed(0)
+    return count_flops(lambda: loss_fn(policy, data, generator).backward()) / rows
+
+
+def gpu_estimate(scale: str = "paper", tflops: float = 100.0, batch: int = 2) -> dict[str, Any]:
+    """GPU-hours of a scale's training at an assumed sustained `tflops` TFLOP/s: FLOPs per sample of one
+    step of each method's network (`batch` samples counted) x steps x batch x runs, the runs those of
+    alter.study.scale_runs(adapt); ALTER and FS are counted at the main head size (adapt.size) for
+    every run, an overestimate for the smaller heads. Also the FLOPs of one action chunk at inference
+    and the episodes the evaluations run (on CPUs, not in the GPU figure)."""
+    import torch
+
+    from alter.config import load_config
+    from alter.methods import adapt_config, get_method, method_loss
+    from alter.models.config import get_scale
+    from alter.policy import DiffusionPolicy, base_denoising_loss, scale_model
+
+    if batch < 2:
+        raise AlterError(f"batch = {batch}: count at least 2 samples (one two-arm row, one replay row)")
+    config, settings, model = load_config(scale), get_scale(scale), scale_model(scale)
+    adapt, panels, training = config["adapt"], config["panels"], adapt_config(scale)
+    size, runs_of = adapt["size"], [run.split("/")[0] for run in scale_runs(adapt)]
+    base = DiffusionPolicy(model, settings.eval)
+    per_sample = {
+        BASE_RUN: train_flops_per_sample(base, base_denoising_loss(settings.train), model, batch, False)
+    }
+    runs = {BASE_RUN: {"jobs": 1, "steps": settings.train.steps, "batch": settings.train.batch_size}}
+    flops_key = {BASE_RUN: BASE_RUN}
+    for name in adapt["methods"]:
+        method = get_method(name)
+        run = training.train_config(settings.train, method)
+        runs[name] = {"jobs": runs_of.count(name), "steps": run.steps, "batch": run.batch_size}
+        flops_key[name] = f"{name}_{size}" if method.has_head_size else BASE_RUN
+        if flops_key[name] not in per_sample:
+            policy = _method_policy(method, model, size, settings.eval)
+            loss = method_loss(method, settings.train, training.retention_weight)
+            per_sample[flops_key[name]] = train_flops_per_sample(
+                policy, loss, model, batch, method.uses_replay
+            )
+    base.eval()
+    observation = {
+        key: value[0].numpy() for key, value in _random_batch(model, 1).items() if key != "actions"
+    }
+    with torch.no_grad():
+        chunk = count_flops(lambda: base.act([observation]))
+    hours = {
+        name: run["jobs"] * run["steps"] * run["batch"] * per_sample[flops_key[name]] / (tflops * 1e12) / 3600
+        for name, run in runs.items()
+    }
+    hours["total"] = sum(hours.values())
+    adaptations = len(runs_of)
+    checkpoints = adapt["steps"] // adapt["checkpoint_every"]
+    return {
+        "scale": scale,
+        "assumed_tflops": tflops,
+        "head_size": size,
+        "train_flops_per_sample": per_sample,
+        "inference_flops_per_chunk": chunk,
+        "runs": {name: run | {"flops_per_sample": flops_key[name]} for name, run in runs.items()},
+        "training_gpu_hours": hours,
+        "episodes": {
+            "selection": adaptations * checkpoints * panels["selection_episodes"],
+            "coordination": adaptations * panels["coordination_episodes"],
+            "source": (adaptations + 1) * len(SOURCE_TASKS) * panels["source_episodes"],
+        },
+    }
+
+
+# --- evaluation panels against workers ----------------------------------------------------------
+
+
+def run_panel(panel: tuple) -> dict:
+    """One fresh panel (its journal in a new temporary folder, so nothing is resumed)."""
+    from alter.rollout import evaluate_panel
+
+    policy, task, episodes, seed, workers, batch, sampling = panel
+    with tempfile.TemporaryDirectory() as scratch:
+        return evaluate_panel(
+            policy, task, episodes, seed, out=Path(scratch) / "panel.json", workers=workers,
+            sampling=sampling, progress=False, batch_episodes=batch,
+        )  # fmt: skip
+
+
+def _timed(panel: tuple, jobs: int) -> tuple[float, list[dict]]:
+    """Wall time of `jobs` copies of a panel run at once (one process each when jobs > 1)."""
+    start = time.perf_counter()
+    if jobs > 1:
+        with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+            reports = list(pool.map(run_panel, [panel] * jobs))
+    else:
+        reports = [run_panel(panel)]
+    return time.perf_counter() - start, reports
+
+
+def eval_scaling(
+    policy: str | os.PathLike,
+    task: str = PLACE_RETURN,
+    episodes: int = 8,
+    seed: int = 101,
+    workers=(1, 2),
+    repeats: int = 3,
+    batch_episodes=(1,),
+    max_steps: int | None = None,
+    jobs: int = 1,
+    scale: str = "default",
+    log=print,
+) -> dict[str, Any]:
+    """Median wall time of `repeats` fresh panels per (batch_episodes, workers), with one torch thread
+    per worker as the DAG's eval rules run them, and the speed-up over the first; `jobs` > 1 runs that
+    many one-process copies at once (wall_per_panel_s: the wall time / jobs). Episodes stop at
+    `max_steps` (default: the scale's sim.max_steps of the task, as the DAG's panels)."""
+    from alter.config import load_config
+    from alter.policy import load_policy
+
+    if jobs > 1 and max(workers) > 1:
+        raise AlterError("--jobs > 1 runs one process per panel: use --workers 1")
+    max_steps = max_steps or load_config(scale)["sim"]["max_steps"][task]
+    sampling = load_policy(policy).eval_config.replace(max_steps=max_steps)  # outside the timing
+    runs: dict[str, dict] = {}
+    for batch in batch_episodes:
+        for count in workers:
+            panel = (str(policy), task, episodes, seed, count, batch, sampling)
+            timed = [_timed(panel, jobs) for _ in range(repeats)]
+            walls = [wall for wall, _ in timed]
+            successes = sorted({report["successes"] for _, reports in timed for report in reports})
+            key = f"workers={count},batch={batch}" + (f",jobs={jobs}" if jobs > 1 else "")
+            median = statistics.median(walls)
+            runs[key] = {"workers": count, "batch_episodes": batch, "jobs": jobs, "wall_s": walls,
+                         "median_wall_s": median, "wall_per_panel_s": median / jobs,
+                         "successes": successes}  # fmt: skip
+            log(f"{key}: median {median:.1f} s over {repeats} runs ({', '.join(f'{w:.1f}' for w in walls)}), "
+                f"successes {successes}")  # fmt: skip
+    first = next(iter(runs))
+    speedup = {key: runs[first]["wall_per_panel_s"] / run["wall_per_panel_s"] for key, run in runs.items()}
+    return {"policy": str(policy), "task": task, "episodes": episodes, "seed": seed, "max_steps": max_steps,
+            "runs": runs, "speedup": speedup, "cpus": os.cpu_count()}  # fmt: skip
