@@ -70,3 +70,17 @@ def test_moderately_conditioned_jacobian_stays_fast_and_close():
     assert fast and OPSPACE_COND_MAX > 1e5
     for a, b in zip(got, ref, strict=True):
         assert _rel(a, b) < 1e-9
+
+
+def test_a_checkout_without_the_kernels_cache_is_told_that_they_compile(tmp_path):
+    """The first env step of a fresh checkout compiles the kernels (~30 s); alter says so, once."""
+    from alter.envs import control
+
+    names = control.uncompiled_kernels(tmp_path)
+    assert {"osc_law", "policy_torques", "fast_opspace_matrices"} <= set(names)
+    assert "orientation_error" not in names  # robosuite's own kernels live in robosuite's cache
+    for name in names[:-1]:
+        (tmp_path / f"control.{name}-12.py311.nbi").touch()
+    assert control.uncompiled_kernels(tmp_path) == names[-1:]
+    (tmp_path / f"control.{names[-1]}-7.py311.nbi").touch()
+    assert control.uncompiled_kernels(tmp_path) == []

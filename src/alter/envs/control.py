@@ -15,6 +15,8 @@ tests/test_envs.py checks that trajectories agree with robosuite's FixedBaseRobo
 rounding.
 """
 
+from pathlib import Path
+
 import mujoco
 import numba
 import numpy as np
@@ -23,6 +25,8 @@ from robosuite.controllers.composite.composite_controller import CompositeContro
 from robosuite.controllers.parts.arm.osc import OperationalSpaceController
 from robosuite.controllers.parts.gripper.simple_grip import SimpleGripController
 from robosuite.utils.control_utils import nullspace_torques, opspace_matrices, orientation_error
+
+from alter.logs import LOG
 
 # Above this 1-norm condition number of J M^-1 J^T the fast kernel hands over to robosuite's pinv path:
 # below it no singular value is near pinv's rcond cut-off (1e-15) and the plain inverse agrees with
@@ -314,11 +318,36 @@ def _scaling(ctrl):
     return in_min, in_max, scale, (in_max + in_min) / 2.0, (out_max + out_min) / 2.0
 
 
+KERNEL_CACHE = Path(__file__).parent / "__pycache__"  # numba's cache=True files of this module
+_ANNOUNCED = False
+
+
+def uncompiled_kernels(cache: Path = KERNEL_CACHE) -> list[str]:
+    """The compiled functions of this module that have no numba cache index in `cache` yet."""
+    kernels = [
+        f.py_func.__name__
+        for f in globals().values()
+        if isinstance(f, numba.core.dispatcher.Dispatcher) and f.py_func.__module__ == __name__
+    ]
+    return [name for name in kernels if not any(cache.glob(f"control.{name}-*.nbi"))]
+
+
+def announce_compilation() -> None:
+    """Log once per process when a kernel above is not cached yet: the first env steps of a fresh
+    checkout compile them (numba: about 30 s on two cores; cached in src/alter/envs/__pycache__, so later
+    processes start at once), which would otherwise look like a hang."""
+    global _ANNOUNCED
+    if not _ANNOUNCED and uncompiled_kernels():
+        LOG.info("compiling the arm controller's kernels (numba, once per checkout, about 30 s)")
+    _ANNOUNCED = True
+
+
 class ArmTorques:
     """Per-substep torques of one single-arm robot under robosuite's OSC (fixed impedance, no
     interpolator, input frame "base") plus its gripper command."""
 
     def __init__(self, sim, robot):
+        announce_compilation()
         self.sim = sim
         self.robot = robot
         cc = robot.composite_controller
