@@ -10,13 +10,19 @@ from test_methods import TINY, files  # noqa: F401  (fixture)
 from test_policy import FakeEnv, saved_policy
 
 import alter.rollout as rollout
+from alter.checkpoints import (
+    load_adapted_policy,
+    load_diffusion_policy,
+    load_policy,
+    load_weights,
+    save_policy,
+)
 from alter.cli import main
 from alter.data.sampler import read_streams
 from alter.data.store import list_demos, read_demo, validate
 from alter.errors import AlterError
 from alter.methods import AdaptConfig, adapt
-from alter.policy import AdaptedPolicy, DiffusionPolicy, load_policy
-from alter.train import load_weights
+from alter.policy import AdaptedPolicy, DiffusionPolicy
 
 
 class RecordingEnv(FakeEnv):
@@ -153,7 +159,7 @@ def test_adapt_runs_every_method_and_leaves_the_base_bit_identical(files, tmp_pa
     for weights in (trained["model"], trained["ema"]):
         assert all(torch.equal(weights[k], v) for k, v in before.items())  # frozen base: bit-identical
         assert weights["head.final.linear.weight"].abs().sum() > 0  # while the head has moved off zero
-    adapted = AdaptedPolicy.from_checkpoint(tmp_path / "ALTER")
+    adapted = load_adapted_policy(tmp_path / "ALTER")
     state = adapted.state_dict()
     assert all(torch.equal(state[k], v) for k, v in before.items())
     stored = load_weights(tmp_path / "ALTER" / "model.safetensors")[0]
@@ -162,7 +168,7 @@ def test_adapt_runs_every_method_and_leaves_the_base_bit_identical(files, tmp_pa
         v.abs().sum() > 0 for k, v in stored.items() if k.startswith("head.final.linear")
     )  # Delta moved
     assert all(torch.equal(v, base_tensors(files)[k]) for k, v in before.items())  # the file itself untouched
-    ft = DiffusionPolicy.from_checkpoint(tmp_path / "FT-mixed").state_dict()
+    ft = load_diffusion_policy(tmp_path / "FT-mixed").state_dict()
     assert any(not torch.equal(ft[k], v) for k, v in before.items() if k.startswith("denoiser"))
     fs = json.loads((tmp_path / "FS" / "config.json").read_text())
     assert fs["adapt"]["fs_match"]["head_size"] == "XS" and fs["model"]["d_model"] >= TINY.d_model
@@ -225,7 +231,7 @@ def test_select_picks_the_best_checkpoint_ties_to_the_later_and_exports(files, t
     monkeypatch.setattr(rollout, "evaluate_panel", scored)
     selection = rollout.select_checkpoint(run, 3, 1000, task="duo", make_env=make_wide_env, progress=False)
     assert selection["chosen"]["step"] == 4
-    from alter.policy import export_policy
+    from alter.checkpoints import export_policy
 
     export_policy(selection["chosen"]["path"], tmp_path / "selected")
     obs = [{"state": np.ones(5, np.float32), "proprio": np.zeros(3, np.float32)}]
@@ -241,7 +247,7 @@ def test_distill_in_the_real_env_writes_a_valid_store_file(tmp_path):
 
     model = TINY.replace(state_dim=STATE_DIM, proprio_dim=PROPRIO_DIM, horizon=20)
     torch.manual_seed(0)
-    DiffusionPolicy(model, EvalConfig(steps=2)).save(tmp_path / "base")
+    save_policy(DiffusionPolicy(model, EvalConfig(steps=2)), tmp_path / "base")
     assert main(["distill", "--policy", str(tmp_path / "base"), "--task", "place_return", "--episodes", "2",
                  "--seed", "4000", "--out", str(tmp_path / "replay.hdf5"), "--keep-failed",
                  "--max-steps", "20"]) == 0  # fmt: skip
@@ -260,7 +266,7 @@ def test_real_env_panel_on_two_workers_matches_one_process(tmp_path, monkeypatch
     assert {task: cls.MODES for task, cls in ENV_CLASSES.items()} == scene.TASK_MODES
     model = TINY.replace(state_dim=STATE_DIM, proprio_dim=PROPRIO_DIM, horizon=20)
     torch.manual_seed(0)
-    DiffusionPolicy(model, EvalConfig(steps=2, max_steps=12)).save(tmp_path / "base")
+    save_policy(DiffusionPolicy(model, EvalConfig(steps=2, max_steps=12)), tmp_path / "base")
     import alter.envs
 
     built = []
@@ -284,7 +290,7 @@ def _two_arm_base(tmp_path, monkeypatch) -> list:
 
     model = TINY.replace(state_dim=STATE_DIM, proprio_dim=PROPRIO_DIM, horizon=20)
     torch.manual_seed(0)
-    DiffusionPolicy(model, EvalConfig(steps=2)).save(tmp_path / "base")
+    save_policy(DiffusionPolicy(model, EvalConfig(steps=2)), tmp_path / "base")
     seen: list = []
     real_act = DiffusionPolicy.act
 
@@ -306,7 +312,7 @@ def test_hidden_partner_objects_leave_an_rgb_policys_camera(tmp_path, monkeypatc
     model = ModelConfig(obs_keys=("rgb", "proprio"), image_size=32, resnet_width=16, proprio_dim=PROPRIO_DIM,
                         d_model=32, depth=1, heads=2, ff_dim=64, horizon=20)  # fmt: skip
     torch.manual_seed(0)
-    DiffusionPolicy(model, EvalConfig(steps=2)).save(tmp_path / "base")
+    save_policy(DiffusionPolicy(model, EvalConfig(steps=2)), tmp_path / "base")
     seen: list = []
     real_act = DiffusionPolicy.act
 

@@ -6,6 +6,7 @@ import json
 import pytest
 import torch
 
+from alter.checkpoints import save_policy
 from alter.cli import main
 from alter.config import load_config
 from alter.diagnostics import ENDS, failure_class
@@ -25,7 +26,7 @@ def env_policy(tmp_path, steps=2, **sampling) -> str:
     policy = DiffusionPolicy(model, EvalConfig(steps=steps, **sampling))
     policy.normalisers["actions"].mean.fill_(0.2)
     policy.normalisers["actions"].std.fill_(0.1)
-    policy.save(tmp_path / "policy")
+    save_policy(policy, tmp_path / "policy")
     return str(tmp_path / "policy")
 
 

@@ -43,7 +43,7 @@ def test_a_pickled_checkpoint_is_refused_without_running_it(tmp_path):
     checkpoint.mkdir()
     (checkpoint / "model.safetensors").write_bytes(pickle.dumps(Payload()))
     (checkpoint / "config.json").write_text("{}")
-    from alter.policy import load_policy
+    from alter.checkpoints import load_policy
 
     with pytest.raises(AlterError):
         load_policy(checkpoint)

@@ -350,8 +350,8 @@ def test_fuzz_checkpoints(world):
     from safetensors import safe_open
     from safetensors.torch import load_file, save_file
 
+    from alter.checkpoints import CHECKPOINT_CHECKSUM
     from alter.integrity import tensors_sha256
-    from alter.train import CHECKPOINT_CHECKSUM
 
     valid = world["base"] / "model.safetensors"
 

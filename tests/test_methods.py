@@ -9,6 +9,7 @@ import torch
 import yaml
 from test_sampler import write_demo_file
 
+from alter.checkpoints import fresh_adapted_policy, load_diffusion_policy, load_policy, save_policy
 from alter.data.sampler import ChunkSampler
 from alter.errors import AlterError
 from alter.methods import (
@@ -28,15 +29,8 @@ from alter.methods import (
 )
 from alter.models import edm
 from alter.models.config import EvalConfig, ModelConfig, TrainConfig
-from alter.policy import (
-    AdaptedPolicy,
-    DiffusionPolicy,
-    base_denoising_loss,
-    build_policy,
-    held_out_loss,
-    load_policy,
-    training_inputs,
-)
+from alter.policy import AdaptedPolicy
+from alter.pretrain import base_denoising_loss, build_policy, held_out_loss, training_inputs
 from alter.train import to_tensors
 
 ROOT = Path(__file__).parents[1]
@@ -70,7 +64,7 @@ def files(tmp_path):
     with torch.no_grad():
         for p in base.network.parameters():
             p.add_(0.05 * torch.randn_like(p))
-    base.save(tmp_path / "base")
+    save_policy(base, tmp_path / "base")
     return {"collab": collab, "replay": [place, wipe], "base": tmp_path / "base"}
 
 
@@ -139,7 +133,7 @@ def test_methods_differ_only_in_trainable_set_data_and_loss(files):
         "FT-mixed": ("base", "all", ("collab", "replay"), "denoising"),
         "FT-multi": ("base", "all", ("collab",), "denoising"),
     }
-    base = DiffusionPolicy.from_checkpoint(files["base"])
+    base = load_diffusion_policy(files["base"])
     base_state = base.state_dict()
     for name, method in METHODS.items():
         data = adaptation_data(method, files["collab"], 4, files["replay"], TINY.obs_keys)
@@ -157,7 +151,7 @@ def test_methods_differ_only_in_trainable_set_data_and_loss(files):
         else:  # FS: a fresh network, wider than the base, matched to base + head
             assert built.policy.model_config.d_model >= TINY.d_model
             assert built.info["fs_match"]["target"] == sum(p.numel() for p in base.parameters()) + sum(
-                p.numel() for p in AdaptedPolicy.from_base(files["base"], _xs(base)).head.parameters()
+                p.numel() for p in fresh_adapted_policy(files["base"], _xs(base)).head.parameters()
             )
     with pytest.raises(AlterError, match="choose from"):
         get_method("FT")
@@ -251,7 +245,7 @@ def test_bench_loss_per_agent_and_with_the_partner_hidden(tmp_path, capsys):
     with torch.no_grad():  # off its zero-initialised output, so that the observation matters
         for p in base.network.parameters():
             p.add_(0.05 * torch.randn_like(p))
-    base.save(tmp_path / "base")
+    save_policy(base, tmp_path / "base")
     out = tmp_path / "loss.json"
     args = [
         "bench",

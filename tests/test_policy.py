@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import torch
 
+from alter.checkpoints import load_diffusion_policy, save_policy
 from alter.errors import AlterError
 from alter.models.config import EvalConfig, ModelConfig
 from alter.policy import DiffusionPolicy
@@ -87,15 +88,13 @@ def saved_policy(tmp_path, mean=0.2, std=0.1) -> str:
     policy = DiffusionPolicy(TINY, EvalConfig(steps=3))
     policy.normalisers["actions"].mean.fill_(mean)
     policy.normalisers["actions"].std.fill_(std)
-    policy.save(tmp_path / "policy")
+    save_policy(policy, tmp_path / "policy")
     return str(tmp_path / "policy")
 
 
 def test_untrained_policy_samples_the_unit_gaussian_in_action_units(tmp_path):
     """F == 0 at init makes D = c_skip x, the exact denoiser of N(0, 1): act returns mean + std z."""
-    policy = DiffusionPolicy.from_checkpoint(
-        saved_policy(tmp_path), sampling=EvalConfig(sampler="heun", steps=40)
-    )
+    policy = load_diffusion_policy(saved_policy(tmp_path), sampling=EvalConfig(sampler="heun", steps=40))
     chunks = policy.act([observation(i % 2) for i in range(400)], generator=torch.Generator().manual_seed(0))
     assert chunks.shape == (400, 5, 7) and chunks.dtype == np.float32
     assert chunks.mean() == pytest.approx(0.2, abs=0.005)
@@ -103,13 +102,13 @@ def test_untrained_policy_samples_the_unit_gaussian_in_action_units(tmp_path):
 
 
 def test_actions_are_clipped_to_the_env_range(tmp_path):
-    policy = DiffusionPolicy.from_checkpoint(saved_policy(tmp_path, mean=0.9, std=1.0))
+    policy = load_diffusion_policy(saved_policy(tmp_path, mean=0.9, std=1.0))
     chunks = policy.act([observation(0)] * 50, generator=1)
     assert chunks.max() == 1.0 and chunks.min() >= -1.0
 
 
 def test_a_row_depends_only_on_its_own_observation(tmp_path):
-    policy = DiffusionPolicy.from_checkpoint(saved_policy(tmp_path))
+    policy = load_diffusion_policy(saved_policy(tmp_path))
     with torch.no_grad():
         for p in policy.parameters():
             p.add_(0.05 * torch.randn_like(p))
@@ -117,16 +116,14 @@ def test_a_row_depends_only_on_its_own_observation(tmp_path):
     b = policy.act([observation(0, 1), observation(1, 50)], generator=3)
     np.testing.assert_allclose(a[0], b[0], rtol=0, atol=1e-6)
     assert not np.allclose(a[1], b[1])
-    guided = DiffusionPolicy.from_checkpoint(
-        saved_policy(tmp_path), sampling=EvalConfig(steps=2, guidance=1.5)
-    )
+    guided = load_diffusion_policy(saved_policy(tmp_path), sampling=EvalConfig(steps=2, guidance=1.5))
     assert np.isfinite(guided.act([observation(0)], generator=0)).all()
 
 
 def test_checkpoint_errors_are_one_line(tmp_path):
     with pytest.raises(AlterError, match="checkpoint not found; train it first"):
-        DiffusionPolicy.from_checkpoint(tmp_path / "nothing.safetensors")
-    policy = DiffusionPolicy.from_checkpoint(saved_policy(tmp_path))
+        load_diffusion_policy(tmp_path / "nothing.safetensors")
+    policy = load_diffusion_policy(saved_policy(tmp_path))
     with pytest.raises(AlterError, match="observation has no 'proprio'"):
         policy.act([{"state": np.zeros(4, np.float32)}])
 
@@ -246,9 +243,7 @@ def test_parallel_workers_give_the_same_panel_as_one_process(tmp_path):
 
 
 def test_guidance_runs_cond_and_uncond_in_one_batched_call(tmp_path):
-    policy = DiffusionPolicy.from_checkpoint(
-        saved_policy(tmp_path), sampling=EvalConfig(steps=2, guidance=1.5)
-    )
+    policy = load_diffusion_policy(saved_policy(tmp_path), sampling=EvalConfig(steps=2, guidance=1.5))
     with torch.no_grad():
         for p in policy.parameters():
             p.add_(0.05 * torch.randn_like(p))
@@ -266,12 +261,12 @@ def test_guidance_runs_cond_and_uncond_in_one_batched_call(tmp_path):
 
 def test_benchmark_reports_training_stalls_and_alter_latency():
     """`alter bench policy` on a tiny model: every figure present and in range (no timing asserted)."""
+    from alter.benchmarks import BATCHED_CHUNKS, benchmark_policy
     from alter.models.config import TrainConfig
-    from alter.policy import BATCHED_CHUNKS, benchmark
 
     model = ModelConfig(obs_keys=("state", "proprio"), state_dim=12, proprio_dim=8, d_model=32, depth=1,
                         heads=4, ff_dim=64, horizon=8)  # fmt: skip
-    result = benchmark(model, TrainConfig(), EvalConfig(steps=2), train_steps=4, batch_size=8,
+    result = benchmark_policy(model, TrainConfig(), EvalConfig(steps=2), train_steps=4, batch_size=8,
                        act_repeats=4, threads=1, head_sizes=["XS"])  # fmt: skip
     train = result["train"]
     assert train["samples_per_s"] > 0 and 0.0 < train["compute_fraction"] <= 1.0
@@ -313,7 +308,7 @@ def make_drift_env(task, **kwargs):
 
 
 def test_row_generators_draw_each_groups_noise_as_its_own_call(tmp_path):
-    policy = DiffusionPolicy.from_checkpoint(saved_policy(tmp_path))
+    policy = load_diffusion_policy(saved_policy(tmp_path))
     groups = [
         [observation(0, 1), observation(1, 1)],
         [observation(0, 2), observation(1, 2)],

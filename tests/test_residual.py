@@ -5,12 +5,13 @@ import numpy as np
 import pytest
 import torch
 
+from alter.checkpoints import fresh_adapted_policy, load_diffusion_policy, load_policy, save_policy
 from alter.errors import AlterError
 from alter.methods import COLLAB, REPLAY, alter_loss
 from alter.models import edm
 from alter.models.config import EvalConfig, ModelConfig, TrainConfig
 from alter.models.residual import CoordinationHead, HeadConfig
-from alter.policy import AdaptedPolicy, DiffusionPolicy, load_policy
+from alter.policy import AdaptedPolicy, DiffusionPolicy
 
 # every observation pathway at once: image, state and proprio
 MODEL = ModelConfig(
@@ -58,7 +59,7 @@ def base_dir(tmp_path):
             p.add_(0.05 * torch.randn_like(p))
     base.normalisers["actions"].mean.fill_(0.1)
     base.normalisers["actions"].std.fill_(0.3)
-    base.save(tmp_path / "base")
+    save_policy(base, tmp_path / "base")
     return tmp_path / "base"
 
 
@@ -71,7 +72,7 @@ def perturbed(policy: AdaptedPolicy) -> AdaptedPolicy:
 
 def test_the_head_is_exactly_zero_at_initialisation(base_dir):
     torch.manual_seed(1)
-    policy = AdaptedPolicy.from_base(base_dir, HEAD)
+    policy = fresh_adapted_policy(base_dir, HEAD)
     for layer in [*policy.head.input_pathways(), policy.head.final.linear]:
         assert not layer.weight.any() and not layer.bias.any()
     obs = policy.stack_observations([observation(i) for i in range(4)])
@@ -88,13 +89,13 @@ def test_the_head_is_exactly_zero_at_initialisation(base_dir):
 
 def test_adapted_policy_acts_like_its_base_bit_for_bit_at_step_0(base_dir, tmp_path):
     torch.manual_seed(2)
-    base = DiffusionPolicy.from_checkpoint(base_dir)
-    adapted = AdaptedPolicy.from_base(base_dir, HEAD)
+    base = load_diffusion_policy(base_dir)
+    adapted = fresh_adapted_policy(base_dir, HEAD)
     observations = [observation(i) for i in range(3)]
     expected = base.act(observations, generator=11)
     assert np.array_equal(adapted.act(observations, generator=11), expected)
-    adapted.save(tmp_path / "referenced")
-    adapted.save(tmp_path / "embedded", embed_base=True)
+    save_policy(adapted, tmp_path / "referenced")
+    save_policy(adapted, tmp_path / "embedded", embed_base=True)
     for folder in ("referenced", "embedded"):
         loaded = load_policy(tmp_path / folder)
         assert isinstance(loaded, AdaptedPolicy) and loaded.kind == "ALTER"
@@ -125,7 +126,7 @@ def test_no_zero_init_deadlock_every_head_parameter_gets_gradient(base_dir):
     """Zeros are chained (output layer -> adaLN gates -> side-branch output -> side-branch inside), so
     gradient reaches one link further per step: every parameter has had some within 4 steps."""
     torch.manual_seed(3)
-    policy = AdaptedPolicy.from_base(base_dir, HEAD).train()
+    policy = fresh_adapted_policy(base_dir, HEAD).train()
     assert not policy.denoiser.training and policy.head.training
     rng = np.random.default_rng(0)
     batch = {
@@ -152,15 +153,15 @@ def test_no_zero_init_deadlock_every_head_parameter_gets_gradient(base_dir):
 
 
 def test_a_referenced_base_must_exist_and_match_its_sha256(base_dir, tmp_path):
-    adapted = AdaptedPolicy.from_base(base_dir, HEAD)
-    adapted.save(tmp_path / "adapted")
+    adapted = fresh_adapted_policy(base_dir, HEAD)
+    save_policy(adapted, tmp_path / "adapted")
     assert (
         adapted.base_reference["sha256"]
         and (tmp_path / "adapted" / "model.safetensors").stat().st_size
         < (base_dir / "model.safetensors").stat().st_size
     )
     other = DiffusionPolicy(MODEL)
-    other.save(base_dir)  # the base folder now holds different weights
+    save_policy(other, base_dir)  # the base folder now holds different weights
     with pytest.raises(AlterError, match="sha256"):
         load_policy(tmp_path / "adapted")
     (base_dir / "model.safetensors").unlink()
@@ -169,13 +170,13 @@ def test_a_referenced_base_must_exist_and_match_its_sha256(base_dir, tmp_path):
 
 
 def test_guidance_is_refused_and_the_base_kind_is_checked(base_dir, tmp_path):
-    adapted = AdaptedPolicy.from_base(base_dir, HEAD)
+    adapted = fresh_adapted_policy(base_dir, HEAD)
     adapted.eval_config = EvalConfig(steps=2, guidance=1.5)
     with pytest.raises(AlterError, match="guidance"):
         adapted.act([observation(0)])
-    adapted.save(tmp_path / "adapted")
+    save_policy(adapted, tmp_path / "adapted")
     with pytest.raises(AlterError, match="not a base policy"):
-        AdaptedPolicy.from_base(tmp_path / "adapted", HEAD)
+        fresh_adapted_policy(tmp_path / "adapted", HEAD)
     with pytest.raises(AlterError, match="base_token_layers"):
         CoordinationHead(MODEL, HEAD.replace(base_token_layers=3))
 
@@ -190,8 +191,8 @@ def test_cached_cross_attention_keys_give_the_same_denoiser_bit_for_bit(tmp_path
     with torch.no_grad():
         for p in base.network.parameters():
             p.add_(0.05 * torch.randn_like(p))
-    base.save(tmp_path / "base")
-    policy = perturbed(AdaptedPolicy.from_base(tmp_path / "base", HEAD))
+    save_policy(base, tmp_path / "base")
+    policy = perturbed(fresh_adapted_policy(tmp_path / "base", HEAD))
     obs = policy.stack_observations([observation(i) for i in range(3)])
     x, sigma = torch.randn(3, 5, 7) * 3, torch.tensor([0.01, 1.0, 30.0])
     with torch.no_grad():

@@ -11,11 +11,12 @@ import torch
 import yaml
 from test_sampler import write_demo_file
 
+from alter.checkpoints import load_diffusion_policy, load_weights
 from alter.config import SCALES
 from alter.errors import AlterError
 from alter.models.config import EvalConfig, ModelConfig, Scale, TrainConfig, get_scale
-from alter.policy import DiffusionPolicy, pretrain_base
-from alter.train import load_weights, lr_at, train
+from alter.pretrain import pretrain_base
+from alter.train import lr_at, train
 
 TINY = ModelConfig(
     obs_keys=("state", "proprio"), d_model=32, depth=1, heads=2, ff_dim=64, horizon=4, state_tokens=2
@@ -44,9 +45,9 @@ def test_a_killed_run_resumes_from_its_checkpoint_to_the_same_weights(demos, tmp
     assert 0.0 <= summary["data_wait_s"] <= summary["wall_time_s"]  # the data-loading stall, measured
     assert summary["compute_fraction"] == pytest.approx(1.0 - summary["data_wait_s"] / summary["wall_time_s"])
 
-    import alter.policy as policy_module
+    import alter.pretrain as pretrain_module
 
-    real_loss = policy_module.base_denoising_loss
+    real_loss = pretrain_module.base_denoising_loss
 
     def dying_loss(config):
         inner, calls = real_loss(config), [0]
@@ -59,13 +60,13 @@ def test_a_killed_run_resumes_from_its_checkpoint_to_the_same_weights(demos, tmp
 
         return loss_fn
 
-    monkeypatch.setattr(policy_module, "base_denoising_loss", dying_loss)
+    monkeypatch.setattr(pretrain_module, "base_denoising_loss", dying_loss)
     with pytest.raises(KeyboardInterrupt):
         run(demos, tmp_path / "killed")
     killed = tmp_path / "killed"
     assert not (killed / "model.safetensors").exists()
     assert sorted(p.name for p in (killed / "checkpoints").iterdir()) == ["ema_0000006.safetensors"]
-    monkeypatch.setattr(policy_module, "base_denoising_loss", real_loss)
+    monkeypatch.setattr(pretrain_module, "base_denoising_loss", real_loss)
 
     resumed = run(demos, killed)
     assert resumed.resumed_from == 6 and resumed.step == 14
@@ -180,13 +181,13 @@ def test_checkpoint_reloads_to_bit_identical_actions(demos, tmp_path):
     result = run(demos, tmp_path / "out")
     obs = [{"state": np.full(5, 0.3, np.float32), "proprio": np.zeros(3, np.float32)} for _ in range(3)]
     in_memory = result.ema.act(obs, generator=torch.Generator().manual_seed(7))
-    loaded = DiffusionPolicy.from_checkpoint(tmp_path / "out")
+    loaded = load_diffusion_policy(tmp_path / "out")
     from_disk = loaded.act(obs, generator=torch.Generator().manual_seed(7))
     assert from_disk.shape == (3, 4, 7) and np.array_equal(in_memory, from_disk)
-    assert np.array_equal(from_disk, DiffusionPolicy.from_checkpoint(tmp_path / "out").act(obs, 7))
+    assert np.array_equal(from_disk, load_diffusion_policy(tmp_path / "out").act(obs, 7))
     assert not np.array_equal(from_disk, loaded.act(obs, 8))
     # every EMA checkpoint is self-contained: safetensors + its config in the metadata
-    ckpt = DiffusionPolicy.from_checkpoint(tmp_path / "out" / "checkpoints" / "ema_0000012.safetensors")
+    ckpt = load_diffusion_policy(tmp_path / "out" / "checkpoints" / "ema_0000012.safetensors")
     assert ckpt.model_config == loaded.model_config
     config = json.loads((tmp_path / "out" / "config.json").read_text())
     assert config["model"]["state_dim"] == 5 and config["model"]["proprio_dim"] == 3
@@ -199,7 +200,7 @@ def test_rgb_pathway_trains_and_acts(tmp_path):
     demos = write_demo_file(tmp_path / "rgb.hdf5", episodes=[("m0", 10), ("m1", 12)], image_size=32)
     model = get_scale("smoke").model.replace(horizon=4)
     result = run(demos, tmp_path / "out", model=model, train_config=TINY_TRAIN.replace(steps=3, batch_size=4))
-    policy = DiffusionPolicy.from_checkpoint(tmp_path / "out")
+    policy = load_diffusion_policy(tmp_path / "out")
     obs = {
         "state": np.zeros(5, np.float32),
         "proprio": np.zeros(3, np.float32),
@@ -211,7 +212,7 @@ def test_rgb_pathway_trains_and_acts(tmp_path):
 
 def test_frozen_parameters_stay_frozen(demos, tmp_path):
     from alter.data.sampler import ChunkSampler, read_streams
-    from alter.policy import base_denoising_loss, build_policy
+    from alter.pretrain import base_denoising_loss, build_policy
 
     sampler = ChunkSampler(read_streams([demos], TINY.obs_keys), TINY.horizon)
     policy = build_policy(TINY, SAMPLING, sampler, {"state_dim": 5, "proprio_dim": 3})
@@ -279,7 +280,7 @@ def test_alter_pretrain_cli_trains_the_smoke_scale_with_images(tmp_path, capsys)
         and config["train"]["steps"] == 4
         and config["model"]["obs_keys"][0] == "rgb"
     )
-    assert DiffusionPolicy.from_checkpoint(out).model_config.image_size == 32
+    assert load_diffusion_policy(out).model_config.image_size == 32
     assert (
         main(["pretrain", "--data", str(tmp_path / "none.hdf5"), "--out", str(out), "--scale", "smoke"]) == 2
     )

@@ -63,7 +63,7 @@ def recorded_files(config: Any, where: str = "") -> list[tuple[str, str, str]]:
 
 
 def _weights(path: str) -> str:
-    """A policy folder names its weights file (alter.policy keeps them as FOLDER/model.safetensors)."""
+    """A policy folder names its weights file (alter.checkpoints keeps them as FOLDER/model.safetensors)."""
     return path if Path(path).suffix else (Path(path) / "model.safetensors").as_posix()
 
 
@@ -97,8 +97,8 @@ def _describe(config: dict) -> str:
 
 def trace(panel_file: str | Path, root: str | Path = ".") -> list[Link]:
     """The chain behind one panel JSON, each recorded hash checked (paths relative to root)."""
+    from alter.checkpoints import read_checkpoint_config
     from alter.metrics import success_summary
-    from alter.policy import read_checkpoint_config
     from alter.report.results import read_result
 
     root = Path(root)

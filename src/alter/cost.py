@@ -84,7 +84,8 @@ def gpu_estimate(scale: str = "paper", tflops: float = 100.0, batch: int = 2) ->
     from alter.config import load_config
     from alter.methods import adapt_config, get_method, method_loss
     from alter.models.config import get_scale
-    from alter.policy import DiffusionPolicy, base_denoising_loss, scale_model
+    from alter.policy import DiffusionPolicy
+    from alter.pretrain import base_denoising_loss, scale_model
 
     if batch < 2:
         raise AlterError(f"batch = {batch}: count at least 2 samples (one two-arm row, one replay row)")
@@ -180,8 +181,8 @@ def eval_scaling(
     per worker as the DAG's eval rules run them, and the speed-up over the first; `jobs` > 1 runs that
     many one-process copies at once (wall_per_panel_s: the wall time / jobs). Episodes stop at
     `max_steps` (default: the scale's sim.max_steps of the task, as the DAG's panels)."""
+    from alter.checkpoints import load_policy
     from alter.config import load_config
-    from alter.policy import load_policy
 
     if jobs > 1 and max(workers) > 1:
         raise AlterError("--jobs > 1 runs one process per panel: use --workers 1")

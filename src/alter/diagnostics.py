@@ -152,7 +152,7 @@ def episode_ends(
         cap = episode_cap(max_steps, scene.EPISODE_CAP)
         env = make(task, max_steps=cap)
     else:
-        from alter.policy import load_policy
+        from alter.checkpoints import load_policy
 
         loaded = load_policy(policy)
         sampling = loaded.eval_config.replace(**({"max_steps": max_steps} if max_steps else {}))
@@ -201,9 +201,9 @@ def plan_consistency(
     before) and the first action of a fresh plan from the recorded observation, per offset k and dim."""
     import torch
 
+    from alter.checkpoints import load_policy
     from alter.data.sampler import read_streams
     from alter.data.store import read_meta
-    from alter.policy import load_policy
     from alter.provenance import file_sha256
 
     sampling = read_meta(data).get("eval")
@@ -241,8 +241,8 @@ def denoiser_fit(
     at each sigma, and of chunks sampled from pure noise with the policy's own sampler."""
     import torch
 
+    from alter.checkpoints import load_policy
     from alter.data.sampler import ChunkSampler, read_streams
-    from alter.policy import load_policy
     from alter.provenance import file_sha256
     from alter.train import to_tensors
 

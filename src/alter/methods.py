@@ -29,7 +29,6 @@ files), e.g. 10 place-return + 10 wipe-return rollouts at B = 20. FT-multi reads
 import os
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -40,7 +39,7 @@ from alter.data.sampler import ChunkSampler, MixedSampler, Stream, read_streams
 from alter.errors import AlterError
 from alter.models import edm
 from alter.models.config import TrainConfig, _Config
-from alter.study import COLLAB_TASK, METHODS, PRIMARY_SIZE, Method
+from alter.study import METHODS, PRIMARY_SIZE, Method
 
 COLLAB, REPLAY = 0, 1  # batch["source"]: which stream a row came from
 
@@ -244,7 +243,7 @@ def alter_loss_terms(
     policy, batch: dict[str, Tensor], config: TrainConfig, retention_weight: float, generator: torch.Generator
 ) -> dict[str, Tensor]:
     """{"coordination", "replay", "total"} of one batch: one base pass (no_grad) and one head pass for all rows."""
-    from alter.policy import training_inputs
+    from alter.pretrain import training_inputs
 
     obs, x = training_inputs(policy, batch, config, generator)
     rows = x.shape[0]
@@ -275,7 +274,7 @@ def alter_loss(config: TrainConfig, retention_weight: float):
 
 def method_loss(method: Method, config: TrainConfig, retention_weight: float):
     """ALTER's objective, or the plain EDM denoising loss (one mean over every row of the batch)."""
-    from alter.policy import base_denoising_loss
+    from alter.pretrain import base_denoising_loss
 
     return alter_loss(config, retention_weight) if method.loss == "alter" else base_denoising_loss(config)
 
@@ -295,18 +294,19 @@ def build_model(
     method: Method, base_dir: str | os.PathLike, size: str, data: AdaptationData, seed: int
 ) -> MethodModel:
     """The starting weights and the trainable set of a method."""
+    from alter.checkpoints import fresh_adapted_policy, load_diffusion_policy
     from alter.data.sampler import observation_dims
     from alter.models.sizing import base_parameters, head_config, head_parameters, match_from_scratch
-    from alter.policy import AdaptedPolicy, DiffusionPolicy, build_policy
+    from alter.pretrain import build_policy
 
     torch.manual_seed(seed)
-    base = DiffusionPolicy.from_checkpoint(base_dir)
+    base = load_diffusion_policy(base_dir)
     if base.kind != "base":
         raise AlterError(f"{base_dir}: a {base.kind} policy; --base takes the pretrained base policy")
     model = base.model_config
     head = head_config(model, size)
     if method.start == "base+head":
-        policy = AdaptedPolicy.from_base(base_dir, head)
+        policy = fresh_adapted_policy(base_dir, head)
         trainable = list(policy.head.parameters())
         info = {"head_size": size, "trainable_parameters": sum(p.numel() for p in trainable)}
         return MethodModel(policy, trainable, lambda ema: ema.checkpoint_tensors(), info)
@@ -326,11 +326,10 @@ def build_model(
 
 
 def _sha(base_dir: str | os.PathLike) -> str:
+    from alter.checkpoints import weights_file
     from alter.provenance import file_sha256
-    from alter.train import FINAL_WEIGHTS
 
-    path = Path(base_dir)
-    return file_sha256(path / FINAL_WEIGHTS if path.is_dir() else path)
+    return file_sha256(weights_file(base_dir))
 
 
 # --- the whole run: what `alter adapt` does ----------------------------------------------------
@@ -416,92 +415,9 @@ def adapt(
 
 
 def _base_model(base_dir: str | os.PathLike):
+    from alter.checkpoints import config_from_checkpoint, read_checkpoint_config, weights_file
     from alter.models.config import ModelConfig
-    from alter.policy import _weights_file, config_from_checkpoint, read_checkpoint_config
 
     return config_from_checkpoint(
-        ModelConfig, read_checkpoint_config(base_dir), "model", _weights_file(base_dir)
+        ModelConfig, read_checkpoint_config(base_dir), "model", weights_file(base_dir)
     )
-
-
-# --- benchmark ---------------------------------------------------------------------------------
-
-
-def synthetic_data(model, episodes: int = 8, length: int = 100, seed: int = 0) -> AdaptationData:
-    """In-memory two-arm and single-arm streams with the model's observation shapes (benchmarks, tests)."""
-    import dataclasses
-
-    from alter.policy import synthetic_streams
-
-    pairs = zip(
-        synthetic_streams(model, episodes, length, seed),
-        synthetic_streams(model, episodes, length, seed + 1),
-        strict=True,
-    )
-    collab = []
-    for index, (first, second) in enumerate(pairs):
-        name = f"collab:demo_{index}"
-        collab += [dataclasses.replace(first, task=COLLAB_TASK, episode=name, agent=0),
-                   dataclasses.replace(second, task=COLLAB_TASK, episode=name, agent=1)]  # fmt: skip
-    replay = [dataclasses.replace(s, task="replay", episode=f"replay:demo_{i}")
-              for i, s in enumerate(synthetic_streams(model, episodes, length, seed + 2))]  # fmt: skip
-    return AdaptationData(collab, replay, "synthetic", ["synthetic"], [episodes])
-
-
-def benchmark_methods(
-    scale: str,
-    methods: Sequence[str] = tuple(METHODS),
-    size: str = PRIMARY_SIZE,
-    steps: int = 20,
-    threads: int | None = None,
-    config: AdaptConfig | None = None,
-) -> dict[str, Any]:
-    """Training samples/s of each method at a scale (the real loop: loss, AdamW, EMA, prefetch), on
-    synthetic data with the env's observation sizes and a random base of the scale's config."""
-    import tempfile
-    import time
-
-    from alter.models.config import get_scale
-    from alter.policy import build_policy, scale_model
-    from alter.provenance import package_versions
-    from alter.train import train
-
-    if threads:
-        torch.set_num_threads(threads)
-    config = config or adapt_config(scale)
-    scale_config = get_scale(scale)
-    model = scale_model(scale)
-    data = synthetic_data(model)
-    report: dict[str, Any] = {"scale": scale, "size": size, "threads": torch.get_num_threads(),
-                              "adapt": config.to_dict(), "versions": package_versions(), "methods": {}}  # fmt: skip
-    with tempfile.TemporaryDirectory() as scratch:
-        torch.manual_seed(0)
-        base = build_policy(model, scale_config.eval, ChunkSampler(data.replay, model.horizon))
-        base.save(Path(scratch) / "base")
-        for name in methods:
-            method = get_method(name)
-            built = build_model(method, Path(scratch) / "base", size, data, seed=0)
-            train_config = config.train_config(scale_config.train, method, steps + 3).replace(
-                checkpoint_every=10**9, log_every=1
-            )
-            sampler = batch_sampler(method, data, model.horizon, config, seed=0)
-            starts: dict[int, float] = {}
-
-            def sample_batch(step: int, sampler=sampler, starts=starts) -> dict[str, np.ndarray]:
-                starts[step - 1] = time.perf_counter()  # batch k + 1 is drawn when step k starts
-                return sampler(step)
-
-            train(built.policy, method_loss(method, train_config, config.retention_weight), sample_batch,
-                  train_config, Path(scratch) / name, trainable=built.trainable, progress=False,
-                  threads=threads, checkpoint_tensors=built.checkpoint_tensors)  # fmt: skip
-            seconds = (starts[steps + 1] - starts[1]) / steps
-            trainable = sum(p.numel() for p in built.trainable)
-            report["methods"][name] = {
-                "batch": train_config.batch_size,
-                "s_per_step": seconds,
-                "samples_per_s": train_config.batch_size / seconds,
-                "trainable": trainable,
-                "total": sum(p.numel() for p in built.policy.parameters()),
-                "steps_timed": steps,
-            }
-    return report

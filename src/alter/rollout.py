@@ -272,7 +272,7 @@ _DEFAULT_ENV_FACTORY: EnvFactory = _make_env
 
 
 def _default_policy_loader() -> PolicyLoader:
-    from alter.policy import load_policy
+    from alter.checkpoints import load_policy
 
     return load_policy
 
@@ -323,10 +323,10 @@ def _worker_pool(processes: int, init_args: tuple):
 
 def policy_weights_sha256(policy_path: str | os.PathLike) -> str | None:
     """sha256 of a policy's weights file (DIR/model.safetensors or the file itself); None if absent."""
+    from alter.checkpoints import weights_file
     from alter.provenance import file_sha256
 
-    weights = Path(policy_path)
-    weights = weights / "model.safetensors" if weights.is_dir() else weights
+    weights = weights_file(policy_path)
     return file_sha256(weights) if weights.exists() else None
 
 
@@ -396,7 +396,7 @@ def evaluate_panel(
 ) -> dict[str, Any]:
     """Run the panel of (task, n_episodes, panel_seed) and return (and write, if `out`) its JSON.
 
-    `make_env` / `load_policy` default to alter.envs.make and alter.policy.load_policy (any policy
+    `make_env` / `load_policy` default to alter.envs.make and alter.checkpoints.load_policy (any policy
     kind); both must be picklable (module-level) when workers > 1.
 
     `batch_episodes` K > 1 runs the panel in fixed groups of K consecutive episodes, each group in

@@ -22,8 +22,8 @@ and at the end model.safetensors (final EMA weights) and train.json (summary). E
 atomically; a rerun after the end does nothing, a rerun after a kill resumes from train_state.pt and
 ends at the same step with the same weights as an uninterrupted run.
 
-Checksums (alter.integrity): a safetensors checkpoint carries `content_sha256` in its metadata (its
-tensors and config), train_state.pt a `sha256` of everything it holds, train.json and config.json
+Checksums (alter.integrity): a safetensors checkpoint (alter.checkpoints.save_weights) carries
+`content_sha256` in its metadata (its tensors and config), train_state.pt a `sha256` of everything it holds, train.json and config.json
 their `content_sha256` (alter.io); each is verified when read. A damaged resume state is refused
 (`check_resume_state`, before the data is read) unless `restart_changed`, which starts the run over.
 """
@@ -31,7 +31,6 @@ their `content_sha256` (alter.io); each is verified when read. A damaged resume 
 import copy
 import csv
 import io
-import json
 import math
 import os
 import time
@@ -43,13 +42,12 @@ from typing import Any
 
 import numpy as np
 import torch
-from safetensors import SafetensorError
-from safetensors.torch import load_file, safe_open, save_file
 from torch import Tensor, nn
 from tqdm import tqdm
 
+from alter.checkpoints import FINAL_WEIGHTS, save_weights
 from alter.errors import AlterError
-from alter.integrity import nested_sha256, tensors_sha256
+from alter.integrity import nested_sha256
 from alter.io import atomic_path, read_json, write_json_atomic, write_text_atomic
 from alter.logs import LOG
 from alter.models.config import TrainConfig
@@ -58,62 +56,8 @@ from alter.provenance import config_hash, package_versions
 LossFn = Callable[[nn.Module, dict[str, Tensor], torch.Generator], Tensor]
 LOSS_COLUMNS = ("step", "loss", "grad_norm", "samples_per_s", "elapsed_s")
 STATE_FILE = "train_state.pt"
-FINAL_WEIGHTS = "model.safetensors"
-CHECKPOINT_CHECKSUM = "content_sha256"  # safetensors metadata key: tensors_sha256(tensors, config)
 STATE_CHECKSUM = "sha256"  # train_state.pt key: nested_sha256 of the rest of the state
 STATE_KEYS = ("step", "run_hash", "model", "ema", "optimizer", "torch_rng")
-
-
-# --- checkpoints: safetensors + JSON config ----------------------------------------------------
-
-
-def save_weights(
-    module: nn.Module,
-    path: str | os.PathLike,
-    config: dict[str, Any],
-    tensors: dict[str, Tensor] | None = None,
-) -> None:
-    """state_dict (or the `tensors` given) -> safetensors with `config` (JSON) in the metadata; atomic."""
-    tensors = module.state_dict() if tensors is None else tensors
-    tensors = {k: v.detach().cpu().contiguous() for k, v in tensors.items()}
-    text = json.dumps(config, sort_keys=True)
-    metadata = {"config": text, CHECKPOINT_CHECKSUM: tensors_sha256(tensors, text)}
-    with atomic_path(path) as tmp:
-        save_file(tensors, str(tmp), metadata=metadata)
-
-
-def load_weights(path: str | os.PathLike) -> tuple[dict[str, Tensor], dict[str, Any]]:
-    """(state_dict, config) of a safetensors checkpoint written by save_weights, its checksum verified."""
-    fix = "delete it and rerun the stage that wrote it"
-    if not Path(path).is_file():
-        raise AlterError(f"{path}: checkpoint not found; train it first (alter pretrain / alter adapt)")
-    try:
-        with safe_open(str(path), "pt") as handle:
-            metadata = handle.metadata() or {}
-        tensors = load_file(str(path))
-    except (OSError, SafetensorError, ValueError, RuntimeError) as error:
-        detail = str(error).splitlines()[0] if str(error) else error.__class__.__name__
-        raise AlterError(
-            f"{path}: cannot read the checkpoint ({detail}); checkpoints are safetensors files written by "
-            f"alter: {fix}"
-        ) from None
-    if "config" not in metadata:
-        raise AlterError(f"{path}: no config in the safetensors metadata; not written by alter.train")
-    if CHECKPOINT_CHECKSUM not in metadata:
-        raise AlterError(
-            f"{path}: no {CHECKPOINT_CHECKSUM} in its metadata (written by an older alter); {fix}"
-        )
-    if metadata[CHECKPOINT_CHECKSUM] != tensors_sha256(tensors, metadata["config"]):
-        raise AlterError(
-            f"{path}: tensors or config do not match its {CHECKPOINT_CHECKSUM}: the file is damaged; {fix}"
-        )
-    try:
-        config = json.loads(metadata["config"])
-    except json.JSONDecodeError as error:
-        raise AlterError(f"{path}: its config is not valid JSON ({error.msg}); {fix}") from None
-    if not isinstance(config, dict):
-        raise AlterError(f"{path}: its config is a JSON {type(config).__name__}, not an object; {fix}")
-    return tensors, config
 
 
 def checkpoint_name(step: int) -> str:

@@ -73,7 +73,7 @@ def distill(args: argparse.Namespace) -> int:
 
 
 def select(args: argparse.Namespace) -> int:
-    from alter.policy import export_policy, load_policy
+    from alter.checkpoints import export_policy, load_policy
     from alter.rollout import select_checkpoint
 
     sampling = None
@@ -112,8 +112,8 @@ def select(args: argparse.Namespace) -> int:
 
 
 def bench_adapt(args: argparse.Namespace) -> int:
+    from alter.benchmarks import benchmark_methods
     from alter.io import write_json_atomic
-    from alter.methods import benchmark_methods
 
     report = benchmark_methods(args.scale, args.methods, args.size, args.steps, threads=args.threads)
     for name, entry in report["methods"].items():

@@ -16,7 +16,7 @@ from alter.commands import ROBOT, ROBOTS, SIZES, TASKS, add_restart_flag, add_sc
 def params(args: argparse.Namespace) -> int:
     from alter.models.dit import DiT, parameter_breakdown
     from alter.models.sizing import sizes_report
-    from alter.policy import scale_model
+    from alter.pretrain import scale_model
 
     model = scale_model(args.scale, args.state_dim, args.proprio_dim)
     counts = parameter_breakdown(DiT(model))
@@ -35,7 +35,7 @@ def params(args: argparse.Namespace) -> int:
 def pretrain(args: argparse.Namespace) -> int:
     from alter.errors import AlterError
     from alter.models.config import get_scale
-    from alter.policy import pretrain_base
+    from alter.pretrain import pretrain_base
 
     scale = get_scale(args.scale, args.override)
     train_config = scale.train
@@ -67,7 +67,7 @@ def pretrain(args: argparse.Namespace) -> int:
 
 
 def evaluate(args: argparse.Namespace) -> int:
-    from alter.policy import load_policy
+    from alter.checkpoints import load_policy
     from alter.rollout import evaluate_panel
 
     sampling = load_policy(args.policy).eval_config  # any kind: base, ALTER, FS, FT-mixed, FT-multi
@@ -139,7 +139,8 @@ def bench_policy(args: argparse.Namespace) -> int:
         "paper": (args.paper_steps, args.paper_batch),
         "smoke": (10, None),
     }
-    from alter.policy import benchmark, scale_model
+    from alter.benchmarks import benchmark_policy
+    from alter.pretrain import scale_model
 
     for name in args.scales:
         scale = get_scale(name)
@@ -149,7 +150,7 @@ def bench_policy(args: argparse.Namespace) -> int:
             model = scale_model(name)
             runs = []
             for _ in range(args.repeats):
-                runs.append(benchmark(model, scale.train, scale.eval, steps, batch, threads=args.threads,
+                runs.append(benchmark_policy(model, scale.train, scale.eval, steps, batch, threads=args.threads,
                                       head_sizes=args.head_sizes))  # fmt: skip
         result = median_of(runs)  # each figure: the median over the runs
         result["runs"] = args.repeats
@@ -200,15 +201,16 @@ def bench_caps(args: argparse.Namespace) -> int:
 
 def bench_loss(args: argparse.Namespace) -> int:
     """The denoising objective of policies on the rows of an episode file, per agent, optionally with
-    the partner's objects hidden (alter.policy.held_out_loss)."""
+    the partner's objects hidden (alter.pretrain.held_out_loss)."""
     from dataclasses import replace
 
+    from alter.checkpoints import load_policy
     from alter.data.sampler import ChunkSampler
     from alter.errors import AlterError
     from alter.io import write_json_atomic
     from alter.methods import first_episodes
     from alter.models.config import get_scale
-    from alter.policy import held_out_loss, load_policy
+    from alter.pretrain import held_out_loss
     from alter.provenance import package_versions
 
     train = get_scale(args.scale).train

@@ -57,7 +57,7 @@ def describe_episodes(path: Path) -> str:
 
 
 def describe_checkpoint(path: Path) -> str:
-    from alter.train import load_weights
+    from alter.checkpoints import load_weights
 
     tensors, config = load_weights(path)
     step = f", step {config['step']}" if "step" in config else ""

@@ -1,0 +1,235 @@
+"""Speed measurements of the policy and of the adaptation methods on synthetic data (`alter bench`).
+
+- `benchmark_policy`: training samples/s of the base (the real loop) and inference latency, with
+  ALTER's chunk latency for heads of the given sizes.
+- `benchmark_methods`: training samples/s of each adaptation method at a scale.
+- `synthetic_streams` / `synthetic_data`: random in-memory streams with a model's observation shapes.
+"""
+
+import dataclasses
+import tempfile
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from alter.checkpoints import save_policy
+from alter.data.sampler import ACTION_DIM, ChunkSampler, Stream
+from alter.methods import (
+    AdaptationData,
+    AdaptConfig,
+    adapt_config,
+    batch_sampler,
+    build_model,
+    get_method,
+    method_loss,
+)
+from alter.models import edm
+from alter.models.config import EvalConfig, ModelConfig, TrainConfig, get_scale
+from alter.policy import AdaptedPolicy
+from alter.pretrain import base_denoising_loss, build_policy, scale_model
+from alter.study import COLLAB_TASK, METHODS, PRIMARY_SIZE
+from alter.train import train
+
+
+def synthetic_streams(model: ModelConfig, episodes: int = 8, length: int = 100, seed: int = 0):
+    """Random in-memory streams with the model's observation shapes."""
+    rng = np.random.default_rng(seed)
+    streams = []
+    for index in range(episodes):
+        obs = {}
+        if "state" in model.obs_keys:
+            obs["state"] = rng.normal(size=(length, model.state_dim)).astype(np.float32)
+        if "proprio" in model.obs_keys:
+            obs["proprio"] = rng.normal(size=(length, model.proprio_dim)).astype(np.float32)
+        if "rgb" in model.obs_keys:
+            size = model.image_size
+            obs["rgb"] = rng.integers(0, 256, (length, size, size, 3), dtype=np.uint8)
+        actions = rng.uniform(-1, 1, (length, ACTION_DIM)).astype(np.float32)
+        streams.append(Stream("bench", f"m{index % 2}", f"bench:{index}", 0, obs, actions))
+    return streams
+
+
+BATCHED_CHUNKS = 16  # observations per act() call in the batched latency figure
+
+
+def benchmark_policy(
+    model: ModelConfig,
+    train_config: TrainConfig,
+    sampling: EvalConfig,
+    train_steps: int,
+    batch_size: int,
+    act_repeats: int = 20,
+    threads: int | None = None,
+    head_sizes: Sequence[str] = (),
+) -> dict[str, Any]:
+    """Training samples/s (the real loop: loss, AdamW, EMA, prefetch) and inference latency on this CPU;
+    with `head_sizes`, ALTER's chunk latency with a head of each size on the same base."""
+    from alter.models.dit import parameter_breakdown
+
+    if threads:
+        torch.set_num_threads(threads)
+    torch.manual_seed(0)
+    sampler = ChunkSampler(synthetic_streams(model), model.horizon)
+    policy = build_policy(model, sampling, sampler)
+    config = train_config.replace(
+        steps=train_steps + 3, batch_size=batch_size, checkpoint_every=10**9, log_every=1
+    )
+    starts: dict[int, float] = {}
+
+    def sample_batch(step: int) -> dict[str, np.ndarray]:
+        starts[step - 1] = time.perf_counter()  # batch k + 1 is prefetched when step k starts
+        batch = sampler.sample(batch_size, seed=[0, step])
+        return {k: v for k, v in batch.items() if k not in ("stream", "t")}
+
+    with tempfile.TemporaryDirectory() as scratch:
+        result = train(
+            policy,
+            base_denoising_loss(config),
+            sample_batch,
+            config,
+            scratch,
+            progress=False,
+            threads=threads,
+        )
+    train_seconds = starts[train_steps + 1] - starts[1]  # steps 1 .. train_steps (step 0 warms up)
+    policy.eval()
+    obs = sampler.sample(2, seed=1)
+    single = [{k: obs[k][0] for k in model.obs_keys}]
+    pair = [single[0], {k: obs[k][1] for k in model.obs_keys}]
+    policy.act(single, generator=0)  # warm-up
+
+    def timed(fn, repeats: int) -> float:
+        start = time.perf_counter()
+        for _ in range(repeats):
+            fn()
+        return (time.perf_counter() - start) / repeats * 1e3
+
+    with torch.no_grad():
+        tensors = policy.stack_observations(single)
+        context = policy.network.cache_keys_values(policy.encode(tensors))  # as the sampler calls it
+        x = torch.randn(1, model.horizon, model.action_dim)
+        sigma = torch.ones(1)
+        encode_ms = timed(lambda: policy.encode(tensors), act_repeats)
+        call_ms = timed(lambda: policy.denoiser(x, sigma, context), act_repeats * 5)
+    chunk_ms = timed(lambda: policy.act(single, generator=0), act_repeats)
+    pair_ms = timed(lambda: policy.act(pair, generator=0), act_repeats)
+    # many episodes' agents in one call: per-call overheads amortise, FLOPs dominate
+    crowd = [single[0]] * BATCHED_CHUNKS
+    crowd_ms = timed(lambda: policy.act(crowd, generator=0), max(3, act_repeats // 4))
+    adapted = {}
+    for size in head_sizes:  # ALTER: the same base plus a coordination head of each size
+        from alter.models.sizing import head_config
+
+        alter_policy = AdaptedPolicy(model, head_config(model, size), sampling)
+        alter_policy.load_state_dict(policy.state_dict(), strict=False)
+        alter_policy.eval()
+        alter_policy.act(single, generator=0)  # warm-up
+        alter_ms = timed(lambda p=alter_policy: p.act(single, generator=0), act_repeats)
+        alter_pair_ms = timed(lambda p=alter_policy: p.act(pair, generator=0), act_repeats)
+        alter_crowd_ms = timed(lambda p=alter_policy: p.act(crowd, generator=0), max(3, act_repeats // 4))
+        adapted[size] = {
+            "trainable_parameters": sum(p.numel() for p in alter_policy.head.parameters()),
+            "chunk_ms": alter_ms,
+            "two_agent_chunks_ms": alter_pair_ms,
+            "chunk_ms_vs_base": alter_ms / chunk_ms,
+            f"chunks_x{BATCHED_CHUNKS}_ms": alter_crowd_ms,
+            f"chunks_x{BATCHED_CHUNKS}_ms_vs_base": alter_crowd_ms / crowd_ms,
+        }
+    return {
+        "parameters": parameter_breakdown(policy.network),
+        "train": {
+            "batch_size": batch_size,
+            "steps_timed": train_steps,
+            "samples_per_s": train_steps * batch_size / train_seconds,
+            "s_per_step": train_seconds / train_steps,
+            # share of the loop's wall time not spent blocked on the prefetched batch (target >= 0.9)
+            "compute_fraction": 1.0 - result.data_wait_s / result.wall_time_s,
+            "data_wait_ms_per_step": 1e3 * result.data_wait_s / (train_steps + 3),
+        },
+        "inference": {
+            "sampler": sampling.sampler,
+            "sampler_steps": sampling.steps,
+            "denoiser_calls_per_chunk": edm.denoiser_calls(sampling.sampler, sampling.steps),
+            "encode_ms": encode_ms,
+            "denoiser_call_ms": call_ms,
+            "chunk_ms": chunk_ms,
+            "two_agent_chunks_ms": pair_ms,
+            f"chunks_x{BATCHED_CHUNKS}_ms": crowd_ms,
+        },
+        "alter_inference": adapted,
+        "threads": torch.get_num_threads(),
+    }
+
+
+def synthetic_data(model, episodes: int = 8, length: int = 100, seed: int = 0) -> AdaptationData:
+    """In-memory two-arm and single-arm streams with the model's observation shapes."""
+    pairs = zip(
+        synthetic_streams(model, episodes, length, seed),
+        synthetic_streams(model, episodes, length, seed + 1),
+        strict=True,
+    )
+    collab = []
+    for index, (first, second) in enumerate(pairs):
+        name = f"collab:demo_{index}"
+        collab += [dataclasses.replace(first, task=COLLAB_TASK, episode=name, agent=0),
+                   dataclasses.replace(second, task=COLLAB_TASK, episode=name, agent=1)]  # fmt: skip
+    replay = [dataclasses.replace(s, task="replay", episode=f"replay:demo_{i}")
+              for i, s in enumerate(synthetic_streams(model, episodes, length, seed + 2))]  # fmt: skip
+    return AdaptationData(collab, replay, "synthetic", ["synthetic"], [episodes])
+
+
+def benchmark_methods(
+    scale: str,
+    methods: Sequence[str] = tuple(METHODS),
+    size: str = PRIMARY_SIZE,
+    steps: int = 20,
+    threads: int | None = None,
+    config: AdaptConfig | None = None,
+) -> dict[str, Any]:
+    """Training samples/s of each method at a scale (the real loop: loss, AdamW, EMA, prefetch), on
+    synthetic data with the env's observation sizes and a random base of the scale's config."""
+    from alter.provenance import package_versions
+
+    if threads:
+        torch.set_num_threads(threads)
+    config = config or adapt_config(scale)
+    scale_config = get_scale(scale)
+    model = scale_model(scale)
+    data = synthetic_data(model)
+    report: dict[str, Any] = {"scale": scale, "size": size, "threads": torch.get_num_threads(),
+                              "adapt": config.to_dict(), "versions": package_versions(), "methods": {}}  # fmt: skip
+    with tempfile.TemporaryDirectory() as scratch:
+        torch.manual_seed(0)
+        base = build_policy(model, scale_config.eval, ChunkSampler(data.replay, model.horizon))
+        save_policy(base, Path(scratch) / "base")
+        for name in methods:
+            method = get_method(name)
+            built = build_model(method, Path(scratch) / "base", size, data, seed=0)
+            train_config = config.train_config(scale_config.train, method, steps + 3).replace(
+                checkpoint_every=10**9, log_every=1
+            )
+            sampler = batch_sampler(method, data, model.horizon, config, seed=0)
+            starts: dict[int, float] = {}
+
+            def sample_batch(step: int, sampler=sampler, starts=starts) -> dict[str, np.ndarray]:
+                starts[step - 1] = time.perf_counter()  # batch k + 1 is drawn when step k starts
+                return sampler(step)
+
+            train(built.policy, method_loss(method, train_config, config.retention_weight), sample_batch,
+                  train_config, Path(scratch) / name, trainable=built.trainable, progress=False,
+                  threads=threads, checkpoint_tensors=built.checkpoint_tensors)  # fmt: skip
+            seconds = (starts[steps + 1] - starts[1]) / steps
+            trainable = sum(p.numel() for p in built.trainable)
+            report["methods"][name] = {
+                "batch": train_config.batch_size,
+                "s_per_step": seconds,
+                "samples_per_s": train_config.batch_size / seconds,
+                "trainable": trainable,
+                "total": sum(p.numel() for p in built.policy.parameters()),
+                "steps_timed": steps,
+            }
+    return report
