@@ -35,6 +35,7 @@ stages:
     - src/alter/io.py
     - src/alter/logs.py
     - src/alter/provenance.py
+    - src/alter/study.py
     - workflow/rules/demos.smk
     - workflow/schemas/adapt.schema.yaml
     - workflow/schemas/config.schema.yaml
@@ -91,6 +92,7 @@ stages:
     - src/alter/io.py
     - src/alter/logs.py
     - src/alter/provenance.py
+    - src/alter/study.py
     - workflow/rules/demos.smk
     - workflow/schemas/adapt.schema.yaml
     - workflow/schemas/config.schema.yaml
@@ -114,6 +116,7 @@ stages:
     - data/demos/default/source/place_return.hdf5
     - data/demos/default/source/wipe_return.hdf5
     - src/alter/__init__.py
+    - src/alter/checkpoints.py
     - src/alter/cli.py
     - src/alter/commands/__init__.py
     - src/alter/commands/adapt.py
@@ -146,9 +149,10 @@ stages:
     - src/alter/models/edm.py
     - src/alter/models/encoders.py
     - src/alter/models/residual.py
-    - src/alter/models/sizing.py
     - src/alter/policy.py
+    - src/alter/pretrain.py
     - src/alter/provenance.py
+    - src/alter/study.py
     - src/alter/train.py
     - workflow/rules/base.smk
     - workflow/schemas/adapt.schema.yaml
@@ -172,6 +176,7 @@ stages:
     deps:
     - results/default/models/base/model.safetensors
     - src/alter/__init__.py
+    - src/alter/checkpoints.py
     - src/alter/cli.py
     - src/alter/commands/__init__.py
     - src/alter/commands/adapt.py
@@ -201,7 +206,6 @@ stages:
     - src/alter/experts/scripts.py
     - src/alter/integrity.py
     - src/alter/io.py
-    - src/alter/logs.py
     - src/alter/metrics.py
     - src/alter/models/__init__.py
     - src/alter/models/config.py
@@ -209,11 +213,10 @@ stages:
     - src/alter/models/edm.py
     - src/alter/models/encoders.py
     - src/alter/models/residual.py
-    - src/alter/models/sizing.py
     - src/alter/policy.py
     - src/alter/provenance.py
     - src/alter/rollout.py
-    - src/alter/train.py
+    - src/alter/study.py
     - workflow/rules/base.smk
     - workflow/schemas/adapt.schema.yaml
     - workflow/schemas/config.schema.yaml
@@ -239,6 +242,7 @@ stages:
     deps:
     - results/default/models/base/model.safetensors
     - src/alter/__init__.py
+    - src/alter/checkpoints.py
     - src/alter/cli.py
     - src/alter/commands/__init__.py
     - src/alter/commands/adapt.py
@@ -268,7 +272,6 @@ stages:
     - src/alter/experts/scripts.py
     - src/alter/integrity.py
     - src/alter/io.py
-    - src/alter/logs.py
     - src/alter/metrics.py
     - src/alter/models/__init__.py
     - src/alter/models/config.py
@@ -276,11 +279,10 @@ stages:
     - src/alter/models/edm.py
     - src/alter/models/encoders.py
     - src/alter/models/residual.py
-    - src/alter/models/sizing.py
     - src/alter/policy.py
     - src/alter/provenance.py
     - src/alter/rollout.py
-    - src/alter/train.py
+    - src/alter/study.py
     - workflow/rules/base.smk
     - workflow/schemas/adapt.schema.yaml
     - workflow/schemas/config.schema.yaml
@@ -313,6 +315,7 @@ stages:
     deps:
     - results/default/models/base/model.safetensors
     - src/alter/__init__.py
+    - src/alter/checkpoints.py
     - src/alter/cli.py
     - src/alter/commands/__init__.py
     - src/alter/commands/adapt.py
@@ -350,11 +353,10 @@ stages:
     - src/alter/models/edm.py
     - src/alter/models/encoders.py
     - src/alter/models/residual.py
-    - src/alter/models/sizing.py
     - src/alter/policy.py
     - src/alter/provenance.py
     - src/alter/rollout.py
-    - src/alter/train.py
+    - src/alter/study.py
     - workflow/rules/adapt.smk
     - workflow/schemas/adapt.schema.yaml
     - workflow/schemas/config.schema.yaml
@@ -381,6 +383,7 @@ stages:
     - data/replay/default/wipe_return.hdf5
     - results/default/models/base/model.safetensors
     - src/alter/__init__.py
+    - src/alter/checkpoints.py
     - src/alter/cli.py
     - src/alter/commands/__init__.py
     - src/alter/commands/adapt.py
@@ -416,7 +419,9 @@ stages:
     - src/alter/models/residual.py
     - src/alter/models/sizing.py
     - src/alter/policy.py
+    - src/alter/pretrain.py
     - src/alter/provenance.py
+    - src/alter/study.py
     - src/alter/train.py
     - workflow/rules/adapt.smk
     - workflow/schemas/adapt.schema.yaml
@@ -478,6 +483,7 @@ stages:
     - results/default/models/FT-multi/full/40/train.json
     - results/default/models/FT-multi/full/60/train.json
     - src/alter/__init__.py
+    - src/alter/checkpoints.py
     - src/alter/cli.py
     - src/alter/commands/__init__.py
     - src/alter/commands/adapt.py
@@ -507,7 +513,6 @@ stages:
     - src/alter/experts/scripts.py
     - src/alter/integrity.py
     - src/alter/io.py
-    - src/alter/logs.py
     - src/alter/metrics.py
     - src/alter/models/__init__.py
     - src/alter/models/config.py
@@ -515,11 +520,10 @@ stages:
     - src/alter/models/edm.py
     - src/alter/models/encoders.py
     - src/alter/models/residual.py
-    - src/alter/models/sizing.py
     - src/alter/policy.py
     - src/alter/provenance.py
     - src/alter/rollout.py
-    - src/alter/train.py
+    - src/alter/study.py
     - workflow/rules/adapt.smk
     - workflow/schemas/adapt.schema.yaml
     - workflow/schemas/config.schema.yaml
@@ -603,6 +607,7 @@ stages:
     - results/default/models/FT-multi/full/40/selected/model.safetensors
     - results/default/models/FT-multi/full/60/selected/model.safetensors
     - src/alter/__init__.py
+    - src/alter/checkpoints.py
     - src/alter/cli.py
     - src/alter/commands/__init__.py
     - src/alter/commands/adapt.py
@@ -632,7 +637,6 @@ stages:
     - src/alter/experts/scripts.py
     - src/alter/integrity.py
     - src/alter/io.py
-    - src/alter/logs.py
     - src/alter/metrics.py
     - src/alter/models/__init__.py
     - src/alter/models/config.py
@@ -640,11 +644,10 @@ stages:
     - src/alter/models/edm.py
     - src/alter/models/encoders.py
     - src/alter/models/residual.py
-    - src/alter/models/sizing.py
     - src/alter/policy.py
     - src/alter/provenance.py
     - src/alter/rollout.py
-    - src/alter/train.py
+    - src/alter/study.py
     - workflow/rules/adapt.smk
     - workflow/schemas/adapt.schema.yaml
     - workflow/schemas/config.schema.yaml
@@ -704,6 +707,7 @@ stages:
     - results/default/models/FT-multi/full/40/selected/model.safetensors
     - results/default/models/FT-multi/full/60/selected/model.safetensors
     - src/alter/__init__.py
+    - src/alter/checkpoints.py
     - src/alter/cli.py
     - src/alter/commands/__init__.py
     - src/alter/commands/adapt.py
@@ -733,7 +737,6 @@ stages:
     - src/alter/experts/scripts.py
     - src/alter/integrity.py
     - src/alter/io.py
-    - src/alter/logs.py
     - src/alter/metrics.py
     - src/alter/models/__init__.py
     - src/alter/models/config.py
@@ -741,11 +744,10 @@ stages:
     - src/alter/models/edm.py
     - src/alter/models/encoders.py
     - src/alter/models/residual.py
-    - src/alter/models/sizing.py
     - src/alter/policy.py
     - src/alter/provenance.py
     - src/alter/rollout.py
-    - src/alter/train.py
+    - src/alter/study.py
     - workflow/rules/adapt.smk
     - workflow/schemas/adapt.schema.yaml
     - workflow/schemas/config.schema.yaml
@@ -836,6 +838,7 @@ stages:
     - src/alter/logs.py
     - src/alter/metrics.py
     - src/alter/provenance.py
+    - src/alter/study.py
     - workflow/rules/hardware.smk
     - workflow/schemas/adapt.schema.yaml
     - workflow/schemas/config.schema.yaml
@@ -929,6 +932,7 @@ stages:
     - src/alter/report/reference.py
     - src/alter/report/results.py
     - src/alter/report/tables.py
+    - src/alter/study.py
     - workflow/rules/report.smk
     - workflow/schemas/adapt.schema.yaml
     - workflow/schemas/config.schema.yaml
@@ -1043,6 +1047,7 @@ stages:
     - src/alter/report/reference.py
     - src/alter/report/results.py
     - src/alter/report/tables.py
+    - src/alter/study.py
     - workflow/rules/report.smk
     - workflow/schemas/adapt.schema.yaml
     - workflow/schemas/config.schema.yaml
@@ -1121,6 +1126,7 @@ stages:
     - src/alter/logs.py
     - src/alter/report/__init__.py
     - src/alter/report/paper.py
+    - src/alter/study.py
     - workflow/rules/report.smk
     - workflow/schemas/adapt.schema.yaml
     - workflow/schemas/config.schema.yaml
@@ -1211,6 +1217,7 @@ stages:
     - src/alter/report/__init__.py
     - src/alter/report/key_metrics.py
     - src/alter/report/results.py
+    - src/alter/study.py
     - workflow/rules/report.smk
     - workflow/schemas/adapt.schema.yaml
     - workflow/schemas/config.schema.yaml
