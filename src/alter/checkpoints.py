@@ -55,6 +55,22 @@ def save_weights(
     metadata = {"config": text, CHECKPOINT_CHECKSUM: tensors_sha256(tensors, text)}
     with atomic_path(path) as tmp:
         save_file(tensors, str(tmp), metadata=metadata)
+        _sort_metadata(tmp)
+
+
+def _sort_metadata(path: Path) -> None:
+    """Rewrite a safetensors header with its metadata keys sorted. safetensors writes the metadata map
+    in a random order per call (a Rust HashMap), so the same checkpoint would differ in bytes from one
+    save to the next; with the keys sorted, a rerun writes a byte-identical file."""
+    with open(path, "r+b") as handle:
+        size = int.from_bytes(handle.read(8), "little")
+        header = json.loads(handle.read(size))
+        header["__metadata__"] = dict(sorted(header["__metadata__"].items()))
+        text = json.dumps(header, separators=(",", ":"), ensure_ascii=False).encode()
+        if len(text) > size:  # safetensors' own JSON is as compact: the same length, never longer
+            raise AlterError(f"{path}: unexpected safetensors header; cannot sort its metadata")
+        handle.seek(8)
+        handle.write(text + b" " * (size - len(text)))  # the same padding as safetensors (spaces)
 
 
 def load_weights(path: str | os.PathLike) -> tuple[dict[str, Tensor], dict[str, Any]]:
