@@ -9,6 +9,8 @@ stages:
     - src/alter/cli.py
     - src/alter/commands/__init__.py
     - src/alter/commands/adapt.py
+    - src/alter/commands/diagnostics.py
+    - src/alter/commands/export.py
     - src/alter/commands/hardware.py
     - src/alter/commands/policy.py
     - src/alter/commands/provenance.py
@@ -66,6 +68,8 @@ stages:
     - src/alter/cli.py
     - src/alter/commands/__init__.py
     - src/alter/commands/adapt.py
+    - src/alter/commands/diagnostics.py
+    - src/alter/commands/export.py
     - src/alter/commands/hardware.py
     - src/alter/commands/policy.py
     - src/alter/commands/provenance.py
@@ -120,6 +124,8 @@ stages:
     - src/alter/cli.py
     - src/alter/commands/__init__.py
     - src/alter/commands/adapt.py
+    - src/alter/commands/diagnostics.py
+    - src/alter/commands/export.py
     - src/alter/commands/hardware.py
     - src/alter/commands/policy.py
     - src/alter/commands/provenance.py
@@ -180,6 +186,8 @@ stages:
     - src/alter/cli.py
     - src/alter/commands/__init__.py
     - src/alter/commands/adapt.py
+    - src/alter/commands/diagnostics.py
+    - src/alter/commands/export.py
     - src/alter/commands/hardware.py
     - src/alter/commands/policy.py
     - src/alter/commands/provenance.py
@@ -206,6 +214,7 @@ stages:
     - src/alter/experts/scripts.py
     - src/alter/integrity.py
     - src/alter/io.py
+    - src/alter/logs.py
     - src/alter/metrics.py
     - src/alter/models/__init__.py
     - src/alter/models/config.py
@@ -246,6 +255,8 @@ stages:
     - src/alter/cli.py
     - src/alter/commands/__init__.py
     - src/alter/commands/adapt.py
+    - src/alter/commands/diagnostics.py
+    - src/alter/commands/export.py
     - src/alter/commands/hardware.py
     - src/alter/commands/policy.py
     - src/alter/commands/provenance.py
@@ -272,6 +283,7 @@ stages:
     - src/alter/experts/scripts.py
     - src/alter/integrity.py
     - src/alter/io.py
+    - src/alter/logs.py
     - src/alter/metrics.py
     - src/alter/models/__init__.py
     - src/alter/models/config.py
@@ -319,6 +331,8 @@ stages:
     - src/alter/cli.py
     - src/alter/commands/__init__.py
     - src/alter/commands/adapt.py
+    - src/alter/commands/diagnostics.py
+    - src/alter/commands/export.py
     - src/alter/commands/hardware.py
     - src/alter/commands/policy.py
     - src/alter/commands/provenance.py
@@ -387,6 +401,8 @@ stages:
     - src/alter/cli.py
     - src/alter/commands/__init__.py
     - src/alter/commands/adapt.py
+    - src/alter/commands/diagnostics.py
+    - src/alter/commands/export.py
     - src/alter/commands/hardware.py
     - src/alter/commands/policy.py
     - src/alter/commands/provenance.py
@@ -487,6 +503,8 @@ stages:
     - src/alter/cli.py
     - src/alter/commands/__init__.py
     - src/alter/commands/adapt.py
+    - src/alter/commands/diagnostics.py
+    - src/alter/commands/export.py
     - src/alter/commands/hardware.py
     - src/alter/commands/policy.py
     - src/alter/commands/provenance.py
@@ -513,6 +531,7 @@ stages:
     - src/alter/experts/scripts.py
     - src/alter/integrity.py
     - src/alter/io.py
+    - src/alter/logs.py
     - src/alter/metrics.py
     - src/alter/models/__init__.py
     - src/alter/models/config.py
@@ -611,6 +630,8 @@ stages:
     - src/alter/cli.py
     - src/alter/commands/__init__.py
     - src/alter/commands/adapt.py
+    - src/alter/commands/diagnostics.py
+    - src/alter/commands/export.py
     - src/alter/commands/hardware.py
     - src/alter/commands/policy.py
     - src/alter/commands/provenance.py
@@ -637,6 +658,7 @@ stages:
     - src/alter/experts/scripts.py
     - src/alter/integrity.py
     - src/alter/io.py
+    - src/alter/logs.py
     - src/alter/metrics.py
     - src/alter/models/__init__.py
     - src/alter/models/config.py
@@ -711,6 +733,8 @@ stages:
     - src/alter/cli.py
     - src/alter/commands/__init__.py
     - src/alter/commands/adapt.py
+    - src/alter/commands/diagnostics.py
+    - src/alter/commands/export.py
     - src/alter/commands/hardware.py
     - src/alter/commands/policy.py
     - src/alter/commands/provenance.py
@@ -737,6 +761,7 @@ stages:
     - src/alter/experts/scripts.py
     - src/alter/integrity.py
     - src/alter/io.py
+    - src/alter/logs.py
     - src/alter/metrics.py
     - src/alter/models/__init__.py
     - src/alter/models/config.py
@@ -824,6 +849,8 @@ stages:
     - src/alter/cli.py
     - src/alter/commands/__init__.py
     - src/alter/commands/adapt.py
+    - src/alter/commands/diagnostics.py
+    - src/alter/commands/export.py
     - src/alter/commands/hardware.py
     - src/alter/commands/policy.py
     - src/alter/commands/provenance.py
@@ -916,6 +943,8 @@ stages:
     - src/alter/cli.py
     - src/alter/commands/__init__.py
     - src/alter/commands/adapt.py
+    - src/alter/commands/diagnostics.py
+    - src/alter/commands/export.py
     - src/alter/commands/hardware.py
     - src/alter/commands/policy.py
     - src/alter/commands/provenance.py
@@ -1030,6 +1059,8 @@ stages:
     - src/alter/cli.py
     - src/alter/commands/__init__.py
     - src/alter/commands/adapt.py
+    - src/alter/commands/diagnostics.py
+    - src/alter/commands/export.py
     - src/alter/commands/hardware.py
     - src/alter/commands/policy.py
     - src/alter/commands/provenance.py
@@ -1113,6 +1144,8 @@ stages:
     - src/alter/cli.py
     - src/alter/commands/__init__.py
     - src/alter/commands/adapt.py
+    - src/alter/commands/diagnostics.py
+    - src/alter/commands/export.py
     - src/alter/commands/hardware.py
     - src/alter/commands/policy.py
     - src/alter/commands/provenance.py
@@ -1203,6 +1236,8 @@ stages:
     - src/alter/cli.py
     - src/alter/commands/__init__.py
     - src/alter/commands/adapt.py
+    - src/alter/commands/diagnostics.py
+    - src/alter/commands/export.py
     - src/alter/commands/hardware.py
     - src/alter/commands/policy.py
     - src/alter/commands/provenance.py

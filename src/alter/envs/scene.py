@@ -1,7 +1,7 @@
 """Every geometric constant and success threshold of the three simulated tasks, in one place.
 
 World frame: origin on the floor under the table centre, z up. Robot 0 sits on the -Y side facing +Y,
-robot 1 on the +Y side facing -Y (docs/task-facts.md). Offsets named `*_OFFSET` are relative to the
+robot 1 on the +Y side facing -Y (docs/simulation.md, "Scene, as built"). Offsets named `*_OFFSET` are relative to the
 table-top centre (TABLE_TOP). The predicates at the bottom are pure functions of object positions so
 that tests can check them on constructed states.
 """
@@ -112,7 +112,7 @@ TILE_HALF = (DIRT_HALF[0] / DIRT_GRID[0], DIRT_HALF[1] / DIRT_GRID[1])
 
 # --- predicates --------------------------------------------------------------------------------------
 def tiles_under_sponge(sponge_pos) -> np.ndarray:
-    """Boolean (40,) mask of tiles the sponge wipes at this instant (task-facts: centre below
+    """Boolean (40,) mask of tiles the sponge wipes at this instant (the task facts: centre below
     table_z + 4 cm and within sponge half-size + 5 mm of the tile centre in x and in y)."""
     sponge_pos = np.asarray(sponge_pos, dtype=float)
     if sponge_pos[2] >= TABLE_TOP_Z + WIPE_MAX_HEIGHT:
