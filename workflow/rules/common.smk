@@ -73,3 +73,21 @@ def replay_inputs(wildcards):
     if not METHODS[wildcards.method].uses_replay:
         return []
     return expand(f"data/replay/{SCALE}/{{task}}.hdf5", task=SOURCE_TASKS)
+
+
+# The files the tables, the figures and the metrics read (report_inputs picks each rule's).
+REPORT_INPUTS = {
+    "hardware": f"{RESULTS}/eval/hardware/summary.json",
+    "reference": "data/reference/paper.csv",
+    "runs": expand(
+        f"{RESULTS}/eval/{{run}}/{{panel}}.json", run=RUNS, panel=RUN_PANELS
+    ),
+    "base": expand(f"{RESULTS}/eval/base/source_{{task}}.json", task=SOURCE_TASKS),
+    "ceiling": expand(
+        f"{RESULTS}/eval/ceiling/{{partner}}.json", partner=CEILING_PARTNERS
+    ),
+}
+
+
+def report_inputs(*names):
+    return {name: REPORT_INPUTS[name] for name in names}

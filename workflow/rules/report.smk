@@ -1,23 +1,5 @@
 # `snakemake --report FILE.html` collects the outputs flagged with report() below (captions in
 # workflow/report/); `make report` writes results/SCALE/report.html.
-# The files the tables, the figures and the metrics read (report_inputs picks each rule's).
-REPORT_INPUTS = {
-    "hardware": f"{RESULTS}/eval/hardware/summary.json",
-    "reference": "data/reference/paper.csv",
-    "runs": expand(
-        f"{RESULTS}/eval/{{run}}/{{panel}}.json", run=RUNS, panel=RUN_PANELS
-    ),
-    "base": expand(f"{RESULTS}/eval/base/source_{{task}}.json", task=SOURCE_TASKS),
-    "ceiling": expand(
-        f"{RESULTS}/eval/ceiling/{{partner}}.json", partner=CEILING_PARTNERS
-    ),
-}
-
-
-def report_inputs(*names):
-    return {name: REPORT_INPUTS[name] for name in names}
-
-
 TABLES = ["hardware", "coordination", "subgoals", "retention", "head_size", "ceiling"]
 FIGURES = ["hardware", "coordination", "retention", "head_size", "learning_curves"]
 
