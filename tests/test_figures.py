@@ -9,8 +9,10 @@ import pytest
 from alter import hardware
 from alter.report import figures as f
 from alter.report.reference import load_reference
-from alter.report.results import METHOD_ORDER, SIZE_ORDER, run_size
 from alter.report.tables import HARDWARE_METHODS, HARDWARE_TASKS
+from alter.study import METHOD_NAMES as METHOD_ORDER
+from alter.study import SIZES as SIZE_ORDER
+from alter.study import run_size
 
 ROOT = Path(__file__).resolve().parents[1]
 
