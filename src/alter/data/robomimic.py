@@ -49,14 +49,13 @@ def _agent_view(demo: dict, agent: int | None, n_agents: int, path) -> tuple[dic
 def export_robomimic(source: str | os.PathLike, out: str | os.PathLike, agent: int | None = None) -> dict:
     """Write `source`'s demos to `out` for robomimic; returns a summary (demos, samples, obs keys)."""
     meta = store.validate(source, deep=False)
-    names = store.list_demos(source)
-    if not names:
+    count = len(store.list_demos(source))
+    if not count:
         raise AlterError(f"{source}: no demos to export")
     total, keys = 0, None
     with atomic_path(out) as tmp, h5py.File(tmp, "w") as f:
         data = f.create_group("data")
-        for index, name in enumerate(names):
-            demo = store.read_demo(source, name)
+        for index, demo in enumerate(store.iter_demos(source)):  # one open file, each demo verified
             obs, actions = _agent_view(demo, agent, meta["n_agents"], source)
             keys = sorted(obs)
             group = data.create_group(f"demo_{index}")
@@ -78,4 +77,4 @@ def export_robomimic(source: str | os.PathLike, out: str | os.PathLike, agent: i
         )
         f.attrs["source"] = Path(source).name
         f.attrs["agent"] = -1 if agent is None else agent
-    return {"demos": len(names), "samples": total, "obs_keys": keys, "agent": agent, "out": str(out)}
+    return {"demos": count, "samples": total, "obs_keys": keys, "agent": agent, "out": str(out)}
