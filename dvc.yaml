@@ -449,6 +449,7 @@ stages:
       - scale
       - seed
       - adapt.retention_weight
+      - adapt.zero_head_inputs
       - adapt.steps
       - adapt.collab_batch
       - adapt.replay_batch

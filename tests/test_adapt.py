@@ -397,3 +397,23 @@ def test_hidden_partner_objects_reach_the_policy_as_absent(tmp_path, monkeypatch
             line for line in capsys.readouterr().err.strip().splitlines() if not line.startswith("[robosuite")
         ]
         assert len(err) == 1 and "--hide-partner-objects" in err[0] and word in err[0] and not out.exists()
+
+
+@pytest.mark.parametrize("zero_inputs", [False, True])
+def test_adapt_starts_alters_head_as_configured(files, tmp_path, zero_inputs):  # noqa: F811
+    """adapt.zero_head_inputs reaches the head (its input pathways start at zero or random) and is
+    recorded in the run's config; Delta starts at zero either way (tests/test_residual.py)."""
+    from alter.checkpoints import load_policy
+
+    out = tmp_path / "run"
+    args = ["adapt", "--method", "ALTER", "--size", "XS", "--base", str(files["base"]), "--collab",
+            str(files["collab"]), "--budget", "4", "--replay", *map(str, files["replay"]), "--steps", "1",
+            "--threads", "1", "--scale", "smoke", "--out", str(out),
+            "--override", f"adapt.zero_head_inputs={str(zero_inputs).lower()}"]  # fmt: skip
+    assert main(args) == 0
+    config = json.loads((out / "config.json").read_text())
+    assert config["adapt"]["zero_head_inputs"] is zero_inputs
+    head = load_policy(out).head
+    assert head.config.zero_inputs is zero_inputs
+    # one AdamW step at lr 1e-3 moves a weight by at most ~1e-3: a zero start stays near zero
+    assert (head.chunk_proj.weight.abs().max() < 0.01) == zero_inputs

@@ -70,11 +70,14 @@ def perturbed(policy: AdaptedPolicy) -> AdaptedPolicy:
     return policy
 
 
-def test_the_head_is_exactly_zero_at_initialisation(base_dir):
+@pytest.mark.parametrize("zero_inputs", [False, True])
+def test_the_head_is_exactly_zero_at_initialisation(base_dir, zero_inputs):
     torch.manual_seed(1)
-    policy = fresh_adapted_policy(base_dir, HEAD)
-    for layer in [*policy.head.input_pathways(), policy.head.final.linear]:
-        assert not layer.weight.any() and not layer.bias.any()
+    policy = fresh_adapted_policy(base_dir, HEAD.replace(zero_inputs=zero_inputs))
+    final = policy.head.final.linear
+    assert not final.weight.any() and not final.bias.any()  # the output pathway, always
+    for layer in policy.head.input_pathways():  # the inputs: random unless zero_inputs
+        assert layer.weight.any() != zero_inputs and not layer.bias.any()
     obs = policy.stack_observations([observation(i) for i in range(4)])
     context = policy.encode(obs)
     x, sigma = torch.randn(4, 5, 7) * 3, torch.tensor([0.002, 0.3, 1.0, 40.0])
@@ -122,11 +125,13 @@ def test_lambda_c_out_squared_is_one_so_the_weighted_residual_penalty_is_F_squar
     torch.testing.assert_close(weighted, raw**2, rtol=1e-5, atol=1e-7)
 
 
-def test_no_zero_init_deadlock_every_head_parameter_gets_gradient(base_dir):
-    """Zeros are chained (output layer -> adaLN gates -> side-branch output -> side-branch inside), so
-    gradient reaches one link further per step: every parameter has had some within 4 steps."""
+@pytest.mark.parametrize("zero_inputs", [False, True])
+def test_no_zero_init_deadlock_every_head_parameter_gets_gradient(base_dir, zero_inputs):
+    """Zeros are chained (output layer -> adaLN gates [-> side-branch output -> side-branch inside with
+    zero_inputs]), so gradient reaches one link further per step: every parameter has had some within
+    4 steps."""
     torch.manual_seed(3)
-    policy = fresh_adapted_policy(base_dir, HEAD).train()
+    policy = fresh_adapted_policy(base_dir, HEAD.replace(zero_inputs=zero_inputs)).train()
     assert not policy.denoiser.training and policy.head.training
     rng = np.random.default_rng(0)
     batch = {

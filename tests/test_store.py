@@ -243,8 +243,22 @@ def test_video_replays_a_stored_demo(tmp_path):
     frames = imageio.mimread(gif)
     length = store.read_demo(demos, 0)["attrs"]["length"]
     assert len(frames) == len(range(0, length, 20))
-    assert frames[0].shape[:2] == (32, 64)  # one shoulder view + the front view
+    assert frames[0].shape[:2] == (32 + 18, 64)  # one shoulder view + the front view, each under a label
+    band = np.asarray(frames[0])[:18, :, :3].astype(int)
+    for view in (band[:, :32], band[:, 32:]):  # a dark band with light text in it, over each view
+        assert np.median(view) < 40 and view.max() > 150
     assert main(["video", "--demo", str(demos), "--out", str(tmp_path / "x.avi")]) == 2
+
+
+def test_video_views_are_named():
+    from alter.commands.sim import labelled, view_label
+
+    assert view_label("agent1_shoulder", 2) == "robot 1: its own camera"
+    assert view_label("frontview", 1) == "front view (no policy sees it)"
+    image = np.zeros((64, 96, 3), np.uint8)
+    out = labelled(image, "robot 0: its own camera")
+    assert out.shape == (82, 96, 3) and out.dtype == np.uint8
+    assert (out[18:] == image).all() and out[:18].max() > 150
 
 
 def test_data_version_follows_the_layout():

@@ -55,8 +55,14 @@ def test_ignored_settings_are_the_ones_a_methods_training_does_not_read():
         )
         assert same == ("replay_batch" in ignored), method.name
         assert ("retention_weight" in ignored) == (method.loss != "alter"), method.name
+        # only a method that builds a coordination head reads how the head starts (build_model)
+        assert ("zero_head_inputs" in ignored) == (method.start != "base+head"), method.name
     assert study.METHODS["ALTER"].ignored_settings() == frozenset()
-    assert study.METHODS["FT-multi"].ignored_settings() == {"retention_weight", "replay_batch"}
+    assert study.METHODS["FT-multi"].ignored_settings() == {
+        "retention_weight",
+        "replay_batch",
+        "zero_head_inputs",
+    }
 
 
 def test_runs_are_named_method_size_budget_and_the_ablation_holds_only_sized_methods():

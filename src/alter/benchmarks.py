@@ -208,7 +208,7 @@ def benchmark_methods(
         save_policy(base, Path(scratch) / "base")
         for name in methods:
             method = get_method(name)
-            built = build_model(method, Path(scratch) / "base", size, data, seed=0)
+            built = build_model(method, Path(scratch) / "base", size, data, 0, config.zero_head_inputs)
             train_config = config.train_config(scale_config.train, method, steps + 3).replace(
                 checkpoint_every=10**9, log_every=1
             )

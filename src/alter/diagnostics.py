@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from alter.errors import AlterError
+from alter.logs import progress as progress_bar
 from alter.study import PLACE_RETURN, ROBOT, WIPE_RETURN
 
 # --- how episodes end ---------------------------------------------------------------------------
@@ -128,7 +129,6 @@ def episode_ends(
     with `expert_noise` (EXPERT_NOISE's keys; the others at their defaults). Both stop at the same cap
     (alter.rollout.episode_cap)."""
     import torch
-    from tqdm import tqdm
 
     from alter.envs import make, scene
     from alter.experts import run_episode as run_expert
@@ -160,7 +160,7 @@ def episode_ends(
         cap = episode_cap(sampling.max_steps, env.max_steps)
     rows = []
     panel = make_panel(episodes, seed, list(env.modes))
-    for job in tqdm(panel, desc=f"episodes {task}", disable=not progress):
+    for job in progress_bar(panel, f"episodes {task}", "episode", disable=not progress):
         if policy is None:
             episode = run_expert(env, job["seed"], env.modes.index(job["mode"]), record=True, **noise)
             result = {"success": bool(episode.success), "length": episode.length,

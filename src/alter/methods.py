@@ -62,6 +62,7 @@ class AdaptConfig(_Config):
     log_every: int = 20
     size: str = PRIMARY_SIZE  # head size of the main comparison (FS is matched to base + this head)
     lr: dict = field(default_factory=dict)  # method -> its peak lr; a method not named: train.lr
+    zero_head_inputs: bool = False  # ALTER's head starts with its input pathways at zero too (HeadConfig)
 
     def __post_init__(self) -> None:
         unknown = sorted(set(self.lr) - set(METHODS))
@@ -291,9 +292,14 @@ class MethodModel:
 
 
 def build_model(
-    method: Method, base_dir: str | os.PathLike, size: str, data: AdaptationData, seed: int
+    method: Method,
+    base_dir: str | os.PathLike,
+    size: str,
+    data: AdaptationData,
+    seed: int,
+    zero_head_inputs: bool = False,
 ) -> MethodModel:
-    """The starting weights and the trainable set of a method."""
+    """The starting weights and the trainable set of a method (`zero_head_inputs`: AdaptConfig's)."""
     from alter.checkpoints import fresh_adapted_policy, load_diffusion_policy
     from alter.data.sampler import observation_dims
     from alter.models.sizing import base_parameters, head_config, head_parameters, match_from_scratch
@@ -306,7 +312,7 @@ def build_model(
     model = base.model_config
     head = head_config(model, size)
     if method.start == "base+head":
-        policy = fresh_adapted_policy(base_dir, head)
+        policy = fresh_adapted_policy(base_dir, head.replace(zero_inputs=zero_head_inputs))
         trainable = list(policy.head.parameters())
         info = {"head_size": size, "trainable_parameters": sum(p.numel() for p in trainable)}
         return MethodModel(policy, trainable, lambda ema: ema.checkpoint_tensors(), info)
@@ -377,7 +383,7 @@ def adapt(
         f"adapt {method.name} on {budget} two-arm demos{replay_note}, {train_config.steps} steps -> {out_dir}"
     ):
         data = adaptation_data(method, collab, budget, replay, base_model.obs_keys)
-        built = build_model(method, base_dir, size, data, seed)
+        built = build_model(method, base_dir, size, data, seed, config.zero_head_inputs)
         sample_batch = batch_sampler(method, data, base_model.horizon, config, seed)
         extra = {
             "kind": method.name,
@@ -388,6 +394,7 @@ def adapt(
                 "budget": budget,
                 "size": size if method.has_head_size else None,  # FT-* have no head to size
                 "retention_weight": config.retention_weight if method.loss == "alter" else None,
+                "zero_head_inputs": config.zero_head_inputs if method.start == "base+head" else None,
                 "collab_batch": config.collab_batch,
                 "replay_batch": config.replay_batch if method.uses_replay else 0,
                 **built.info,

@@ -37,6 +37,7 @@ import numpy as np
 import torch
 
 from alter.io import with_checksum
+from alter.logs import progress as progress_bar
 from alter.metrics import subgoal_summary
 from alter.models.config import EvalConfig
 from alter.study import COLLAB_TASK, ROBOT
@@ -413,7 +414,6 @@ def evaluate_panel(
     they read one, without the partner's objects (`run_episodes`): the diagnostic of the frozen skills when nothing new is in view. It runs
     like `expert_agents` and is recorded the same way.
     """
-    from tqdm import tqdm
 
     from alter.errors import AlterError
     from alter.io import write_json_atomic
@@ -520,12 +520,10 @@ def evaluate_panel(
     def finished(result: dict[str, Any]) -> None:
         results.append(result)
         journal.append(result)
+        bar.set_postfix(success=sum(r["success"] for r in results), refresh=False)
         bar.update(1)
-        bar.set_postfix(success=sum(r["success"] for r in results))
 
-    bar = tqdm(
-        total=n_episodes, initial=resumed, desc=f"evaluate {task}", disable=not progress, dynamic_ncols=True
-    )
+    bar = progress_bar(n_episodes, f"evaluate {task}", "episode", initial=resumed, disable=not progress)
     if not jobs:
         if env is not None:
             env.close()
@@ -680,7 +678,6 @@ def distill_replay(
     "kept_failed" (the replay loss only needs states the base visits). With keep_failed, every slot
     keeps its first rollout, success or not (flag in the demo attrs). The file attrs and the returned summary hold the rollout success rate (all attempts).
     """
-    from tqdm import tqdm
 
     from alter.data.store import EpisodeWriter, env_metadata
     from alter.errors import AlterError
@@ -717,7 +714,7 @@ def distill_replay(
         "eval": sampling.to_dict() | {"max_steps": cap},
     }
     per_mode = {m: {"attempts": 0, "successes": 0, "kept": 0, "kept_failed": 0} for m in modes}
-    bar = tqdm(total=episodes, desc=f"distill {task}", disable=not progress, dynamic_ncols=True)
+    bar = progress_bar(episodes, f"distill {task}", "episode", disable=not progress)
 
     def record(result: dict[str, Any], writer: EpisodeWriter) -> None:
         stats = per_mode[result["mode"]]
@@ -734,8 +731,8 @@ def distill_replay(
         writer.add(result["episode"])
         stats["kept"] += 1
         stats["kept_failed"] += int(not result["episode"].success)
+        bar.set_postfix(attempts=sum(s["attempts"] for s in per_mode.values()), refresh=False)
         bar.update(1)
-        bar.set_postfix(attempts=sum(s["attempts"] for s in per_mode.values()))
 
     start = time.perf_counter()
     with EpisodeWriter(out, meta, extra) as writer:

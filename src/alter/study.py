@@ -52,6 +52,8 @@ class Method:
             ignored.add("retention_weight")
         if not self.uses_replay:
             ignored.add("replay_batch")
+        if self.start != "base+head":
+            ignored.add("zero_head_inputs")
         return frozenset(ignored)
 
 

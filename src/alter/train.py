@@ -43,13 +43,13 @@ from typing import Any
 import numpy as np
 import torch
 from torch import Tensor, nn
-from tqdm import tqdm
 
 from alter.checkpoints import FINAL_WEIGHTS, save_weights
 from alter.errors import AlterError
 from alter.integrity import nested_sha256
 from alter.io import atomic_path, read_json, write_json_atomic, write_text_atomic
 from alter.logs import LOG
+from alter.logs import progress as progress_bar
 from alter.models.config import TrainConfig
 from alter.provenance import config_hash, package_versions
 
@@ -325,7 +325,7 @@ def train(
     window_loss, window_norm, window_n, window_start, total_samples = 0.0, 0.0, 0, start, 0
     data_wait = 0.0  # seconds blocked on the prefetched batch: the data-loading stall
     loss_value = float(rows[-1]["loss"]) if rows else math.nan
-    bar = tqdm(total=config.steps, initial=step, desc=description, disable=not progress, dynamic_ncols=True)
+    bar = progress_bar(config.steps, description, "step", initial=step, disable=not progress)
     with ThreadPoolExecutor(max_workers=1) as prefetch:
         upcoming = prefetch.submit(sample_batch, step) if step < config.steps else None
         while step < config.steps:
@@ -364,7 +364,7 @@ def train(
                         "elapsed_s": now - start,
                     }
                 )
-                bar.set_postfix(loss=f"{loss_value:.4f}")
+                bar.set_postfix(loss=f"{loss_value:.4f}", refresh=False)
                 window_loss, window_norm, window_n, window_start = 0.0, 0.0, 0, now
             if step % config.checkpoint_every == 0 or step == config.steps:
                 save_weights(

@@ -51,6 +51,7 @@ eval:
 
 adapt:  # 1,800 steps of 64 + 64 rows, EMA checkpoints at 600 / 1,200 / 1,800 (docs/method.md, "Adaptation compute")
   retention_weight: 1.0
+  zero_head_inputs: false  # ALTER's head: output layer at zero, inputs random (docs/method.md)
   steps: 1800
   collab_batch: 64
   replay_batch: 64

@@ -50,6 +50,7 @@ eval:  # the paper's sampler (Karras Algorithm 1, Heun), replan every 15
 
 adapt:
   retention_weight: 1.0
+  zero_head_inputs: false  # ALTER's head: output layer at zero, inputs random (docs/method.md)
   steps: 2  # paper 900k
   collab_batch: 4  # paper 256
   replay_batch: 4  # paper 256

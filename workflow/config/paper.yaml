@@ -46,6 +46,7 @@ eval:  # Karras Algorithm 1, 50 steps; replan every 15 env steps; 1,800-step cap
 
 adapt:  # 900k steps, EMA checkpoints every 100k, 256 two-arm + 256 replay samples per step
   retention_weight: 1.0
+  zero_head_inputs: false  # ALTER's head: output layer at zero, inputs random (docs/method.md)
   steps: 900000
   collab_batch: 256
   replay_batch: 256

@@ -41,6 +41,7 @@ eval:
 
 adapt:  # 4 steps per run; the smoke base never succeeds, so its failed rollouts are kept as replay
   retention_weight: 1.0
+  zero_head_inputs: false  # ALTER's head: output layer at zero, inputs random (docs/method.md)
   steps: 4
   collab_batch: 8
   replay_batch: 8

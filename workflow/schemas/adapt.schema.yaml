@@ -54,6 +54,13 @@ $defs:
         propertyNames: {enum: [ALTER, FS, FT-mixed, FT-multi]}
         additionalProperties: {type: number, exclusiveMinimum: 0}
         default: {}
+      zero_head_inputs:
+        description: >
+          ALTER's head starts with its input pathways at zero as well as its output layer (both give
+          Delta = 0 at the start; with inputs at zero the head fits more slowly). docs/method.md,
+          "The head's initialisation".
+        type: boolean
+        default: false
       sizes:
         description: Head sizes of the ablation (ALTER and its matched FS at ablation_budget).
         type: array

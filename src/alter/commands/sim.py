@@ -21,13 +21,13 @@ def parse_obs(text: str) -> tuple[str, ...]:
 
 def demos(args: argparse.Namespace) -> int:
     import numpy as np
-    from tqdm import tqdm
 
     import alter.envs as envs
     from alter.data.store import EpisodeWriter, env_metadata
     from alter.errors import AlterError
     from alter.experts import make_expert, run_episode
     from alter.experts.rollout import demo_pace, episode_seed, format_timing, timing_summary
+    from alter.logs import progress as progress_bar
     from alter.logs import stage
 
     if args.episodes < 1:
@@ -73,7 +73,7 @@ def demos(args: argparse.Namespace) -> int:
             stage(f"demos {args.task}: {args.episodes} expert episodes -> {args.out}"),
             EpisodeWriter(args.out, meta, extra) as writer,
         ):
-            for index in tqdm(range(args.episodes), desc=f"demos {args.task}", unit="ep", file=sys.stderr):
+            for index in progress_bar(range(args.episodes), f"demos {args.task}", "demo"):
                 mode = index % len(env.modes)  # round robin over modes
                 for attempt in range(MAX_ATTEMPTS):
                     if pace is not None:
@@ -153,13 +153,13 @@ def experts(args: argparse.Namespace) -> int:
 def video(args: argparse.Namespace) -> int:
     import imageio.v2 as imageio
     import numpy as np
-    from tqdm import tqdm
 
     import alter.envs as envs
     from alter.data.store import read_demo, validate
     from alter.envs.wrapper import FRONT_CAMERA
     from alter.errors import AlterError
     from alter.io import atomic_path
+    from alter.logs import progress as progress_bar
 
     suffix = str(args.out).rsplit(".", 1)[-1].lower()
     if suffix not in ("gif", "mp4"):
@@ -183,10 +183,14 @@ def video(args: argparse.Namespace) -> int:
                   "replaying the stored states anyway (dirt tiles may differ)", file=sys.stderr)  # fmt: skip
         frames = []
         cameras = [*env.cameras, FRONT_CAMERA]
-        for t in tqdm(range(0, len(demo["states"]), args.every), desc="video", unit="frame", file=sys.stderr):
+        labels = [view_label(c, env.n_agents) for c in cameras]
+        for t in progress_bar(range(0, len(demo["states"]), args.every), "video", "frame"):
             for k in range(max(0, t - args.every + 1), t + 1):  # keep the dirt mask in step
                 env.replay_state(demo["states"][k])
-            frames.append(np.concatenate([env.render(c, args.size) for c in cameras], axis=1))
+            views = [
+                labelled(env.render(c, args.size), text) for c, text in zip(cameras, labels, strict=True)
+            ]
+            frames.append(np.concatenate(views, axis=1))
     finally:
         env.close()
     fps = meta.get("control_freq", 20) / args.every
@@ -196,8 +200,29 @@ def video(args: argparse.Namespace) -> int:
         else:
             imageio.mimsave(tmp, frames, fps=fps)
     print(f"wrote {args.out}: {len(frames)} frames of {demo['name']} ({attrs['task']}, {attrs['mode']}); "
-          f"views: {', '.join(cameras)}")  # fmt: skip
+          f"views, left to right: {'; '.join(labels)}")  # fmt: skip
     return 0
+
+
+def view_label(camera: str, n_agents: int) -> str:
+    """What a video's view shows: an agent's own camera (all its policy sees) or the scene camera."""
+    from alter.envs.models import shoulder_camera_name
+
+    for agent in range(n_agents):
+        if camera == shoulder_camera_name(agent):
+            return f"robot {agent}: its own camera"
+    return "front view (no policy sees it)"
+
+
+def labelled(image, text: str, band: int = 18):
+    """An (H, W, 3) uint8 view with a dark band on top that names it (H + band, W, 3)."""
+    import numpy as np
+    from PIL import Image, ImageDraw, ImageFont
+
+    strip = Image.new("RGB", (image.shape[1], band), (24, 24, 24))
+    font = ImageFont.load_default(size=max(8, band - 6))
+    ImageDraw.Draw(strip).text((4, band // 2), text, fill=(235, 235, 235), font=font, anchor="lm")
+    return np.concatenate([np.asarray(strip, dtype=np.uint8), image], axis=0)
 
 
 def bench_sim(args: argparse.Namespace) -> int:

@@ -19,11 +19,13 @@ so with lambda(sigma) c_out(sigma)^2 = 1 the weighted replay penalty lambda ||De
                          (4 x [conv 3x3 stride 2, GroupNorm, GELU], pooled to grid x grid tokens),
                          an MLP on `state` (state_tokens tokens), an MLP on `proprio` (one token)
 
-Every input pathway (the chunk and D_base projections, the projections of the base features, the last
-layer of each side branch) and the output layer start at zero, as do the adaLN modulations, so
-F == 0 and Delta == 0 exactly at initialisation: the adapted policy is the base policy bit for bit.
-The noise embedding and the position embeddings are random (they carry no observation), which keeps
-the adaLN and attention gradients alive from the first step.
+The output layer starts at zero (the paper's "output pathway"), as do the adaLN modulations
+(adaLN-Zero), so F == 0 and Delta == 0 exactly at initialisation: the adapted policy is the base
+policy bit for bit. The input pathways (the chunk and D_base projections, the projections of the base
+features, the last layer of each side branch) start random, so the first steps already see the
+observation. `HeadConfig.zero_inputs` (adapt.zero_head_inputs) starts them at zero too: F is still
+0, but then an input reaches the output only once every zero layer on its way has moved, and the
+head fits the two-arm demos more slowly (docs/method.md, "The head's initialisation").
 
 The observation-dependent half (`CoordinationHead.encode`) does not depend on x or sigma: the sampler
 computes it once per observation, like the base's ObservationContext.
@@ -56,6 +58,7 @@ class HeadConfig(_Config):
     base_token_layers: int = 1  # tokens of the last k base encoder blocks are projected (k <= base depth)
     noise_embed_dim: int = 16
     dropout: float = 0.0
+    zero_inputs: bool = False  # the input pathways start at zero too (adapt.zero_head_inputs)
 
     def __post_init__(self) -> None:
         if self.d_model % self.heads:
@@ -208,7 +211,7 @@ class CoordinationHead(nn.Module):
         return n + (1 if "proprio" in model.obs_keys else 0)
 
     def input_pathways(self) -> list[nn.Linear]:
-        """Every layer through which an input enters the head (all zero at initialisation)."""
+        """Every layer through which an input enters the head (zero at initialisation with zero_inputs)."""
         return [
             self.chunk_proj,
             self.base_prediction_proj,
@@ -226,8 +229,9 @@ class CoordinationHead(nn.Module):
             _zero(block.modulation[-1])
         _zero(self.final.modulation[-1])
         _zero(self.final.linear)
-        for layer in self.input_pathways():
-            _zero(layer)
+        if self.config.zero_inputs:
+            for layer in self.input_pathways():
+                _zero(layer)
 
     def encode(self, base: ObservationContext, obs: dict[str, Tensor]) -> HeadContext:
         """Base encoder features + side network on the raw (normalised) observation; no sigma dependence."""
