@@ -26,12 +26,14 @@ import matplotlib.pyplot as plt
 
 from alter.data.store import read_demo, read_meta
 from alter.report.frames import episodes_frame
+from alter.study import COLLAB_TASK, SOURCE_TASKS
 
 ROOT = Path.cwd() if (Path.cwd() / "Snakefile").exists() else Path.cwd().parent
 SCALE = os.environ.get("ALTER_SCALE", "smoke")
 DEMOS = ROOT / "data" / "demos" / SCALE
-FILES = {"place_return": DEMOS / "source" / "place_return.hdf5", "wipe_return": DEMOS / "source" / "wipe_return.hdf5",
-         "place_wipe": DEMOS / "collab.hdf5"}  # fmt: skip
+FILES = {task: DEMOS / "source" / f"{task}.hdf5" for task in SOURCE_TASKS} | {
+    COLLAB_TASK: DEMOS / "collab.hdf5"
+}
 print({task: path.exists() for task, path in FILES.items()})
 
 # %% [markdown]
@@ -48,7 +50,7 @@ for task, frame in episodes.items():
 # Columns 0-5 are the delta pose in that robot's own base frame, column 6 the gripper.
 
 # %%
-demo = read_demo(FILES["place_wipe"], 0)
+demo = read_demo(FILES[COLLAB_TASK], 0)
 figure, axes = plt.subplots(2, 1, figsize=(8, 4), sharex=True)
 for agent, axis in enumerate(axes):
     axis.plot(demo["actions"][:, 7 * agent : 7 * agent + 7])
