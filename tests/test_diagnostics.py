@@ -1,4 +1,4 @@
-"""`alter bench episode-ends|plan-consistency|denoiser-fit|action-noise|eval-scaling|gpu-estimate`
+"""`alter bench episode-ends|plan-consistency|denoiser-fit|action-noise|eval-scaling|panel-profile|gpu-estimate`
 (alter.diagnostics, alter.cost): each writes its JSON, with figures that follow from what it measures."""
 
 import json
@@ -146,6 +146,18 @@ def test_action_noise_open_and_closed_loop(tmp_path):
     result = closed["results"]["0.0"]
     assert closed["mode"] == "closed_loop" and closed["correlation"] == 0.5
     assert result["successes"] == result["episodes"] == 2 == sum(result["successes_per_mode"].values())
+
+
+def test_panel_profile_splits_the_wall_time_and_counts_every_step(tmp_path):
+    policy = env_policy(tmp_path)
+    report = run(["bench", "panel-profile", "--policy", policy, "--task", PLACE_RETURN, "--episodes", "3",
+                  "--batch-episodes", "2", "--max-steps", "7"], tmp_path / "profile.json")  # fmt: skip
+    assert report["env_steps"] == 3 * 7 and report["successes"] == 0  # an untrained policy runs to the cap
+    # one step call per env step; groups of 2 + 1 episodes: 7 rounds each, replanning every 15 steps
+    assert report["env_step_calls"] == 21 and report["policy_calls"] == 2
+    assert report["wall_s"] > report["policy_s"] + report["env_step_s"] > 0 and report["other_s"] > 0
+    assert report["policy_share"] + report["panel_over_env_rate"] < 1
+    assert report["panel_steps_per_s"] == pytest.approx(21 / report["wall_s"])
 
 
 def test_eval_scaling_times_every_setting_and_caps_at_the_scales_max_steps(tmp_path):

@@ -2,6 +2,7 @@
 
     gpu_estimate(scale, tflops)      a scale's training GPU-hours: counted FLOPs, an assumed throughput
     eval_scaling(policy, task, ...)  a panel's wall time against workers, batched episodes and jobs
+    panel_profile(policy, task, ...) where a panel's wall time goes: the policy's act, the env's step
 
 Each returns the report its command writes (without the package versions, which the command adds).
 """
@@ -206,3 +207,80 @@ def eval_scaling(
     speedup = {key: runs[first]["wall_per_panel_s"] / run["wall_per_panel_s"] for key, run in runs.items()}
     return {"policy": str(policy), "task": task, "episodes": episodes, "seed": seed, "max_steps": max_steps,
             "runs": runs, "speedup": speedup, "cpus": os.cpu_count()}  # fmt: skip
+
+
+# --- where a panel's time goes ------------------------------------------------------------------
+
+
+class Stopwatch:
+    """Seconds and calls spent in the functions it wraps."""
+
+    def __init__(self) -> None:
+        self.seconds, self.calls = 0.0, 0
+
+    def wrap(self, fn):
+        def timed(*args, **kwargs):
+            start = time.perf_counter()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                self.seconds += time.perf_counter() - start
+                self.calls += 1
+
+        return timed
+
+
+def panel_profile(
+    policy: str | os.PathLike,
+    task: str,
+    episodes: int = 16,
+    seed: int = 301,
+    batch_episodes: int = 16,
+    max_steps: int | None = None,
+    scale: str = "default",
+) -> dict[str, Any]:
+    """One fresh panel in this process (one torch thread, as the DAG's eval jobs), with the policy's
+    `act` and every env's `step` timed: the panel's env steps per second against the env's own rate
+    inside it (env steps / seconds in `step`), and the policy's share of the wall time. Episodes stop
+    at `max_steps` (default: the scale's sim.max_steps of the task)."""
+    import torch
+
+    from alter.checkpoints import load_policy
+    from alter.config import load_config
+    from alter.envs import make
+    from alter.rollout import evaluate_panel
+
+    torch.set_num_threads(1)
+    max_steps = max_steps or load_config(scale)["sim"]["max_steps"][task]
+    act, step = Stopwatch(), Stopwatch()
+
+    def timed_policy(path):
+        loaded = load_policy(path)
+        loaded.act = act.wrap(loaded.act)
+        return loaded
+
+    def timed_env(name, **kwargs):
+        env = make(name, **kwargs)
+        env.step = step.wrap(env.step)
+        return env
+
+    sampling = load_policy(policy).eval_config.replace(max_steps=max_steps)
+    with tempfile.TemporaryDirectory() as scratch:
+        start = time.perf_counter()
+        report = evaluate_panel(
+            str(policy), task, episodes, seed, out=Path(scratch) / "panel.json", sampling=sampling,
+            make_env=timed_env, load_policy=timed_policy, progress=False, batch_episodes=batch_episodes,
+        )  # fmt: skip
+        wall = time.perf_counter() - start
+    env_steps = sum(episode["length"] for episode in report["per_episode"])
+    return {
+        "policy": str(policy), "task": task, "episodes": episodes, "seed": seed, "max_steps": max_steps,
+        "batch_episodes": batch_episodes, "successes": report["successes"], "env_steps": env_steps,
+        "wall_s": wall, "policy_s": act.seconds, "policy_calls": act.calls, "env_step_s": step.seconds,
+        "env_step_calls": step.calls, "other_s": wall - act.seconds - step.seconds,
+        "panel_steps_per_s": env_steps / wall,
+        "env_steps_per_s_inside": env_steps / step.seconds if step.seconds else None,
+        "panel_over_env_rate": step.seconds / wall,
+        "policy_share": act.seconds / wall,
+        "ms_per_act_call": 1000 * act.seconds / max(act.calls, 1),
+    }  # fmt: skip

@@ -1,13 +1,13 @@
 """`alter bench episode-ends`, `plan-consistency`, `denoiser-fit`, `action-noise` (diagnostics of policies and
-demos, alter.diagnostics) and `eval-scaling`, `gpu-estimate` (what the study costs to compute, alter.cost),
-each writing JSON under results/bench."""
+demos, alter.diagnostics) and `eval-scaling`, `panel-profile`, `gpu-estimate` (what the study costs to
+compute, alter.cost), each writing JSON under results/bench."""
 
 import argparse
 import json
 import sys
 
 from alter.commands import SOURCE_TASKS, TASKS, bench_group
-from alter.study import PLACE_RETURN
+from alter.study import COLLAB_TASK, PLACE_RETURN
 
 
 def _write(out: str, report: dict) -> None:
@@ -83,6 +83,19 @@ def bench_eval_scaling(args: argparse.Namespace) -> int:
     _write(args.out, report)
     for key, value in report["speedup"].items():
         print(f"speed-up of {key} over {next(iter(report['runs']))} (per panel): {value:.2f}x")
+    return 0
+
+
+def bench_panel_profile(args: argparse.Namespace) -> int:
+    from alter.cost import panel_profile
+
+    report = panel_profile(args.policy, args.task, args.episodes, args.seed, args.batch_episodes,
+                           args.max_steps, args.scale)  # fmt: skip
+    _write(args.out, report)
+    print(f"{report['env_steps']} env steps in {report['wall_s']:.1f} s ({report['panel_steps_per_s']:.0f}/s): "
+          f"policy {report['policy_share']:.0%} ({report['policy_calls']} calls, {report['ms_per_act_call']:.1f} ms "
+          f"each), env step {report['panel_over_env_rate']:.0%}, other "
+          f"{report['other_s'] / report['wall_s']:.0%}")  # fmt: skip
     return 0
 
 
@@ -204,6 +217,24 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("--out", default="results/bench/eval_scaling.json")
     parser.set_defaults(func=bench_eval_scaling)
+
+    parser = bench.add_parser(
+        "panel-profile",
+        help="where an evaluation panel's wall time goes: the policy's act calls, the env's steps, the rest",
+        description="Run one fresh panel in this process (alter.rollout.evaluate_panel, one torch thread, "
+        "as the DAG's eval jobs) with the policy's act and every env's step timed, and report the panel's "
+        "env steps per second, the policy's share of the wall time and the env's (panel_over_env_rate: "
+        "the panel's rate over the env's own rate inside it). Run it on idle cores.",
+    )
+    parser.add_argument("--policy", required=True, metavar="DIR", help="policy folder or .safetensors")
+    parser.add_argument("--task", default=COLLAB_TASK, choices=TASKS)
+    parser.add_argument("--episodes", type=int, default=16)
+    parser.add_argument("--seed", type=int, default=301, help="panel seed")
+    parser.add_argument("--batch-episodes", type=int, default=16, help="episodes in lockstep")
+    parser.add_argument("--max-steps", type=int, help="episode cap (default: the scale's sim.max_steps)")
+    parser.add_argument("--scale", default="default", choices=list(SCALES), help="whose sim.max_steps")
+    parser.add_argument("--out", default="results/bench/panel_profile.json")
+    parser.set_defaults(func=bench_panel_profile)
 
     parser = bench.add_parser(
         "gpu-estimate",
