@@ -22,7 +22,7 @@ if not LOG.handlers:
     LOG.addHandler(_handler)
     LOG.setLevel(logging.INFO)
 
-LOG_INTERVAL_S = 30.0  # a progress line in a job log at most this often
+LOG_INTERVAL_S = 30.0  # a progress line in a job log about this often
 LOG_BAR_FORMAT = (
     "{desc}: {percentage:3.0f}% {n_fmt}/{total_fmt} {unit} [{elapsed}<{remaining}, {rate_fmt}{postfix}]"
 )
@@ -60,7 +60,7 @@ def progress(
 ) -> "tqdm":
     """A progress bar over `items` (a count to `update` towards, or a sized iterable to loop over),
     counted in `unit` (episode, step, demo, frame). On a terminal it redraws in place; in a log file it
-    writes one line at most every LOG_INTERVAL_S seconds, and one final line."""
+    writes a line about every LOG_INTERVAL_S seconds, and one final line."""
     from tqdm import tqdm
 
     iterable = None if isinstance(items, int) else items
@@ -77,5 +77,6 @@ def progress(
         dynamic_ncols=terminal,
         bar_format=None if terminal else LOG_BAR_FORMAT,
         mininterval=0.1 if terminal else LOG_INTERVAL_S,
+        maxinterval=10.0 if terminal else LOG_INTERVAL_S,  # tqdm's default 10 s would win over the minimum
         file=stream if terminal else _LineWriter(stream),
     )
