@@ -4,11 +4,15 @@ Each of the env's N agents calls the shared policy on its OWN observation only (
 go through one batched `policy.act`, whose rows are independent), executes the first
 `replan_every` actions of its chunk, then replans, until the env says done or the episode cap.
 
+The loop is `run_episodes`: a group of episodes in lockstep, one env each, with one batched
+`policy.act` per replanning round for all their agents; `run_episode` is a group of one.
+
 A panel is a fixed list of (env seed, mode) pairs derived from a panel seed, with the modes spread
-evenly; it is the same for every method. Episodes of a panel run in `workers` processes, each
-building its own env and loading the policy once. The panel's JSON is written atomically at the
-end only; finished episodes go to a journal beside it (EpisodeJournal), so a killed evaluation
-reruns only the episodes it had not finished and counts none twice.
+evenly; it is the same for every method. It runs in fixed groups of `batch_episodes` consecutive
+episodes (by default groups of one), in this process or in `workers` processes, each building its
+own envs and loading the policy once. The panel's JSON is written atomically at the end only;
+finished groups go to a journal beside it (EpisodeJournal), so a killed evaluation reruns only the
+groups it had not finished and counts no episode twice.
 
 Policy-distilled replay (paper Sec. V-B, `distill_replay`, what `alter distill` runs): the same loop
 with the frozen base in a source task, recording every step's observations and executed actions
@@ -87,52 +91,138 @@ def run_episode(
     mode: str,
     replan_every: int,
     max_steps: int,
-    generator: torch.Generator,
+    generator: torch.Generator | None,
     record: bool = False,
 ) -> dict[str, Any]:
     """One receding-horizon episode; every agent acts on its own observation only.
 
-    With `record`, the result's "episode" is a RecordedEpisode of every step (observation and MuJoCo
-    state before the step, the executed actions of all agents, reward, done).
+    `run_episodes` on a group of one, with the sampler noise drawn from `generator`. Returns
+    {seed, mode, success, length, plans, subgoals, wall_s}; with `record`, also "episode": a
+    RecordedEpisode of every step (observation and MuJoCo state before the step, the executed actions
+    of all agents, reward, done).
+    """
+    job = {"index": 0, "seed": seed, "mode": mode}
+    (result,) = run_episodes(
+        [env], policy, [job], replan_every, max_steps, record=record, generators=[generator]
+    )
+    del result["index"]
+    return result
+
+
+def run_episodes(
+    envs: Sequence[Any],
+    policy: Any,
+    jobs: Sequence[dict[str, Any]],
+    replan_every: int,
+    max_steps: int,
+    expert_agents: Sequence[int] = (),
+    hide_partner: Sequence[int] = (),
+    record: bool = False,
+    generators: Sequence[torch.Generator | None] | None = None,
+) -> list[dict[str, Any]]:
+    """A group of episodes in lockstep, one env each, with one batched `policy.act` per replanning round.
+
+    Episode i runs jobs[i] ({index, seed, mode}) in envs[i]: its agents plan on their own
+    observations, execute the first `replan_every` actions of their chunks, then replan, until the
+    env says done or `max_steps`. Its noise comes from its own generator, generators[i] (by default
+    seeded with jobs[i]["noise_seed"]), so it draws the same noise in any group; its agents' rows
+    share the call with the other unfinished episodes' rows (`_plan`). Results are
+    {index, seed, mode, success, length, plans, subgoals, wall_s} in job order, wall_s measured from
+    the group's start; with `record`, also "episode": a RecordedEpisode of every step.
+
+    `expert_agents` (the ceiling diagnostic) hands those agents to the task's scripted expert
+    (alter.experts), which acts closed loop every step from the simulator state; the policy plans for
+    the other agents only (with no policy agent left, it is not called).
+
+    `hide_partner` (a diagnostic of the two-arm task) shows those policy agents their state, and
+    their camera image when they observe one, with the partner's objects absent, as their source
+    scene would (`_partner_hidden`).
     """
     start = time.perf_counter()
-    observations = env.reset(seed=seed, mode=mode)
-    episode = None
-    if record:
-        modes = list(env.modes)
-        index = modes.index(mode) if mode in modes else int(mode)
-        episode = RecordedEpisode(getattr(env, "task", ""), index, modes[index], int(seed))
-    steps, done, plans = 0, False, 0
-    while not done and steps < max_steps:
-        chunks = policy.act(observations, generator=generator)  # row i from observation i only
-        plans += 1
-        for k in range(min(replan_every, chunks.shape[1])):
-            actions = [chunks[agent, k] for agent in range(env.n_agents)]
-            if episode is not None:
-                episode.obs.append(observations)
-                episode.states.append(np.asarray(env.flat_state()))
-            observations, done, info = env.step(actions)
-            steps += 1
-            if episode is not None:
-                episode.actions.append(np.concatenate(actions).astype(np.float32))
-                episode.rewards.append(float((info or {}).get("reward", 0.0)))
-                episode.dones.append(bool(done))
-            if done or steps >= max_steps:
-                break
-    success = bool(env.success())
-    result = {
-        "seed": seed,
-        "mode": mode,
-        "success": success,
-        "length": steps,
-        "plans": plans,
-        "subgoals": env_subgoals(env),
-        "wall_s": time.perf_counter() - start,
-    }
-    if episode is not None:
-        episode.success = success
-        result["episode"] = episode
-    return result
+    if len(envs) < len(jobs):
+        raise ValueError(f"{len(jobs)} episodes need as many envs, got {len(envs)}")
+    if generators is None:
+        generators = [torch.Generator().manual_seed(job["noise_seed"]) for job in jobs]
+    live = [
+        _RunningEpisode.start(env, job, generator, expert_agents, record)
+        for env, job, generator in zip(envs, jobs, generators, strict=False)
+    ]
+    results = {e.job["index"]: _episode_result(e, start) for e in live if e.over(max_steps)}
+    while active := [e for e in live if not e.over(max_steps)]:
+        planned = [[a for a in range(e.env.n_agents) if a not in expert_agents] for e in active]
+        chunks = _plan(policy, active, planned, hide_partner)
+        horizon = chunks.shape[1] if chunks is not None else replan_every
+        row = 0
+        for e, agents in zip(active, planned, strict=True):
+            own = {agent: chunks[row + i] for i, agent in enumerate(agents)}
+            row += len(agents)
+            e.plans += 1
+            for k in range(min(replan_every, horizon)):
+                e.step([own[a][k] if a in own else e.expert.arms[a].act() for a in range(e.env.n_agents)])
+                if e.over(max_steps):
+                    results[e.job["index"]] = _episode_result(e, start)
+                    break
+    return [results[job["index"]] for job in jobs]
+
+
+@dataclass(eq=False)
+class _RunningEpisode:
+    """One episode of a `run_episodes` group: its env, job, noise, scripted partner and progress."""
+
+    env: Any
+    job: dict[str, Any]
+    generator: torch.Generator | None
+    expert: Any
+    obs: list[dict[str, Any]]
+    recorded: RecordedEpisode | None
+    steps: int = 0
+    plans: int = 0
+    done: bool = False
+
+    @classmethod
+    def start(cls, env: Any, job: dict[str, Any], generator: Any, expert_agents: Sequence[int], record: bool):
+        """Reset `env` on the job's (seed, mode), then its scripted partner (if any agents are scripted)."""
+        obs = env.reset(seed=job["seed"], mode=job["mode"])
+        recorded = None
+        if record:
+            modes = list(env.modes)
+            index = modes.index(job["mode"]) if job["mode"] in modes else int(job["mode"])
+            recorded = RecordedEpisode(getattr(env, "task", ""), index, modes[index], int(job["seed"]))
+        return cls(env, job, generator, _scripted_partner(env, expert_agents), obs, recorded)
+
+    def over(self, max_steps: int) -> bool:
+        return self.done or self.steps >= max_steps
+
+    def step(self, actions: list[np.ndarray]) -> None:
+        """Execute one action per agent (and record the step, with its observation and state before it)."""
+        if self.recorded is not None:
+            self.recorded.obs.append(self.obs)
+            self.recorded.states.append(np.asarray(self.env.flat_state()))
+        self.obs, self.done, info = self.env.step(actions)
+        self.steps += 1
+        if self.recorded is not None:
+            self.recorded.actions.append(np.concatenate(actions).astype(np.float32))
+            self.recorded.rewards.append(float((info or {}).get("reward", 0.0)))
+            self.recorded.dones.append(bool(self.done))
+
+
+def _plan(
+    policy: Any, active: list[_RunningEpisode], planned: list[list[int]], hide_partner: Sequence[int]
+) -> np.ndarray | None:
+    """Chunks (rows, H, 7) of the `planned` agents of the `active` episodes, in one `policy.act`, rows in
+    episode then agent order; None when no agent is the policy's.
+
+    One episode's rows use `act(observations, generator)`; several episodes' use `row_generators`, which
+    draws each episode's noise from its own generator as that call would.
+    """
+    rows = [(e, a) for e, agents in zip(active, planned, strict=True) for a in agents]
+    if not rows:
+        return None
+    observations = [_partner_hidden(e.obs[a], e.env, a) if a in hide_partner else e.obs[a] for e, a in rows]
+    if len(active) == 1:
+        return policy.act(observations, generator=active[0].generator)
+    generators = [(e.generator, len(agents)) for e, agents in zip(active, planned, strict=True)]
+    return policy.act(observations, row_generators=generators)
 
 
 def _partner_hidden(obs: dict[str, Any], env: Any, agent: int) -> dict[str, Any]:
@@ -147,84 +237,6 @@ def _partner_hidden(obs: dict[str, Any], env: Any, agent: int) -> dict[str, Any]
         image = obs["rgb"]
         out["rgb"] = env.render(env.cameras[agent], size=image.shape[0], hide=env.partner_geoms(agent))
     return out
-
-
-def run_episodes(
-    envs: Sequence[Any],
-    policy: Any,
-    jobs: Sequence[dict[str, Any]],
-    replan_every: int,
-    max_steps: int,
-    expert_agents: Sequence[int] = (),
-    hide_partner: Sequence[int] = (),
-) -> list[dict[str, Any]]:
-    """Several episodes in lockstep, one env each, with one batched `policy.act` per replanning round.
-
-    Episode i runs jobs[i] ({index, seed, mode, noise_seed}) in envs[i] exactly as `run_episode`
-    would (same observations per agent, the same noise from its own generator: `row_generators`),
-    except that its agents' rows share the call with the other unfinished episodes' rows. Results
-    are `run_episode`'s dicts plus the index, in job order; wall_s is measured from the group's start.
-
-    `expert_agents` (the ceiling diagnostic) hands those agents to the task's scripted expert
-    (alter.experts), which acts closed loop every step from the simulator state; the policy plans for
-    the other agents only (with no policy agent left, it is not called).
-
-    `hide_partner` (a diagnostic of the two-arm task) shows those policy agents their state, and
-    their camera image when they observe one, with the partner's objects absent, as their source
-    scene would (`_partner_hidden`).
-    """
-    start = time.perf_counter()
-    if len(envs) < len(jobs):
-        raise ValueError(f"{len(jobs)} episodes need as many envs, got {len(envs)}")
-    live = []
-    for env, job in zip(envs, jobs, strict=False):
-        live.append({
-            "env": env, "job": job, "obs": env.reset(seed=job["seed"], mode=job["mode"]), "steps": 0,
-            "plans": 0, "done": False, "generator": torch.Generator().manual_seed(job["noise_seed"]),
-            "expert": _scripted_partner(env, expert_agents),
-        })  # fmt: skip
-    results: dict[int, dict[str, Any]] = {}
-    while True:
-        active = [e for e in live if not e["done"] and e["steps"] < max_steps]
-        for e in live:
-            if e not in active and e["job"]["index"] not in results:
-                results[e["job"]["index"]] = _episode_result(e, start)
-        if not active:
-            break
-        planned = [[a for a in range(e["env"].n_agents) if a not in expert_agents] for e in active]
-        chunks = None
-        if any(planned):
-            observations = [e["obs"][a] for e, agents in zip(active, planned, strict=True) for a in agents]
-            if hide_partner:
-                rows = [(e["env"], a) for e, agents in zip(active, planned, strict=True) for a in agents]
-                observations = [
-                    _partner_hidden(obs, env, a) if a in hide_partner else obs
-                    for obs, (env, a) in zip(observations, rows, strict=True)
-                ]
-            chunks = policy.act(
-                observations,
-                row_generators=[
-                    (e["generator"], len(agents)) for e, agents in zip(active, planned, strict=True)
-                ],
-            )
-        row = 0
-        for e, agents in zip(active, planned, strict=True):
-            env, n = e["env"], e["env"].n_agents
-            own = {agent: chunks[row + i] for i, agent in enumerate(agents)}
-            row += len(agents)
-            e["plans"] += 1
-            horizon = chunks.shape[1] if chunks is not None else replan_every
-            for k in range(min(replan_every, horizon)):
-                actions = [
-                    own[agent][k] if agent in own else e["expert"].arms[agent].act() for agent in range(n)
-                ]
-                e["obs"], e["done"], _ = env.step(actions)
-                e["steps"] += 1
-                if e["done"] or e["steps"] >= max_steps:
-                    break
-            if e["done"] or e["steps"] >= max_steps:
-                results[e["job"]["index"]] = _episode_result(e, start)
-    return [results[job["index"]] for job in jobs]
 
 
 def _scripted_partner(env: Any, expert_agents: Sequence[int]) -> Any:
@@ -242,11 +254,16 @@ def _scripted_partner(env: Any, expert_agents: Sequence[int]) -> Any:
     return expert
 
 
-def _episode_result(e: dict[str, Any], start: float) -> dict[str, Any]:
-    job = e["job"]
-    return {"index": job["index"], "seed": job["seed"], "mode": job["mode"], "success": bool(e["env"].success()),
-            "length": e["steps"], "plans": e["plans"], "subgoals": env_subgoals(e["env"]),
-            "wall_s": time.perf_counter() - start}  # fmt: skip
+def _episode_result(e: _RunningEpisode, start: float) -> dict[str, Any]:
+    job = e.job
+    success = bool(e.env.success())
+    result = {"index": job["index"], "seed": job["seed"], "mode": job["mode"], "success": success,
+              "length": e.steps, "plans": e.plans, "subgoals": env_subgoals(e.env),
+              "wall_s": time.perf_counter() - start}  # fmt: skip
+    if e.recorded is not None:
+        e.recorded.success = success
+        result["episode"] = e.recorded
+    return result
 
 
 def env_subgoals(env: Any) -> dict[str, Any]:
@@ -295,20 +312,6 @@ def _init_worker(
     policy.eval_config = sampling
     envs = [make_env(task, **env_kwargs) for _ in range(batch_episodes)]
     _WORKER.update(env=envs[0], envs=envs, policy=policy)
-
-
-def _run_panel_episode(job: dict[str, Any]) -> dict[str, Any]:
-    generator = torch.Generator().manual_seed(job["noise_seed"])
-    result = run_episode(
-        _WORKER["env"],
-        _WORKER["policy"],
-        job["seed"],
-        job["mode"],
-        job["replan_every"],
-        job["max_steps"],
-        generator,
-    )
-    return {"index": job["index"], **result}
 
 
 def _run_panel_group(jobs: list[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -400,122 +403,58 @@ def evaluate_panel(
     `make_env` / `load_policy` default to alter.envs.make and alter.checkpoints.load_policy (any policy
     kind); both must be picklable (module-level) when workers > 1.
 
-    `batch_episodes` K > 1 runs the panel in fixed groups of K consecutive episodes, each group in
-    lockstep with one batched policy call per round (`run_episodes`): each episode keeps its own
-    noise, but its rows share a batch, so float rounding may differ from K = 1; the groups do not
-    depend on `workers`, so neither do the results. K is part of the panel's identity, and a group
-    reaches the journal only once all its episodes have finished.
+    The panel runs in fixed groups of `batch_episodes` K consecutive episodes, each group in lockstep
+    with one batched policy call per round (`run_episodes`; K = 1, the default, runs one episode at
+    a time): each episode keeps its own noise, but with K > 1 its rows share a batch, so float
+    rounding may differ from K = 1; the groups do not depend on `workers`, so neither do the results.
+    K > 1 is part of the panel's identity, and a group reaches the journal only once all its
+    episodes have finished.
 
     `expert_agents` gives those agents to the scripted expert instead of the policy (`run_episodes`):
     the ceiling diagnostic of the frozen skills with a perfect partner. Such a panel runs in this
     process, in groups of K, and records the agents in its identity.
 
     `hide_partner` shows those (policy) agents of the two-arm task their state, and their image if
-    they read one, without the partner's objects (`run_episodes`): the diagnostic of the frozen skills when nothing new is in view. It runs
-    like `expert_agents` and is recorded the same way.
+    they read one, without the partner's objects (`run_episodes`): the diagnostic of the frozen skills
+    when nothing new is in view. It runs like `expert_agents` and is recorded the same way.
     """
-
-    from alter.errors import AlterError
     from alter.io import write_json_atomic
     from alter.provenance import config_hash, package_versions
 
-    if n_episodes < 1 or workers < 1 or batch_episodes < 1:
-        raise AlterError(
-            f"episodes = {n_episodes}, workers = {workers}, batch_episodes = {batch_episodes}: "
-            "each must be at least 1"
-        )
-    expert_agents = tuple(sorted({int(a) for a in expert_agents}))
-    if expert_agents and workers > 1:
-        raise AlterError(
-            f"--expert-agents {list(expert_agents)}: such a panel runs in one process (--workers 1)"
-        )
-    hide_partner = tuple(sorted({int(a) for a in hide_partner}))
-    if hide_partner and workers > 1:
-        raise AlterError(
-            f"--hide-partner-objects {list(hide_partner)}: such a panel runs in one process (--workers 1)"
-        )
-    if hide_partner and task != COLLAB_TASK:
-        raise AlterError(
-            f"--hide-partner-objects {list(hide_partner)}: only the two-arm task (place_wipe) has a partner"
-        )
-    if set(hide_partner) & set(expert_agents):
-        raise AlterError(
-            f"--hide-partner-objects {list(hide_partner)} and --expert-agents {list(expert_agents)}: "
-            "a scripted arm reads the simulator, not a state; hide objects from policy arms only"
-        )
+    expert_agents, hide_partner = _diagnostic_agents(
+        task, n_episodes, workers, batch_episodes, expert_agents, hide_partner
+    )
     start = time.perf_counter()
-    from alter.envs import scene
-
     make_env = make_env or _DEFAULT_ENV_FACTORY
-    load_policy_fn = load_policy or _default_policy_loader()
     policy_path = str(policy_path)
-    policy = load_policy_fn(policy_path)
+    policy = (load_policy or _default_policy_loader())(policy_path)
     sampling = sampling or policy.eval_config
-    model = policy.model_config
     # alter.envs always returns `state` and `proprio`; `rgb` is rendered only when asked for
-    env_kwargs = {"robot": robot, "obs": ("state", "rgb") if "rgb" in model.obs_keys else ("state",)}
-    if "rgb" in model.obs_keys:
-        env_kwargs["image_size"] = model.image_size
-    env = None  # this process's env, only where it runs the episodes itself (workers <= 1)
-    if workers > 1 and make_env is _DEFAULT_ENV_FACTORY and task in scene.TASK_MODES:
-        # the workers build their own envs: this process needs only the task's modes and cap, so it
-        # skips robosuite and an env build (~1.2 s before the workers could start)
-        modes, env_cap = list(scene.TASK_MODES[task]), scene.EPISODE_CAP
-    else:
-        env = make_env(task, **env_kwargs)
-        modes, env_cap = list(env.modes), int(env.max_steps)
-        if workers > 1:
-            env.close()
-            env = None
+    env_kwargs = policy_env_kwargs(policy.model_config, robot)
+    env, modes, env_cap = _panel_env(task, env_kwargs, make_env, workers)
     max_steps = episode_cap(sampling.max_steps, env_cap)
-    for option, agents in (("--expert-agents", expert_agents), ("--hide-partner-objects", hide_partner)):
-        bad = [a for a in agents if not 0 <= int(a) < (env.n_agents if env is not None else 1)]
-        if bad:
-            if env is not None:
-                env.close()
-            raise AlterError(
-                f"{option} {bad}: the {task} task has agents 0..{env.n_agents - 1 if env else 0}"
-            )
-    panel = make_panel(n_episodes, panel_seed, modes)
+    _check_agents(env, task, expert_agents, hide_partner)
     jobs = [
         {**episode, "noise_seed": noise_seed(panel_seed, episode["seed"]), "replan_every": sampling.replan_every,
          "max_steps": max_steps}
-        for episode in panel
+        for episode in make_panel(n_episodes, panel_seed, modes)
     ]  # fmt: skip
-    described = {
-        "task": task,
-        "episodes": n_episodes,
-        "panel_seed": panel_seed,
-        "eval": sampling.to_dict() | {"max_steps": max_steps},
-        "env": {k: list(v) if isinstance(v, tuple) else v for k, v in env_kwargs.items()},
-        "policy": policy.checkpoint_config() if hasattr(policy, "checkpoint_config") else {},
-    }
-    if batch_episodes > 1:  # K = 1 keeps the identity (and hash) panels had before K existed
-        described["batch_episodes"] = batch_episodes
-    if expert_agents:
-        described["expert_agents"] = list(expert_agents)
-    if hide_partner:
-        described["hide_partner"] = list(hide_partner)
+    described = _panel_identity(
+        task, n_episodes, panel_seed, sampling, max_steps, env_kwargs, policy, batch_episodes, expert_agents,
+        hide_partner,
+    )  # fmt: skip
     panel_hash = config_hash(described)
     policy_sha = policy_weights_sha256(policy_path)
     # finished episodes go to a journal beside `out`, so a killed panel resumes where it stopped and
     # no episode is counted twice; the journal is removed once the report is in place
     journal = EpisodeJournal(out, {"config_hash": panel_hash, "policy_sha256": policy_sha})
-    indices = {job["index"] for job in jobs}
-    results = [r for r in journal.load() if r["index"] in indices]
-    done_indices = {r["index"] for r in results}
-    if batch_episodes > 1:  # whole groups only: a group is journalled once all of it has finished
-        groups = [jobs[i : i + batch_episodes] for i in range(0, len(jobs), batch_episodes)]
-        groups = [g for g in groups if not all(job["index"] in done_indices for job in g)]
-        rerun = {job["index"] for g in groups for job in g}
-        results = [r for r in results if r["index"] not in rerun]
-        done_indices -= rerun
+    results, groups = _groups_to_run(jobs, journal.load(), batch_episodes)
     resumed = len(results)
     if resumed:
         LOG.info(
             "evaluate %s: resuming with %d of %d episodes from %s", task, resumed, len(jobs), journal.path
         )
-    jobs = [job for job in jobs if job["index"] not in done_indices]
+    bar = progress_bar(n_episodes, f"evaluate {task}", "episode", initial=resumed, disable=not progress)
 
     def finished(result: dict[str, Any]) -> None:
         results.append(result)
@@ -523,54 +462,14 @@ def evaluate_panel(
         bar.set_postfix(success=sum(r["success"] for r in results), refresh=False)
         bar.update(1)
 
-    bar = progress_bar(n_episodes, f"evaluate {task}", "episode", initial=resumed, disable=not progress)
-    if not jobs:
-        if env is not None:
-            env.close()
-    elif batch_episodes > 1 or expert_agents or hide_partner:
-        if batch_episodes == 1:  # expert agents or hidden objects: one episode at a time
-            groups = [[job] for job in jobs]
-        # one env per episode of the largest group left: a panel smaller than K (or the last groups of
-        # a resumed one) builds no env it would not use (with images, each holds a renderer)
-        n_envs = max(len(group) for group in groups)
-        if workers <= 1:  # in this process: the policy and env already loaded, n_envs - 1 more
-            policy.eval_config = sampling
-            torch.set_num_threads(threads_per_worker)
-            envs = [env] + [make_env(task, **env_kwargs) for _ in range(n_envs - 1)]
-            try:
-                for group in groups:
-                    for result in run_episodes(
-                        envs, policy, group, sampling.replan_every, max_steps, expert_agents=expert_agents,
-                        hide_partner=hide_partner,
-                    ):  # fmt: skip
-                        finished(result)
-            finally:
-                for e in envs:
-                    e.close()
-        else:
-            init_args = (make_env, load_policy, task, env_kwargs, policy_path, sampling, threads_per_worker,
-                         n_envs)  # fmt: skip
-            with _worker_pool(min(workers, len(groups)), init_args) as pool:
-                for group_results in pool.imap_unordered(_run_panel_group, groups):
-                    for result in group_results:
-                        finished(result)
-    elif workers <= 1:
-        policy.eval_config = sampling
-        torch.set_num_threads(threads_per_worker)
-        try:
-            for job in jobs:
-                generator = torch.Generator().manual_seed(job["noise_seed"])
-                result = run_episode(
-                    env, policy, job["seed"], job["mode"], sampling.replan_every, max_steps, generator
-                )
-                finished({"index": job["index"], **result})
-        finally:
-            env.close()
-    else:
-        init_args = (make_env, load_policy, task, env_kwargs, policy_path, sampling, threads_per_worker)
-        with _worker_pool(min(workers, len(jobs)), init_args) as pool:
-            for result in pool.imap_unordered(_run_panel_episode, jobs):
-                finished(result)
+    if groups:
+        _run_groups(
+            groups, finished, env, policy, workers=workers, make_env=make_env, load_policy=load_policy, task=task,
+            env_kwargs=env_kwargs, policy_path=policy_path, sampling=sampling, max_steps=max_steps,
+            threads=threads_per_worker, expert_agents=expert_agents, hide_partner=hide_partner,
+        )  # fmt: skip
+    elif env is not None:
+        env.close()
     bar.close()
     results.sort(key=lambda r: r["index"])
     successes = sum(r["success"] for r in results)
@@ -596,6 +495,170 @@ def evaluate_panel(
         write_json_atomic(out, report)
     journal.remove()
     return report
+
+
+def _diagnostic_agents(
+    task: str,
+    n_episodes: int,
+    workers: int,
+    batch_episodes: int,
+    expert_agents: Sequence[int],
+    hide_partner: Sequence[int],
+) -> tuple[tuple[int, ...], tuple[int, ...]]:
+    """`evaluate_panel`'s options checked (one-line AlterErrors); the agents of `expert_agents` and
+    `hide_partner` as sorted tuples of distinct ints."""
+    from alter.errors import AlterError
+
+    if n_episodes < 1 or workers < 1 or batch_episodes < 1:
+        raise AlterError(
+            f"episodes = {n_episodes}, workers = {workers}, batch_episodes = {batch_episodes}: "
+            "each must be at least 1"
+        )
+    expert_agents = tuple(sorted({int(a) for a in expert_agents}))
+    if expert_agents and workers > 1:
+        raise AlterError(
+            f"--expert-agents {list(expert_agents)}: such a panel runs in one process (--workers 1)"
+        )
+    hide_partner = tuple(sorted({int(a) for a in hide_partner}))
+    if hide_partner and workers > 1:
+        raise AlterError(
+            f"--hide-partner-objects {list(hide_partner)}: such a panel runs in one process (--workers 1)"
+        )
+    if hide_partner and task != COLLAB_TASK:
+        raise AlterError(
+            f"--hide-partner-objects {list(hide_partner)}: only the two-arm task (place_wipe) has a partner"
+        )
+    if set(hide_partner) & set(expert_agents):
+        raise AlterError(
+            f"--hide-partner-objects {list(hide_partner)} and --expert-agents {list(expert_agents)}: "
+            "a scripted arm reads the simulator, not a state; hide objects from policy arms only"
+        )
+    return expert_agents, hide_partner
+
+
+def _panel_env(
+    task: str, env_kwargs: dict[str, Any], make_env: EnvFactory, workers: int
+) -> tuple[Any, list[str], int]:
+    """(env, modes, env cap) of a panel: this process's env only where it runs the episodes itself
+    (workers <= 1), else None; with workers and the default env factory, the modes and cap of
+    alter.envs.scene, which skips robosuite and an env build (~1.2 s before the workers could start)."""
+    from alter.envs import scene
+
+    if workers > 1 and make_env is _DEFAULT_ENV_FACTORY and task in scene.TASK_MODES:
+        return None, list(scene.TASK_MODES[task]), scene.EPISODE_CAP
+    env = make_env(task, **env_kwargs)
+    modes, env_cap = list(env.modes), int(env.max_steps)
+    if workers > 1:
+        env.close()
+        env = None
+    return env, modes, env_cap
+
+
+def _check_agents(env: Any, task: str, expert_agents: Sequence[int], hide_partner: Sequence[int]) -> None:
+    """An AlterError (closing `env`) when an agent of `expert_agents` or `hide_partner` is not the task's."""
+    from alter.errors import AlterError
+
+    for option, agents in (("--expert-agents", expert_agents), ("--hide-partner-objects", hide_partner)):
+        bad = [a for a in agents if not 0 <= int(a) < (env.n_agents if env is not None else 1)]
+        if bad:
+            if env is not None:
+                env.close()
+            raise AlterError(
+                f"{option} {bad}: the {task} task has agents 0..{env.n_agents - 1 if env else 0}"
+            )
+
+
+def _panel_identity(
+    task: str,
+    n_episodes: int,
+    panel_seed: int,
+    sampling: EvalConfig,
+    max_steps: int,
+    env_kwargs: dict[str, Any],
+    policy: Any,
+    batch_episodes: int,
+    expert_agents: Sequence[int],
+    hide_partner: Sequence[int],
+) -> dict[str, Any]:
+    """What makes two panels the same (its config hash is the panel's `config_hash`): task, episodes,
+    panel seed, eval settings, env kwargs, the policy's checkpoint config, and K, the expert agents
+    and the hidden agents where they are not the defaults."""
+    described = {
+        "task": task,
+        "episodes": n_episodes,
+        "panel_seed": panel_seed,
+        "eval": sampling.to_dict() | {"max_steps": max_steps},
+        "env": {k: list(v) if isinstance(v, tuple) else v for k, v in env_kwargs.items()},
+        "policy": policy.checkpoint_config() if hasattr(policy, "checkpoint_config") else {},
+    }
+    if batch_episodes > 1:  # K = 1 keeps the identity (and hash) panels had before K existed
+        described["batch_episodes"] = batch_episodes
+    if expert_agents:
+        described["expert_agents"] = list(expert_agents)
+    if hide_partner:
+        described["hide_partner"] = list(hide_partner)
+    return described
+
+
+def _groups_to_run(
+    jobs: list[dict[str, Any]], journalled: list[dict[str, Any]], batch_episodes: int
+) -> tuple[list[dict[str, Any]], list[list[dict[str, Any]]]]:
+    """(results kept from the journal, groups of jobs left to run): the panel's fixed groups of
+    `batch_episodes` consecutive jobs, a group kept whole only when all its episodes are journalled."""
+    groups = [jobs[i : i + batch_episodes] for i in range(0, len(jobs), batch_episodes)]
+    done = {r["index"] for r in journalled}
+    groups = [g for g in groups if not all(job["index"] in done for job in g)]
+    rerun = {job["index"] for g in groups for job in g}
+    indices = {job["index"] for job in jobs}
+    return [r for r in journalled if r["index"] in indices and r["index"] not in rerun], groups
+
+
+def _run_groups(
+    groups: list[list[dict[str, Any]]],
+    finished: Callable[[dict[str, Any]], None],
+    env: Any,
+    policy: Any,
+    *,
+    workers: int,
+    make_env: EnvFactory,
+    load_policy: PolicyLoader | None,
+    task: str,
+    env_kwargs: dict[str, Any],
+    policy_path: str,
+    sampling: EvalConfig,
+    max_steps: int,
+    threads: int,
+    expert_agents: Sequence[int],
+    hide_partner: Sequence[int],
+) -> None:
+    """Run a panel's groups (`run_episodes`), calling `finished` on each episode's result once its group
+    has ended: with workers <= 1 in this process, with its `env` and `policy`, and closing every env;
+    else in a pool of `workers` processes (`_init_worker`), groups in any order.
+
+    Each process holds one env per episode of the largest group: a panel smaller than K (or the last
+    groups of a resumed one) builds no env it would not use (with images, each holds a renderer).
+    """
+    n_envs = max(len(group) for group in groups)
+    if workers > 1:
+        init_args = (make_env, load_policy, task, env_kwargs, policy_path, sampling, threads, n_envs)
+        with _worker_pool(min(workers, len(groups)), init_args) as pool:
+            for group_results in pool.imap_unordered(_run_panel_group, groups):
+                for result in group_results:
+                    finished(result)
+        return
+    policy.eval_config = sampling
+    torch.set_num_threads(threads)
+    envs = [env] + [make_env(task, **env_kwargs) for _ in range(n_envs - 1)]
+    try:
+        for group in groups:
+            for result in run_episodes(
+                envs, policy, group, sampling.replan_every, max_steps, expert_agents=expert_agents,
+                hide_partner=hide_partner,
+            ):  # fmt: skip
+                finished(result)
+    finally:
+        for e in envs:
+            e.close()
 
 
 # --- policy-distilled replay ------------------------------------------------------------------
