@@ -739,9 +739,9 @@ def distill_replay(
     seeds of attempts 1, 2, ... and the run fails (writing nothing) when a slot fails `max_attempts`
     times, or, with fallback_failed, keeps that slot's last (failed) rollout and counts it in
     "kept_failed" (the replay loss only needs states the base visits). With keep_failed, every slot
-    keeps its first rollout, success or not (flag in the demo attrs). The file attrs and the returned summary hold the rollout success rate (all attempts).
+    keeps its first rollout, success or not (flag in the demo attrs). The file attrs and the returned
+    summary hold the rollout success rate (all attempts).
     """
-
     from alter.data.store import EpisodeWriter, env_metadata
     from alter.errors import AlterError
 
@@ -799,40 +799,63 @@ def distill_replay(
 
     start = time.perf_counter()
     with EpisodeWriter(out, meta, extra) as writer:
-        if workers <= 1:
-            torch.set_num_threads(threads_per_worker)
-            try:
-                for job in jobs:
-                    record(_distill_slot(env, policy, job), writer)
-            finally:
-                env.close()
-        else:
-            env.close()
-            init_args = (make_env, load_policy, task, env_kwargs, policy_path, sampling, threads_per_worker)
-            with _worker_pool(min(workers, len(jobs)), init_args) as pool:
-                for result in pool.imap(_run_distill_slot, jobs):  # in slot order
-                    record(result, writer)
-        attempts = sum(s["attempts"] for s in per_mode.values())
-        successes = sum(s["successes"] for s in per_mode.values())
-        summary = {
-            "task": task,
-            "episodes": episodes,
-            "attempts": attempts,
-            "successes": successes,
-            "success_rate": successes / attempts,
-            "kept_failed": sum(s["kept_failed"] for s in per_mode.values()),
-            "per_mode": {
-                m: s | {"success_rate": s["successes"] / s["attempts"] if s["attempts"] else None}
-                for m, s in per_mode.items()
-            },
-            "wall_time_s": time.perf_counter() - start,
-        }
+        init_args = (make_env, load_policy, task, env_kwargs, policy_path, sampling, threads_per_worker)
+        _replay_slots(jobs, lambda result: record(result, writer), env, policy, workers, threads_per_worker,
+                      init_args)  # fmt: skip
+        summary = _replay_summary(task, episodes, per_mode, time.perf_counter() - start)
         writer.extra.update(
-            {"attempts": attempts, "successes": successes, "success_rate": summary["success_rate"],
-             "rollout_stats": summary["per_mode"]}
+            {"attempts": summary["attempts"], "successes": summary["successes"],
+             "success_rate": summary["success_rate"], "rollout_stats": summary["per_mode"]}
         )  # fmt: skip
     bar.close()
     return summary
+
+
+def _replay_slots(
+    jobs: list[dict[str, Any]],
+    each: Callable[[dict[str, Any]], None],
+    env: Any,
+    policy: Any,
+    workers: int,
+    threads: int,
+    init_args: tuple,
+) -> None:
+    """Run the replay slots (`_distill_slot`), calling `each` on their results in slot order: with
+    workers <= 1 in this process, with its `env` and `policy` (and `threads` torch threads); else in a
+    pool of `workers` processes (`_init_worker` with `init_args`). `env` is closed either way."""
+    if workers <= 1:
+        torch.set_num_threads(threads)
+        try:
+            for job in jobs:
+                each(_distill_slot(env, policy, job))
+        finally:
+            env.close()
+        return
+    env.close()
+    with _worker_pool(min(workers, len(jobs)), init_args) as pool:
+        for result in pool.imap(_run_distill_slot, jobs):  # in slot order
+            each(result)
+
+
+def _replay_summary(
+    task: str, episodes: int, per_mode: dict[str, dict[str, int]], wall_s: float
+) -> dict[str, Any]:
+    """`distill_replay`'s summary: attempts, successes and the rollout success rate, in all and per mode."""
+    attempts = sum(s["attempts"] for s in per_mode.values())
+    successes = sum(s["successes"] for s in per_mode.values())
+    return {
+        "task": task,
+        "episodes": episodes,
+        "attempts": attempts,
+        "successes": successes,
+        "success_rate": successes / attempts,
+        "kept_failed": sum(s["kept_failed"] for s in per_mode.values()),
+        "per_mode": {
+            m: s | {"success_rate": s["successes"] / s["attempts"] if s["attempts"] else None}
+            for m, s in per_mode.items()
+        },
+        "wall_time_s": wall_s,
+    }
 
 
 # --- checkpoint selection ---------------------------------------------------------------------
