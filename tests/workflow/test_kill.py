@@ -195,10 +195,14 @@ def running_job_logs(process: subprocess.Popen, command: str) -> list[Path]:
     return logs
 
 
+PROGRESS_LINE = re.compile(r"\d+% \d+/\d+ ")  # a progress line in a job log (alter.logs.LOG_BAR_FORMAT)
+
+
 def in_episodes(process: subprocess.Popen, work: Path, command: str) -> bool:
-    """A job running `alter COMMAND` has started its progress bar (it is past its set-up, in its episodes)."""
-    return any("%|" in (work / log).read_text(errors="replace") for log in running_job_logs(process, command)
-               if (work / log).exists())  # fmt: skip
+    """A job running `alter COMMAND` has started its progress bar (it is past its set-up, in its episodes):
+    the bar's first line (0 of N) is in its log."""
+    return any(PROGRESS_LINE.search((work / log).read_text(errors="replace"))
+               for log in running_job_logs(process, command) if (work / log).exists())  # fmt: skip
 
 
 def test_kill_9_at_three_points_then_the_same_command_gives_the_same_tables(tmp_path):
