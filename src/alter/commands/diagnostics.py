@@ -110,6 +110,18 @@ def bench_gpu(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_panel(parser: argparse.ArgumentParser, task: str, episodes: int, seed: int) -> None:
+    """The arguments of a timed evaluation panel: policy, task, episodes, seed, cap and whose cap."""
+    from alter.config import SCALES
+
+    parser.add_argument("--policy", required=True, metavar="DIR", help="policy folder or .safetensors")
+    parser.add_argument("--task", default=task, choices=TASKS)
+    parser.add_argument("--episodes", type=int, default=episodes)
+    parser.add_argument("--seed", type=int, default=seed, help="panel seed")
+    parser.add_argument("--max-steps", type=int, help="episode cap (default: the scale's sim.max_steps)")
+    parser.add_argument("--scale", default="default", choices=list(SCALES), help="whose sim.max_steps")
+
+
 def _add_threads(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
 
@@ -203,15 +215,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "speed-up over the first; the successes must not depend on the worker count. --jobs 2 runs two "
         "one-process copies at once (as Snakemake runs two evaluation jobs). Run it on idle cores.",
     )
-    parser.add_argument("--policy", required=True, metavar="DIR", help="policy folder or .safetensors")
-    parser.add_argument("--task", default=PLACE_RETURN, choices=TASKS)
-    parser.add_argument("--episodes", type=int, default=8)
-    parser.add_argument("--seed", type=int, default=101, help="panel seed")
+    _add_panel(parser, PLACE_RETURN, episodes=8, seed=101)
     parser.add_argument("--workers", type=int, nargs="+", default=[1, 2], help="worker counts to time")
     parser.add_argument("--repeats", type=int, default=3, help="runs per setting; the median is reported")
     parser.add_argument("--batch-episodes", type=int, nargs="+", default=[1], help="episodes in lockstep")
-    parser.add_argument("--max-steps", type=int, help="episode cap (default: the scale's sim.max_steps)")
-    parser.add_argument("--scale", default="default", choices=list(SCALES), help="whose sim.max_steps")
     parser.add_argument(
         "--jobs", type=int, default=1, help="copies of the panel run at once (one process each)"
     )
@@ -226,13 +233,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "env steps per second, the policy's share of the wall time and the env's (panel_over_env_rate: "
         "the panel's rate over the env's own rate inside it). Run it on idle cores.",
     )
-    parser.add_argument("--policy", required=True, metavar="DIR", help="policy folder or .safetensors")
-    parser.add_argument("--task", default=COLLAB_TASK, choices=TASKS)
-    parser.add_argument("--episodes", type=int, default=16)
-    parser.add_argument("--seed", type=int, default=301, help="panel seed")
+    _add_panel(parser, COLLAB_TASK, episodes=16, seed=301)
     parser.add_argument("--batch-episodes", type=int, default=16, help="episodes in lockstep")
-    parser.add_argument("--max-steps", type=int, help="episode cap (default: the scale's sim.max_steps)")
-    parser.add_argument("--scale", default="default", choices=list(SCALES), help="whose sim.max_steps")
     parser.add_argument("--out", default="results/bench/panel_profile.json")
     parser.set_defaults(func=bench_panel_profile)
 
