@@ -178,6 +178,28 @@ def test_normalisers_are_z_scores_with_a_std_floor(two_arm_file):
     assert set(dict(norms["state"].named_buffers())) == {"mean", "std"}
 
 
+def test_range_normaliser_maps_training_rows_onto_minus_one_to_one(two_arm_file):
+    sampler = ChunkSampler(read_streams([two_arm_file], ["state", "proprio"]), horizon=4)
+    norms = normalisers_from(sampler, "range")
+    for key in ("state", "proprio"):
+        z = norms[key].normalise(torch.from_numpy(sampler.obs[key]).double()).numpy()
+        varying = sampler.obs[key].max(0) > sampler.obs[key].min(0) + 0.02
+        assert np.all(np.abs(z) <= 1 + 1e-6)
+        np.testing.assert_allclose(z.min(0)[varying], -1, atol=1e-6)
+        np.testing.assert_allclose(z.max(0)[varying], 1, atol=1e-6)
+    # actions stay z-scored whatever the observations' kind (EDM's sigma_data = 1)
+    z = norms["actions"].normalise(torch.from_numpy(sampler.actions))
+    torch.testing.assert_close(z.std(0, unbiased=False), torch.ones(7), atol=1e-4, rtol=0)
+    # a heavy-tailed column (mostly 0, a few far values): the z-score puts its tail at ~10 sigma,
+    # the range at 1
+    column = np.zeros((100, 1))
+    column[:2] = 0.3
+    assert Normaliser(1).fit(column).normalise(torch.tensor([[0.3]])).item() > 6
+    assert Normaliser(1).fit(column, kind="range").normalise(torch.tensor([[0.3]])).item() == pytest.approx(1)
+    with pytest.raises(ValueError, match="minmax"):
+        Normaliser(1).fit(column, kind="minmax")
+
+
 def test_missing_observation_key_names_file_and_key(two_arm_file, tmp_path):
     with pytest.raises(AlterError, match=r"collab.hdf5:data/demo_0/obs has no agent0_depth"):
         read_streams([two_arm_file], ["depth"])

@@ -5,6 +5,7 @@ import itertools
 import json
 from pathlib import Path
 
+import h5py
 import numpy as np
 import pytest
 import torch
@@ -194,6 +195,26 @@ def test_checkpoint_reloads_to_bit_identical_actions(demos, tmp_path):
     # normaliser statistics live in the state dict
     state = weights(tmp_path / "out" / "model.safetensors")
     assert {"normalisers.actions.mean", "normalisers.state.std", "normalisers.proprio.mean"} <= set(state)
+
+
+def test_range_obs_norm_is_fitted_recorded_and_reloaded(demos, tmp_path):
+    result = run(demos, tmp_path / "out", model=TINY.replace(obs_norm="range"))
+    loaded = load_diffusion_policy(tmp_path / "out")
+    assert loaded.model_config.obs_norm == "range"
+    config = json.loads((tmp_path / "out" / "config.json").read_text())
+    assert config["model"]["obs_norm"] == "range"
+    zscored = run(demos, tmp_path / "zscore")
+    with h5py.File(demos) as f:
+        states = np.concatenate([f[f"data/{k}/obs/agent0_state"][()] for k in f["data"]])
+    z = loaded.normalisers["state"].normalise(torch.from_numpy(states)).numpy()
+    assert np.abs(z).max() == pytest.approx(1, abs=1e-5)  # every training row within [-1, 1]
+    assert not torch.equal(zscored.ema.normalisers["state"].std, loaded.normalisers["state"].std)
+    # actions keep their z-score either way
+    assert torch.equal(zscored.ema.normalisers["actions"].std, loaded.normalisers["actions"].std)
+    obs = [{"state": np.full(5, 0.3, np.float32), "proprio": np.zeros(3, np.float32)}]
+    assert np.array_equal(result.ema.act(obs, 7), loaded.act(obs, 7))
+    with pytest.raises(AlterError, match=r"model.obs_norm = 'minmax': choose from zscore, range"):
+        TINY.replace(obs_norm="minmax")
 
 
 def test_rgb_pathway_trains_and_acts(tmp_path):

@@ -122,7 +122,7 @@ def build_policy(
 
     model = model.replace(**(data_dims or {}))
     policy = DiffusionPolicy(model, sampling)
-    for key, normaliser in normalisers_from(sampler).items():
+    for key, normaliser in normalisers_from(sampler, model.obs_norm).items():
         if key in policy.normalisers:
             policy.normalisers[key].load_state_dict(normaliser.state_dict())
     return policy

@@ -23,6 +23,7 @@ $defs:
       resnet_width: {description: ResNet-18 stem width (64 = standard ResNet-18); a multiple of 16., type: integer, minimum: 16, multipleOf: 16, default: 64}
       state_dim: {description: Length of the `state` vector (0 = take it from the data)., type: integer, minimum: 0, default: 0}
       proprio_dim: {description: Length of the `proprio` vector (0 = take it from the data)., type: integer, minimum: 0, default: 0}
+      obs_norm: {description: "How `state` and `proprio` are scaled - zscore (mean / std) or range (the training data's min-max onto [-1, 1]); actions are always z-scored.", enum: [zscore, range], default: zscore}
       state_tokens: {description: Tokens made from the `state` vector by its MLP tokeniser., type: integer, minimum: 1, default: 4}
       state_with_proprio: {description: "The state tokeniser also reads proprio, so its first layer can form object-minus-gripper offsets.", type: boolean, default: false}
       d_model: {description: Transformer width., type: integer, minimum: 8, default: 128}

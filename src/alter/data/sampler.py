@@ -21,7 +21,7 @@ Sampling is a few numpy gathers on the in-memory arrays, driven by a seed per ba
 (`sample(n, seed)`), so a training step at step k draws the same batch whether or not the run
 was resumed, and the batch of step k + 1 can be drawn in a background thread.
 
-`Normaliser` (z-score with buffers) lives inside the policy; `normalisers_from` fits the action
+`Normaliser` (z-score or min-max scaling, in buffers) lives inside the policy; `normalisers_from` fits the action
 and state/proprio normalisers on a dataset.
 """
 
@@ -210,7 +210,12 @@ class MixedSampler:
 
 
 class Normaliser(nn.Module):
-    """z-score with stored statistics: normalise(x) = (x - mean) / std, unnormalise(z) = z std + mean."""
+    """Affine scaling with stored statistics: normalise(x) = (x - mean) / std, unnormalise(z) = z std + mean.
+
+    `fit` sets them as a z-score (the rows' mean and standard deviation) or, with kind "range", as
+    the centre and half-width of the rows' min-max, so that every training row lies in [-1, 1]. The
+    buffers keep their names either way, so a checkpoint stores both kinds alike.
+    """
 
     def __init__(self, dim: int):
         super().__init__()
@@ -218,11 +223,18 @@ class Normaliser(nn.Module):
         self.register_buffer("std", torch.ones(dim))
 
     @torch.no_grad()
-    def fit(self, values: np.ndarray, min_std: float = 1e-2) -> "Normaliser":
-        """Fit on rows of `values` (N, dim); std is floored at min_std (constant dims stay finite)."""
+    def fit(self, values: np.ndarray, min_std: float = 1e-2, kind: str = "zscore") -> "Normaliser":
+        """Fit on rows of `values` (N, dim); the scale is floored at min_std (constant dims stay finite)."""
         values = np.asarray(values, dtype=np.float64).reshape(-1, self.mean.numel())
-        self.mean.copy_(torch.from_numpy(values.mean(0)))
-        self.std.copy_(torch.from_numpy(np.maximum(values.std(0), min_std)))
+        if kind == "zscore":
+            centre, scale = values.mean(0), values.std(0)
+        elif kind == "range":
+            low, high = values.min(0), values.max(0)
+            centre, scale = (high + low) / 2, (high - low) / 2
+        else:
+            raise ValueError(f"normaliser kind {kind!r}: choose zscore or range")
+        self.mean.copy_(torch.from_numpy(centre))
+        self.std.copy_(torch.from_numpy(np.maximum(scale, min_std)))
         return self
 
     def normalise(self, x: Tensor) -> Tensor:
@@ -232,10 +244,11 @@ class Normaliser(nn.Module):
         return z * self.std + self.mean
 
 
-def normalisers_from(sampler: ChunkSampler) -> dict[str, Normaliser]:
-    """Action normaliser and one per low-dimensional observation key, fitted on every row."""
+def normalisers_from(sampler: ChunkSampler, obs_norm: str = "zscore") -> dict[str, Normaliser]:
+    """Action normaliser (a z-score: EDM's sigma_data = 1 assumes unit-variance actions) and one per
+    low-dimensional observation key of kind `obs_norm` (ModelConfig.obs_norm), fitted on every row."""
     out = {"actions": Normaliser(ACTION_DIM).fit(sampler.actions)}
     for key in LOW_DIM_KEYS:
         if key in sampler.obs:
-            out[key] = Normaliser(sampler.obs[key].shape[1]).fit(sampler.obs[key])
+            out[key] = Normaliser(sampler.obs[key].shape[1]).fit(sampler.obs[key], kind=obs_norm)
     return out

@@ -17,6 +17,7 @@ from typing import Any, Self
 from alter.errors import AlterError
 
 OBS_KEYS = ("rgb", "state", "proprio")
+OBS_NORMS = ("zscore", "range")  # ModelConfig.obs_norm: how low-dimensional observations are scaled
 SAMPLER_NAMES = ("heun", "euler")
 LR_SCHEDULES = ("constant", "cosine")
 
@@ -74,6 +75,9 @@ class ModelConfig(_Config):
     resnet_width: int = 64  # ResNet-18 stem width (64 = the standard 64-128-256-512 channels)
     state_dim: int = 0  # filled from the data at pretraining
     proprio_dim: int = 0  # filled from the data at pretraining
+    # how `state` and `proprio` are scaled before the tokenisers (alter.data.sampler.Normaliser):
+    # "zscore" (mean / std) or "range" (the training data's min-max mapped onto [-1, 1])
+    obs_norm: str = "zscore"
     state_tokens: int = 4  # tokens made from the `state` vector
     # the state tokeniser's MLP also reads proprio, so its first layer can form object-minus-gripper
     # offsets directly (a closed-loop reach needs them; the proprio token stays as well)
@@ -93,6 +97,8 @@ class ModelConfig(_Config):
         bad = [key for key in self.obs_keys if key not in OBS_KEYS]
         if bad or not self.obs_keys:
             raise AlterError(f"model.obs_keys = {list(self.obs_keys)}: choose from {', '.join(OBS_KEYS)}")
+        if self.obs_norm not in OBS_NORMS:
+            raise AlterError(f"model.obs_norm = {self.obs_norm!r}: choose from {', '.join(OBS_NORMS)}")
         if self.d_model % self.heads:
             raise AlterError(f"model.d_model = {self.d_model} is not divisible by model.heads = {self.heads}")
 
