@@ -161,3 +161,63 @@ def load_config(scale_or_path: str = "default", overrides: list[str] | tuple[str
     if problem:
         raise AlterError(f"{_override_source(overrides, problem)}: {problem}")
     return config
+
+
+def panel_options(config: dict, panel: str, task: str) -> dict[str, Any]:
+    """The settings of one of the protocol's evaluation panels under a loaded config (load_config):
+    `episodes`, `seed`, `batch_episodes`, `workers`, `robot` and `max_steps`, named as the options of
+    `alter evaluate` and `alter select`. The cap is eval.max_steps when set, else the task's
+    sim.max_steps; the ceiling diagnostic's is eval.max_steps or the paper's 1,800 steps (so that
+    `alter bench caps` can show what a shorter two-arm cap costs), and it runs in one process."""
+    from alter.study import PANELS, PAPER_EPISODE_CAP
+
+    keys, panels = PANELS[panel], config["panels"]
+    fallback_cap = PAPER_EPISODE_CAP if panel == "ceiling" else config["sim"]["max_steps"][task]
+    return {
+        "episodes": panels[keys.episodes],
+        "seed": panels[keys.seed],
+        "batch_episodes": panels[keys.batch],
+        "workers": 1 if panel == "ceiling" else panels["workers"],
+        "robot": config["sim"]["robot"],
+        "max_steps": config["eval"]["max_steps"] or fallback_cap,
+    }
+
+
+def replay_options(config: dict, task: str) -> dict[str, Any]:
+    """The settings of a scale's policy-distilled replay of one source task (`alter distill --scale`),
+    named as that command's options: adapt.replay, the robot, panels.workers and the task's cap."""
+    replay = config["adapt"]["replay"]
+    return {
+        "episodes": replay["episodes_per_task"],
+        "seed": replay["seed"],
+        "max_attempts": replay["max_attempts"],
+        "keep_failed": replay["keep_failed"],
+        "fallback_failed": replay["fallback_failed"],
+        "robot": config["sim"]["robot"],
+        "workers": config["panels"]["workers"],
+        "max_steps": config["eval"]["max_steps"] or config["sim"]["max_steps"][task],
+    }
+
+
+def demo_options(config: dict, task: str) -> dict[str, Any]:
+    """The settings of a scale's scripted demos of one task (`alter demos --scale`), named as that
+    command's options: the source tasks' count and DART-style noise, the two-arm task's count and
+    pacing (its demos carry no noise), the observation, the robot and the task's cap."""
+    from alter.study import COLLAB_TASK
+
+    demos, sim = config["demos"], config["sim"]
+    out = {
+        "seed": demos["seed"],
+        "obs": ",".join(sim["obs"]),
+        "image_size": sim["image_size"],
+        "robot": sim["robot"],
+        "max_steps": sim["max_steps"][task],
+    }
+    if task == COLLAB_TASK:
+        out["episodes"] = demos["collab_episodes"]
+        out["pace"] = list(demos["collab_pace"]) if demos["collab_pace"] else None
+    else:
+        out["episodes"] = demos["source_episodes"][task]
+        for key in ("action_noise", "noise_correlation", "gripper_noise", "precise_noise"):
+            out[key] = demos[key]
+    return out

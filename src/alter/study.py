@@ -27,6 +27,38 @@ PAPER_EPISODE_CAP = 1800  # the paper's hard cutoff in env steps (alter.envs.sce
 
 
 @dataclass(frozen=True)
+class PanelKeys:
+    """The keys of the `panels` config section that give one kind of evaluation panel its size, seed
+    and lockstep group (alter.config.panel_options)."""
+
+    episodes: str
+    seed: str
+    batch: str
+
+
+# The protocol's evaluation panels: `alter evaluate --scale S --panel P` (the eval rules), and
+# `alter select` (the selection panel). The ceiling diagnostic reuses the coordination panel's seed.
+PANELS = {
+    "source": PanelKeys("source_episodes", "source_seed", "batch_episodes"),
+    "coordination": PanelKeys("coordination_episodes", "coordination_seed", "batch_episodes"),
+    "ceiling": PanelKeys("ceiling_episodes", "coordination_seed", "batch_episodes"),
+    "selection": PanelKeys("selection_episodes", "selection_seed", "selection_batch_episodes"),
+}
+# The ceiling diagnostic's panels (`alter evaluate --panel ceiling --partner NAME`, the eval_ceiling
+# rule): the agents the scripted expert drives, and the base's agents that see their state without
+# the partner's objects.
+CEILING_PARTNERS: dict[str, tuple[tuple[int, ...], tuple[int, ...]]] = {
+    "base": ((), ()),
+    "expert1": ((1,), ()),
+    "expert0": ((0,), ()),
+    "experts": ((0, 1), ()),
+    "base_hidden": ((), (0, 1)),
+    "expert1_hidden": ((1,), (0,)),
+    "expert0_hidden": ((0,), (1,)),
+}
+
+
+@dataclass(frozen=True)
 class Method:
     """What distinguishes one adaptation method from another (nothing else does)."""
 

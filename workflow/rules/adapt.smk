@@ -13,19 +13,11 @@ rule distill_replay:
     threads: config["panels"]["workers"]
     params:
         policy=lambda wildcards, input: os.path.dirname(input[0]),
-        episodes=ADAPT["replay"]["episodes_per_task"],
-        seed=ADAPT["replay"]["seed"],
-        attempts=ADAPT["replay"]["max_attempts"],
-        keep_failed="--keep-failed" if ADAPT["replay"]["keep_failed"] else "",
-        fallback="--fallback-failed" if ADAPT["replay"]["fallback_failed"] else "",
-        robot=config["sim"]["robot"],
-        workers=config["panels"]["workers"],
-        max_steps=lambda wildcards: episode_cap(wildcards.task),
+        scale=SCALE,
+        settings=options_param(replay_options),
         data_version=DATA_VERSION,
     shell:
-        "alter distill --policy {params.policy} --task {wildcards.task} --episodes {params.episodes}"
-        " --seed {params.seed} --max-attempts {params.attempts} {params.keep_failed} {params.fallback}"
-        " --robot {params.robot} --workers {params.workers} --max-steps {params.max_steps}"
+        "alter distill --policy {params.policy} --task {wildcards.task} --scale {params.scale}"
         " --out {output} > {log} 2>&1"
 
 
@@ -79,17 +71,11 @@ rule select_checkpoint:
     params:
         run=lambda wildcards, input: os.path.dirname(input[0]),
         export=lambda wildcards, output: os.path.dirname(output.policy),
-        episodes=config["panels"]["selection_episodes"],
-        seed=config["panels"]["selection_seed"],
-        robot=config["sim"]["robot"],
-        workers=config["panels"]["workers"],
-        batch=config["panels"]["selection_batch_episodes"],
-        max_steps=episode_cap(COLLAB_TASK),
+        scale=SCALE,
+        settings=panel_param("selection", COLLAB_TASK),
     shell:
-        "alter select --run {params.run} --episodes {params.episodes} --seed {params.seed}"
-        " --robot {params.robot} --workers {params.workers} --max-steps {params.max_steps}"
-        " --batch-episodes {params.batch}"
-        " --export {params.export} --out {output.selection} > {log} 2>&1"
+        "alter select --run {params.run} --scale {params.scale} --export {params.export}"
+        " --out {output.selection} > {log} 2>&1"
 
 
 rule eval_coord:
@@ -105,18 +91,14 @@ rule eval_coord:
     threads: config["panels"]["workers"]
     params:
         policy=lambda wildcards, input: os.path.dirname(input[0]),
-        episodes=config["panels"]["coordination_episodes"],
-        seed=config["panels"]["coordination_seed"],
-        robot=config["sim"]["robot"],
-        workers=config["panels"]["workers"],
-        batch=config["panels"]["batch_episodes"],
-        max_steps=episode_cap(COLLAB_TASK),
+        task=COLLAB_TASK,
+        scale=SCALE,
+        panel="coordination",
+        partner="",
+        settings=panel_param("coordination", COLLAB_TASK),
         panel_version=PANEL_VERSION,
     shell:
-        "alter evaluate --policy {params.policy} --task place_wipe --episodes {params.episodes}"
-        " --seed {params.seed} --robot {params.robot} --workers {params.workers}"
-        " --batch-episodes {params.batch}"
-        " --max-steps {params.max_steps} --out {output} > {log} 2>&1"
+        EVALUATE
 
 
 rule eval_source:
@@ -134,15 +116,11 @@ rule eval_source:
     threads: config["panels"]["workers"]
     params:
         policy=lambda wildcards, input: os.path.dirname(input[0]),
-        episodes=config["panels"]["source_episodes"],
-        seed=config["panels"]["source_seed"],
-        robot=config["sim"]["robot"],
-        workers=config["panels"]["workers"],
-        batch=config["panels"]["batch_episodes"],
-        max_steps=lambda wildcards: episode_cap(wildcards.task),
+        task=lambda wildcards: wildcards.task,
+        scale=SCALE,
+        panel="source",
+        partner="",
+        settings=panel_param("source"),
         panel_version=PANEL_VERSION,
     shell:
-        "alter evaluate --policy {params.policy} --task {wildcards.task} --episodes {params.episodes}"
-        " --seed {params.seed} --robot {params.robot} --workers {params.workers}"
-        " --batch-episodes {params.batch}"
-        " --max-steps {params.max_steps} --out {output} > {log} 2>&1"
+        EVALUATE

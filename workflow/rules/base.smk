@@ -35,18 +35,14 @@ rule eval_base:
     threads: config["panels"]["workers"]
     params:
         policy=lambda wildcards, input: os.path.dirname(input[0]),
-        episodes=config["panels"]["source_episodes"],
-        seed=config["panels"]["source_seed"],
-        robot=config["sim"]["robot"],
-        workers=config["panels"]["workers"],
-        batch=config["panels"]["batch_episodes"],
-        max_steps=lambda wildcards: episode_cap(wildcards.task),
+        task=lambda wildcards: wildcards.task,
+        scale=SCALE,
+        panel="source",
+        partner="",
+        settings=panel_param("source"),
         panel_version=PANEL_VERSION,
     shell:
-        "alter evaluate --policy {params.policy} --task {wildcards.task} --episodes {params.episodes}"
-        " --seed {params.seed} --robot {params.robot} --workers {params.workers}"
-        " --batch-episodes {params.batch}"
-        " --max-steps {params.max_steps} --out {output} > {log} 2>&1"
+        EVALUATE
 
 
 rule eval_ceiling:
@@ -64,14 +60,11 @@ rule eval_ceiling:
     threads: 1
     params:
         policy=lambda wildcards, input: os.path.dirname(input[0]),
-        experts=lambda wildcards: CEILING_PARTNERS[wildcards.partner],
-        episodes=config["panels"]["ceiling_episodes"],
-        seed=config["panels"]["coordination_seed"],
-        robot=config["sim"]["robot"],
-        batch=config["panels"]["batch_episodes"],
-        max_steps=ceiling_cap(),
+        task=COLLAB_TASK,
+        scale=SCALE,
+        panel="ceiling",
+        partner=lambda wildcards: f"--partner {wildcards.partner}",
+        settings=panel_param("ceiling", COLLAB_TASK),
         panel_version=PANEL_VERSION,
     shell:
-        "alter evaluate --policy {params.policy} --task place_wipe --episodes {params.episodes}"
-        " --seed {params.seed} --robot {params.robot} --workers 1 --batch-episodes {params.batch}"
-        " --max-steps {params.max_steps} {params.experts} --out {output} > {log} 2>&1"
+        EVALUATE

@@ -5,29 +5,18 @@ import json
 from alter.data.layout import DATA_VERSION, PANEL_VERSION
 
 # the study's names (tasks, methods, sizes, run folders): alter.study, which loads neither robosuite nor torch
+from alter.config import demo_options, panel_options, replay_options
 from alter.study import (
+    CEILING_PARTNERS,
     COLLAB_TASK,
     FULL,
     METHOD_NAMES,
     METHODS,
-    PAPER_EPISODE_CAP,
     RUN_PICKERS,
     SIZES,
     SOURCE_TASKS,
     scale_runs,
 )
-
-# The ceiling diagnostic's panels: the `alter evaluate` options that hand arms to the scripted expert
-# and hide the partner's objects from the base's arms (names as in alter.report.tables.CEILING_PANELS).
-CEILING_PARTNERS = {
-    "base": "",
-    "expert1": "--expert-agents 1",
-    "expert0": "--expert-agents 0",
-    "experts": "--expert-agents 0 1",
-    "base_hidden": "--hide-partner-objects 0 1",
-    "expert1_hidden": "--expert-agents 1 --hide-partner-objects 0",
-    "expert0_hidden": "--expert-agents 0 --hide-partner-objects 1",
-}
 
 
 def settings(*sections):
@@ -48,15 +37,30 @@ def adapt_settings(wildcards):
     return json.dumps(section, sort_keys=True)
 
 
-def episode_cap(task):
-    """Evaluation episode cap: eval.max_steps when set, else the task's sim.max_steps."""
-    return config["eval"]["max_steps"] or config["sim"]["max_steps"][task]
+def options_param(options, task=None):
+    """A rule parameter holding what a job's `--scale` gives it (alter.config's demo_options,
+    replay_options or a panel's panel_options) as JSON: Snakemake reruns a job whose settings changed.
+    `task`: a fixed task, else the job's {task} wildcard."""
+
+    def param(wildcards):
+        return json.dumps(
+            options(config, task or wildcards.task), sort_keys=True, default=list
+        )
+
+    return param
 
 
-def ceiling_cap():
-    """The ceiling diagnostic's cap: eval.max_steps when set, else the paper's 1,800 steps, so that its
-    success-by-cap curve (alter bench caps) shows what a shorter two-arm cap costs."""
-    return config["eval"]["max_steps"] or PAPER_EPISODE_CAP
+def panel_param(panel, task=None):
+    """options_param of one of the protocol's evaluation panels (alter.study.PANELS)."""
+    return options_param(lambda cfg, t: panel_options(cfg, panel, t), task)
+
+
+# Every evaluation panel runs the same command: its policy, task and panel (and the ceiling's
+# partner) name it, and the scale's config gives the rest (alter.config.panel_options).
+EVALUATE = (
+    "alter evaluate --policy {params.policy} --task {params.task} --scale {params.scale}"
+    " --panel {params.panel} {params.partner} --out {output} > {log} 2>&1"
+)
 
 
 # Adaptation runs: {method}/{size}/{budget} (alter.study.run_id). The primary study trains every

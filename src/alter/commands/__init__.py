@@ -13,6 +13,31 @@ from alter.study import COLLAB_TASK, METHOD_NAMES, PRIMARY_SIZE, ROBOT, ROBOTS, 
 __all__ = ["COLLAB_TASK", "METHOD_NAMES", "PRIMARY_SIZE", "ROBOT", "ROBOTS", "SIZES", "SOURCE_TASKS", "TASKS"]
 
 
+def add_protocol_scale(parser: argparse.ArgumentParser, what: str) -> None:
+    """`--scale` of the commands that run a step of the protocol (evaluate, select, distill, demos):
+    the step's settings come from the scale's config, and any option given beside it wins."""
+    parser.add_argument(
+        "--scale",
+        metavar="NAME|FILE.yaml",
+        help=f"take {what} from this scale's config (smoke, default, paper, paper-tiny or a scale YAML "
+        "file), as the workflow's rules do; options given beside it win",
+    )
+
+
+def fill_from_scale(args: argparse.Namespace, options: dict, fallbacks: dict, required: tuple = ()) -> None:
+    """Every option of `args` left unset (None) takes its value from `options` (a scale's settings,
+    alter.config.*_options), else from `fallbacks`; an option in `required` still unset is an error."""
+    from alter.errors import AlterError
+
+    for source in (options, fallbacks):
+        for key, value in source.items():
+            if getattr(args, key, None) is None:
+                setattr(args, key, value)
+    missing = [f"--{key.replace('_', '-')}" for key in required if getattr(args, key, None) is None]
+    if missing:
+        raise AlterError(f"{' '.join(missing)}: required (or give --scale to take it from a scale's config)")
+
+
 def bench_group(subparsers: argparse._SubParsersAction) -> argparse._SubParsersAction:
     """The sub-commands of `alter bench`, shared by every module that adds a benchmark."""
     bench = subparsers.choices.get("bench")

@@ -12,6 +12,8 @@ import argparse
 import json
 import sys
 
+from alter.commands import ROBOT, fill_from_scale
+
 
 def adapt(args: argparse.Namespace) -> int:
     from alter.errors import AlterError
@@ -46,9 +48,26 @@ def adapt(args: argparse.Namespace) -> int:
     return 0
 
 
+def resolve_distill(args: argparse.Namespace) -> None:
+    """Fill `alter distill`'s unset options from --scale (alter.config.replay_options), then the
+    plain defaults."""
+    from alter.rollout import DISTILL_MAX_ATTEMPTS
+
+    options = {}
+    if args.scale is not None:
+        from alter.config import load_config, replay_options
+
+        options = replay_options(load_config(args.scale), args.task)
+    fallbacks = {"workers": 1, "max_attempts": DISTILL_MAX_ATTEMPTS, "robot": ROBOT,
+                 "keep_failed": False, "fallback_failed": False}  # fmt: skip
+    fill_from_scale(args, options, fallbacks, required=("episodes", "seed"))
+
+
 def distill(args: argparse.Namespace) -> int:
     from alter.logs import stage
     from alter.rollout import distill_replay
+
+    resolve_distill(args)
 
     with stage(f"distill {args.task}: {args.episodes} rollouts of {args.policy} -> {args.out}"):
         summary = distill_replay(
@@ -72,9 +91,22 @@ def distill(args: argparse.Namespace) -> int:
     return 0
 
 
+def resolve_select(args: argparse.Namespace) -> None:
+    """Fill `alter select`'s unset options from --scale's selection panel (alter.config.panel_options),
+    then the plain defaults."""
+    options = {}
+    if args.scale is not None:
+        from alter.config import load_config, panel_options
+
+        options = panel_options(load_config(args.scale), "selection", args.task)
+    fill_from_scale(args, options, {"workers": 1, "batch_episodes": 1, "robot": ROBOT}, ("episodes", "seed"))
+
+
 def select(args: argparse.Namespace) -> int:
     from alter.checkpoints import export_policy, load_policy
     from alter.rollout import select_checkpoint
+
+    resolve_select(args)
 
     sampling = None
     if args.max_steps is not None or args.sampler_steps is not None:
@@ -134,6 +166,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         SIZES,
         SOURCE_TASKS,
         TASKS,
+        add_protocol_scale,
         add_restart_flag,
         add_scale_arguments,
         bench_group,
@@ -178,18 +211,28 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("--policy", required=True, metavar="DIR", help="the frozen base policy")
     parser.add_argument("--task", required=True, choices=SOURCE_TASKS)
-    parser.add_argument("--episodes", type=int, required=True, metavar="M", help="episodes to keep")
-    parser.add_argument("--seed", type=int, required=True, help="slot k's env seeds derive from it and k")
+    add_protocol_scale(
+        parser, "the replay's settings (adapt.replay, the robot, panels.workers, the task's cap)"
+    )
+    parser.add_argument(
+        "--episodes", type=int, metavar="M", help="episodes to keep (required without --scale)"
+    )
+    parser.add_argument(
+        "--seed", type=int, help="slot k's env seeds derive from it and k (required without --scale)"
+    )
     parser.add_argument("--out", required=True, metavar="FILE.hdf5", help="written atomically")
-    parser.add_argument("--keep-failed", action="store_true", help="keep every slot's first rollout")
-    parser.add_argument("--workers", type=int, default=1, help="parallel rollout processes")
-    parser.add_argument("--max-attempts", type=int, default=20, help="rollouts per slot before giving up")
+    parser.add_argument(
+        "--keep-failed", action="store_true", default=None, help="keep every slot's first rollout"
+    )
+    parser.add_argument("--workers", type=int, help="parallel rollout processes (default: 1)")
+    parser.add_argument("--max-attempts", type=int, help="rollouts per slot before giving up (default: 20)")
     parser.add_argument(
         "--fallback-failed",
         action="store_true",
+        default=None,
         help="when a slot fails --max-attempts times, keep its last rollout instead of stopping",
     )
-    parser.add_argument("--robot", default=ROBOT, choices=ROBOTS, help="the arm model")
+    parser.add_argument("--robot", choices=ROBOTS, help=f"the arm model (default: {ROBOT})")
     parser.add_argument("--max-steps", type=int, help="episode cap (default: the env's)")
     parser.set_defaults(func=distill)
 
@@ -200,21 +243,21 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "scores as JSON and pick the best, optionally exported as a self-contained policy.",
     )
     parser.add_argument("--run", required=True, metavar="DIR", help="an `alter adapt` output folder")
-    parser.add_argument("--episodes", type=int, required=True, metavar="N")
-    parser.add_argument("--seed", type=int, required=True, help="selection panel seed")
+    add_protocol_scale(parser, "the selection panel (episodes, seed, groups, workers, robot, cap)")
+    parser.add_argument("--episodes", type=int, metavar="N", help="panel episodes (required without --scale)")
+    parser.add_argument("--seed", type=int, help="selection panel seed (required without --scale)")
     parser.add_argument("--out", required=True, metavar="FILE.json")
     parser.add_argument("--export", metavar="DIR", help="write the chosen policy here (self-contained)")
     parser.add_argument("--task", default=COLLAB_TASK, choices=TASKS, help="the selection panel's task")
-    parser.add_argument("--workers", type=int, default=1, help="parallel episode processes")
-    parser.add_argument("--robot", default=ROBOT, choices=ROBOTS, help="the arm model")
+    parser.add_argument("--workers", type=int, help="parallel episode processes (default: 1)")
+    parser.add_argument("--robot", choices=ROBOTS, help=f"the arm model (default: {ROBOT})")
     parser.add_argument("--max-steps", type=int, help="override the episode cap")
     parser.add_argument("--sampler-steps", type=int, help="override eval.steps")
     parser.add_argument(
         "--batch-episodes",
         type=int,
-        default=1,
         metavar="K",
-        help="episodes run in lockstep per batched policy call (alter evaluate's option)",
+        help="episodes run in lockstep per batched policy call (alter evaluate's option; default: 1)",
     )
     parser.set_defaults(func=select)
 

@@ -10,7 +10,18 @@ import argparse
 import json
 import sys
 
-from alter.commands import ROBOT, ROBOTS, SIZES, TASKS, add_restart_flag, add_scale_arguments, bench_group
+from alter.commands import (
+    ROBOT,
+    ROBOTS,
+    SIZES,
+    TASKS,
+    add_protocol_scale,
+    add_restart_flag,
+    add_scale_arguments,
+    bench_group,
+    fill_from_scale,
+)
+from alter.study import CEILING_PARTNERS, PANELS
 
 
 def params(args: argparse.Namespace) -> int:
@@ -66,10 +77,38 @@ def pretrain(args: argparse.Namespace) -> int:
     return 0
 
 
+def resolve_panel(args: argparse.Namespace) -> None:
+    """Fill `alter evaluate`'s unset options from --scale and --panel (alter.config.panel_options),
+    and --expert-agents / --hide-partner-objects from --partner; then the plain defaults."""
+    from alter.errors import AlterError
+
+    options: dict = {}
+    if (args.scale is None) != (args.panel is None):
+        raise AlterError("--scale and --panel: give both (a panel of that scale's config) or neither")
+    if args.partner is not None and args.panel != "ceiling":
+        raise AlterError(f"--partner {args.partner}: only the ceiling panel has partners (--panel ceiling)")
+    if args.panel is not None:
+        from alter.config import load_config, panel_options
+
+        options = panel_options(load_config(args.scale), args.panel, args.task)
+    if args.partner is not None:
+        experts, hidden = CEILING_PARTNERS[args.partner]
+        options.update(expert_agents=list(experts), hide_partner_objects=list(hidden))
+    fallbacks = {
+        "workers": 1,
+        "batch_episodes": 1,
+        "robot": ROBOT,
+        "expert_agents": [],
+        "hide_partner_objects": [],
+    }
+    fill_from_scale(args, options, fallbacks, required=("episodes", "seed"))
+
+
 def evaluate(args: argparse.Namespace) -> int:
     from alter.checkpoints import load_policy
     from alter.rollout import evaluate_panel
 
+    resolve_panel(args)
     sampling = load_policy(args.policy).eval_config  # any kind: base, ALTER, FS, FT-mixed, FT-multi
     changes = {
         "sampler": args.sampler,
@@ -293,16 +332,27 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--policy", required=True, metavar="DIR", help="checkpoint folder or .safetensors file"
     )
     parser.add_argument("--task", required=True, choices=TASKS)
-    parser.add_argument("--episodes", type=int, required=True)
-    parser.add_argument("--seed", type=int, required=True, help="panel seed: the same panel for every method")
+    add_protocol_scale(parser, "the panel's episodes, seed, groups, workers, robot and cap (with --panel)")
+    parser.add_argument(
+        "--panel", choices=list(PANELS), help="which of the scale's panels (the panels section of its config)"
+    )
+    parser.add_argument(
+        "--partner", choices=list(CEILING_PARTNERS),
+        help="--panel ceiling: which of its panels (sets --expert-agents and --hide-partner-objects)",
+    )  # fmt: skip
+    parser.add_argument("--episodes", type=int, help="episodes in the panel (required without --panel)")
+    parser.add_argument(
+        "--seed", type=int, help="panel seed: the same panel for every method (required without --panel)"
+    )
     parser.add_argument("--out", required=True, metavar="FILE.json")
-    parser.add_argument("--workers", type=int, default=1, help="parallel episode processes")
+    parser.add_argument("--workers", type=int, help="parallel episode processes (default: 1)")
     parser.add_argument("--threads-per-worker", type=int, default=1, help="torch threads of each worker")
     parser.add_argument(
-        "--batch-episodes", type=int, default=1,
-        help="run fixed groups of K episodes in lockstep, one batched policy call per round (1 = one at a time)",
+        "--batch-episodes", type=int,
+        help="run fixed groups of K episodes in lockstep, one batched policy call per round (default: 1, "
+        "one at a time)",
     )  # fmt: skip
-    parser.add_argument("--robot", default=ROBOT, choices=ROBOTS, help="the arm model")
+    parser.add_argument("--robot", choices=ROBOTS, help=f"the arm model (default: {ROBOT})")
     parser.add_argument("--sampler", choices=("heun", "euler"), help="override the checkpoint's eval.sampler")
     parser.add_argument("--sampler-steps", type=int, help="override eval.steps")
     parser.add_argument("--replan-every", type=int, help="override eval.replan_every")
@@ -312,7 +362,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--expert-agents",
         type=int,
         nargs="+",
-        default=[],
         metavar="AGENT",
         help="agents driven by the task's scripted expert instead of the policy (the ceiling diagnostic: "
         "e.g. --expert-agents 1 puts the policy on robot 0 beside a scripted robot 1)",
@@ -321,7 +370,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--hide-partner-objects",
         type=int,
         nargs="+",
-        default=[],
         metavar="AGENT",
         help="two-arm task, a diagnostic: these policy agents see their state (and camera image) without the "
         "partner's objects, as in their source scene (robot 0 without sponge and dirt, robot 1 without tray "

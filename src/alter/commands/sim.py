@@ -5,9 +5,12 @@ import argparse
 import json
 import sys
 
-from alter.commands import COLLAB_TASK, ROBOT, ROBOTS, TASKS, bench_group
+from alter.commands import COLLAB_TASK, ROBOT, ROBOTS, TASKS, add_protocol_scale, bench_group, fill_from_scale
 
 MAX_ATTEMPTS = 10  # per episode slot before `alter demos` gives up on the expert
+# `alter demos` without --scale or the option: a noise-free expert at full pace, state only
+DEMO_DEFAULTS = {"obs": "state", "image_size": 84, "robot": ROBOT, "action_noise": 0.0, "noise_correlation": 0.0,
+                 "gripper_noise": 0.0, "precise_noise": 1.0}  # fmt: skip
 
 
 def parse_obs(text: str) -> tuple[str, ...]:
@@ -17,6 +20,16 @@ def parse_obs(text: str) -> tuple[str, ...]:
     if "state" not in keys or set(keys) - {"state", "rgb"}:
         raise AlterError(f"--obs {text!r}: use 'state' or 'state,rgb'")
     return keys
+
+
+def resolve_demos(args: argparse.Namespace) -> None:
+    """Fill `alter demos`' unset options from --scale (alter.config.demo_options), then DEMO_DEFAULTS."""
+    options = {}
+    if args.scale is not None:
+        from alter.config import demo_options, load_config
+
+        options = demo_options(load_config(args.scale), args.task)
+    fill_from_scale(args, options, DEMO_DEFAULTS, required=("episodes", "seed"))
 
 
 def demos(args: argparse.Namespace) -> int:
@@ -30,6 +43,7 @@ def demos(args: argparse.Namespace) -> int:
     from alter.logs import progress as progress_bar
     from alter.logs import stage
 
+    resolve_demos(args)
     if args.episodes < 1:
         raise AlterError(f"--episodes {args.episodes}: must be at least 1")
     if not 0.0 <= args.action_noise <= 1.0:
@@ -254,33 +268,40 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         f"successful episodes only (up to {MAX_ATTEMPTS} attempts per episode).",
     )
     parser.add_argument("--task", required=True, choices=TASKS)
-    parser.add_argument("--episodes", type=int, required=True, help="successful episodes to keep")
-    parser.add_argument("--seed", type=int, required=True, help="base seed; episode k's seed derives from it")
+    add_protocol_scale(parser, "the demos' count, seed, noise or pacing, observation, robot and cap")
+    parser.add_argument("--episodes", type=int, help="successful episodes to keep (required without --scale)")
+    parser.add_argument(
+        "--seed", type=int, help="base seed; episode k's seed derives from it (required without --scale)"
+    )
     parser.add_argument("--out", required=True, help="output .hdf5 (written atomically)")
-    parser.add_argument("--obs", default="state", help="'state' or 'state,rgb'")
-    parser.add_argument("--image-size", type=int, default=84, help="camera image size in pixels (with rgb)")
-    parser.add_argument("--robot", default=ROBOT, choices=ROBOTS, help="the arm model")
+    parser.add_argument("--obs", help="'state' or 'state,rgb' (default: state)")
+    parser.add_argument(
+        "--image-size",
+        type=int,
+        help=f"camera image size in pixels (with rgb; default: {DEMO_DEFAULTS['image_size']})",
+    )
+    parser.add_argument("--robot", choices=ROBOTS, help=f"the arm model (default: {ROBOT})")
     parser.add_argument("--max-steps", type=int, default=None, help="episode cap (default: 1800)")
     parser.add_argument(
         "--action-noise",
         type=float,
-        default=0.0,
-        help="std of the noise added to the executed pose actions (recorded actions stay the expert's)",
+        help="std of the noise added to the executed pose actions (recorded actions stay the expert's; "
+        "default: 0)",
     )
     parser.add_argument(
-        "--noise-correlation", type=float, default=0.0, help="AR(1) coefficient of that noise over time"
+        "--noise-correlation", type=float, help="AR(1) coefficient of that noise over time (default: 0)"
     )
     parser.add_argument(
         "--gripper-noise",
         type=float,
-        default=0.0,
-        help="per-step probability of a false 2-6 step close while the expert holds the gripper open",
+        help="per-step probability of a false 2-6 step close while the expert holds the gripper open "
+        "(default: 0)",
     )
     parser.add_argument(
         "--precise-noise",
         type=float,
-        default=1.0,
-        help="factor on the pose noise while lowering and releasing an object at its goal (1 = none)",
+        help="factor on the pose noise while lowering and releasing an object at its goal (default: 1, "
+        "no change)",
     )
     parser.add_argument(
         "--pace",
