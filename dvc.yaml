@@ -18,6 +18,7 @@ stages:
     - src/alter/commands/setup.py
     - src/alter/commands/sim.py
     - src/alter/commands/validate.py
+    - src/alter/config.py
     - src/alter/data/__init__.py
     - src/alter/data/store.py
     - src/alter/envs/__init__.py
@@ -77,6 +78,7 @@ stages:
     - src/alter/commands/setup.py
     - src/alter/commands/sim.py
     - src/alter/commands/validate.py
+    - src/alter/config.py
     - src/alter/data/__init__.py
     - src/alter/data/store.py
     - src/alter/envs/__init__.py
