@@ -24,6 +24,7 @@ ROBOTS = ("Kinova3", "XArm7")
 ROBOT = "Kinova3"
 
 PAPER_EPISODE_CAP = 1800  # the paper's hard cutoff in env steps (alter.envs.scene.EPISODE_CAP)
+DEMO_MAX_ATTEMPTS = 10  # scripted-expert tries per demo slot before `alter demos` gives up (record_demos)
 
 
 @dataclass(frozen=True)

@@ -6,8 +6,8 @@ import json
 import sys
 
 from alter.commands import COLLAB_TASK, ROBOT, ROBOTS, TASKS, add_protocol_scale, bench_group, fill_from_scale
+from alter.study import DEMO_MAX_ATTEMPTS
 
-MAX_ATTEMPTS = 10  # per episode slot before `alter demos` gives up on the expert
 # `alter demos` without --scale or the option: a noise-free expert at full pace, state only
 DEMO_DEFAULTS = {"obs": "state", "image_size": 84, "robot": ROBOT, "action_noise": 0.0, "noise_correlation": 0.0,
                  "gripper_noise": 0.0, "precise_noise": 1.0}  # fmt: skip
@@ -33,14 +33,9 @@ def resolve_demos(args: argparse.Namespace) -> None:
 
 
 def demos(args: argparse.Namespace) -> int:
-    import numpy as np
-
     import alter.envs as envs
-    from alter.data.store import EpisodeWriter, env_metadata
     from alter.errors import AlterError
-    from alter.experts import make_expert, run_episode
-    from alter.experts.rollout import demo_pace, episode_seed, format_timing, timing_summary
-    from alter.logs import progress as progress_bar
+    from alter.experts.rollout import DemoNoise, format_timing, record_demos
     from alter.logs import stage
 
     resolve_demos(args)
@@ -64,79 +59,24 @@ def demos(args: argparse.Namespace) -> int:
             )
         if not 0.0 < pace[0] <= pace[1] <= 1.0:
             raise AlterError(f"--pace {pace[0]} {pace[1]}: give LO HI with 0 < LO <= HI <= 1")
+    noise = DemoNoise(args.action_noise, args.noise_correlation, args.gripper_noise, args.precise_noise,
+                      tuple(pace) if pace is not None else None)  # fmt: skip
     obs = parse_obs(args.obs)
     env = envs.make(
         args.task, robot=args.robot, obs=obs, image_size=args.image_size, max_steps=args.max_steps
     )
-    expert = make_expert(env)
-    stats = {m: {"attempts": 0, "successes": 0, "lengths": []} for m in env.modes}
-    meta = env_metadata(env)
-    extra = {
-        "seed": args.seed,
-        "episodes": args.episodes,
-        "action_noise": args.action_noise,
-        "noise_correlation": args.noise_correlation,
-        "gripper_noise": args.gripper_noise,
-        "precise_noise": args.precise_noise,
-        "pace": list(pace) if pace is not None else [1.0, 1.0],
-        "source": "scripted expert (alter.experts)",
-    }
-    timings = []
     try:
-        with (
-            stage(f"demos {args.task}: {args.episodes} expert episodes -> {args.out}"),
-            EpisodeWriter(args.out, meta, extra) as writer,
-        ):
-            for index in progress_bar(range(args.episodes), f"demos {args.task}", "demo"):
-                mode = index % len(env.modes)  # round robin over modes
-                for attempt in range(MAX_ATTEMPTS):
-                    if pace is not None:
-                        expert.set_pace(**demo_pace(args.seed, index, attempt, pace))
-                    episode = run_episode(
-                        env,
-                        episode_seed(args.seed, index, attempt),
-                        mode,
-                        expert=expert,
-                        action_noise=args.action_noise,
-                        noise_correlation=args.noise_correlation,
-                        gripper_noise=args.gripper_noise,
-                        precise_noise=args.precise_noise,
-                    )
-                    s = stats[env.modes[mode]]
-                    s["attempts"] += 1
-                    if episode.success:
-                        s["successes"] += 1
-                        s["lengths"].append(episode.length)
-                        writer.add(episode)
-                        if episode.timing:
-                            timings.append(episode.timing)
-                        break
-                else:
-                    raise AlterError(
-                        f"{args.out}: the {args.task} expert failed {MAX_ATTEMPTS} times in a row at episode "
-                        f"{index} (mode {env.modes[mode]}); check the scene constants in alter/envs/scene.py"
-                    )
-            summary = {
-                m: {
-                    "attempts": s["attempts"],
-                    "successes": s["successes"],
-                    "success_rate": s["successes"] / max(s["attempts"], 1),
-                    "mean_length": float(np.mean(s["lengths"])) if s["lengths"] else None,
-                }
-                for m, s in stats.items()
-            }
-            attempts = sum(s["attempts"] for s in stats.values())
-            writer.extra.update({"attempts": attempts, "expert_stats": summary})
-            if timings:
-                timing = timing_summary(timings)
-                writer.extra["timing_stats"] = timing
+        with stage(f"demos {args.task}: {args.episodes} expert episodes -> {args.out}"):
+            recorded = record_demos(env, args.episodes, args.seed, args.out, noise)
     finally:
         env.close()
-    print(f"wrote {args.episodes} successful {args.task} episodes to {args.out} after {attempts} attempts")
-    json.dump(summary, sys.stdout, indent=2, sort_keys=True)
+    print(
+        f"wrote {args.episodes} successful {args.task} episodes to {args.out} after {recorded['attempts']} attempts"
+    )
+    json.dump(recorded["expert_stats"], sys.stdout, indent=2, sort_keys=True)
     print()
-    if timings:
-        print(format_timing(timing))
+    if "timing_stats" in recorded:
+        print(format_timing(recorded["timing_stats"]))
     return 0
 
 
@@ -265,7 +205,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "demos",
         help="scripted expert demonstrations -> HDF5 (successful episodes only)",
         description="Record a task's scripted-expert demonstrations into an HDF5 episode file, keeping "
-        f"successful episodes only (up to {MAX_ATTEMPTS} attempts per episode).",
+        f"successful episodes only (up to {DEMO_MAX_ATTEMPTS} attempts per episode).",
     )
     parser.add_argument("--task", required=True, choices=TASKS)
     add_protocol_scale(parser, "the demos' count, seed, noise or pacing, observation, robot and cap")

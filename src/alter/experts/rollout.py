@@ -1,4 +1,5 @@
-"""Roll out one scripted-expert episode and collect what the episode store records."""
+"""Roll out scripted-expert episodes and collect what the episode store records: one episode
+(`run_episode`), a demo file (`record_demos`), an expert's success rates (`evaluate_expert`)."""
 
 from dataclasses import dataclass, field
 
@@ -7,7 +8,7 @@ import numpy as np
 from alter.envs import scene
 from alter.experts.motion import CLOSE, OPEN
 from alter.experts.scripts import SPONGE_CLEAR, make_expert
-from alter.study import COLLAB_TASK
+from alter.study import COLLAB_TASK, DEMO_MAX_ATTEMPTS
 
 
 class CoordinationTimer:
@@ -246,3 +247,85 @@ def evaluate_expert(env, episodes: int, seed: int = 0) -> dict:
         else None,
     }
     return out
+
+
+@dataclass(frozen=True)
+class DemoNoise:
+    """How a demo file's expert is perturbed (`alter demos` options; alter.config.demo_options): DART-style
+    AR(1) pose noise on the executed actions (`action_noise`, `noise_correlation`, scaled by
+    `precise_noise` while lowering and releasing at the goal), false gripper closes (`gripper_noise`),
+    and, for the two-arm task, one arm slowed per demo by a factor in `pace` (demo_pace)."""
+
+    action_noise: float = 0.0
+    noise_correlation: float = 0.0
+    gripper_noise: float = 0.0
+    precise_noise: float = 1.0
+    pace: tuple[float, float] | None = None
+
+
+def record_demos(env, episodes: int, seed: int, out, noise: DemoNoise, progress: bool = True) -> dict:
+    """Record `episodes` successful scripted-expert episodes of `env`'s task into the HDF5 file `out`
+    (modes round robin; slot k tries seeds episode_seed(seed, k, attempt) until one succeeds, at most
+    DEMO_MAX_ATTEMPTS times). The file is written atomically (EpisodeWriter). Returns the attempts, the
+    per-mode expert statistics and, for the two-arm task, the demos' timing statistics, as the file's
+    attributes hold them."""
+    from alter.data.store import EpisodeWriter, env_metadata
+    from alter.errors import AlterError
+    from alter.logs import progress as progress_bar
+
+    expert = make_expert(env)
+    stats = {m: {"attempts": 0, "successes": 0, "lengths": []} for m in env.modes}
+    extra = {
+        "seed": seed,
+        "episodes": episodes,
+        "action_noise": noise.action_noise,
+        "noise_correlation": noise.noise_correlation,
+        "gripper_noise": noise.gripper_noise,
+        "precise_noise": noise.precise_noise,
+        "pace": list(noise.pace) if noise.pace is not None else [1.0, 1.0],
+        "source": "scripted expert (alter.experts)",
+    }
+    timings = []
+    with EpisodeWriter(out, env_metadata(env), extra) as writer:
+        for index in progress_bar(range(episodes), f"demos {env.task}", "demo", disable=not progress):
+            mode = index % len(env.modes)  # round robin over modes
+            for attempt in range(DEMO_MAX_ATTEMPTS):
+                if noise.pace is not None:
+                    expert.set_pace(**demo_pace(seed, index, attempt, noise.pace))
+                episode = run_episode(
+                    env,
+                    episode_seed(seed, index, attempt),
+                    mode,
+                    expert=expert,
+                    action_noise=noise.action_noise,
+                    noise_correlation=noise.noise_correlation,
+                    gripper_noise=noise.gripper_noise,
+                    precise_noise=noise.precise_noise,
+                )
+                s = stats[env.modes[mode]]
+                s["attempts"] += 1
+                if episode.success:
+                    s["successes"] += 1
+                    s["lengths"].append(episode.length)
+                    writer.add(episode)
+                    if episode.timing:
+                        timings.append(episode.timing)
+                    break
+            else:
+                raise AlterError(
+                    f"{out}: the {env.task} expert failed {DEMO_MAX_ATTEMPTS} times in a row at episode "
+                    f"{index} (mode {env.modes[mode]}); check the scene constants in alter/envs/scene.py"
+                )
+        summary = {
+            m: {
+                "attempts": s["attempts"],
+                "successes": s["successes"],
+                "success_rate": s["successes"] / max(s["attempts"], 1),
+                "mean_length": float(np.mean(s["lengths"])) if s["lengths"] else None,
+            }
+            for m, s in stats.items()
+        }
+        writer.extra.update({"attempts": sum(s["attempts"] for s in stats.values()), "expert_stats": summary})
+        if timings:
+            writer.extra["timing_stats"] = timing_summary(timings)
+        return dict(writer.extra)
