@@ -224,6 +224,7 @@ stages:
     - src/alter/models/edm.py
     - src/alter/models/encoders.py
     - src/alter/models/residual.py
+    - src/alter/panels.py
     - src/alter/policy.py
     - src/alter/provenance.py
     - src/alter/rollout.py
@@ -293,6 +294,7 @@ stages:
     - src/alter/models/edm.py
     - src/alter/models/encoders.py
     - src/alter/models/residual.py
+    - src/alter/panels.py
     - src/alter/policy.py
     - src/alter/provenance.py
     - src/alter/rollout.py
@@ -362,7 +364,6 @@ stages:
     - src/alter/integrity.py
     - src/alter/io.py
     - src/alter/logs.py
-    - src/alter/metrics.py
     - src/alter/models/__init__.py
     - src/alter/models/config.py
     - src/alter/models/dit.py
@@ -371,6 +372,7 @@ stages:
     - src/alter/models/residual.py
     - src/alter/policy.py
     - src/alter/provenance.py
+    - src/alter/replay.py
     - src/alter/rollout.py
     - src/alter/study.py
     - workflow/rules/adapt.smk
@@ -542,9 +544,11 @@ stages:
     - src/alter/models/edm.py
     - src/alter/models/encoders.py
     - src/alter/models/residual.py
+    - src/alter/panels.py
     - src/alter/policy.py
     - src/alter/provenance.py
     - src/alter/rollout.py
+    - src/alter/selection.py
     - src/alter/study.py
     - workflow/rules/adapt.smk
     - workflow/schemas/adapt.schema.yaml
@@ -669,6 +673,7 @@ stages:
     - src/alter/models/edm.py
     - src/alter/models/encoders.py
     - src/alter/models/residual.py
+    - src/alter/panels.py
     - src/alter/policy.py
     - src/alter/provenance.py
     - src/alter/rollout.py
@@ -772,6 +777,7 @@ stages:
     - src/alter/models/edm.py
     - src/alter/models/encoders.py
     - src/alter/models/residual.py
+    - src/alter/panels.py
     - src/alter/policy.py
     - src/alter/provenance.py
     - src/alter/rollout.py

@@ -9,7 +9,9 @@ import torch
 from test_methods import TINY, files  # noqa: F401  (fixture)
 from test_policy import FakeEnv, saved_policy
 
-import alter.rollout as rollout
+import alter.panels as panels
+import alter.replay as replay
+import alter.selection as selecting
 from alter.checkpoints import (
     load_adapted_policy,
     load_diffusion_policy,
@@ -70,7 +72,7 @@ def make_hopeless_env(task, **kwargs):
 
 
 def distill(tmp_path, name, episodes=4, **kwargs):
-    return rollout.distill_replay(
+    return replay.distill_replay(
         saved_policy(tmp_path), "solo", episodes, 7, tmp_path / name, make_env=make_recording_env,
         progress=False, **kwargs,
     )  # fmt: skip
@@ -112,7 +114,7 @@ def test_distill_is_nested_keep_failed_and_parallel_agree(tmp_path):
 
 def test_distill_gives_up_clearly_and_writes_nothing(tmp_path):
     with pytest.raises(AlterError, match=r"failed 3 rollouts in a row at replay slot 0 .*--keep-failed"):
-        rollout.distill_replay(
+        replay.distill_replay(
             saved_policy(tmp_path), "solo", 2, 7, tmp_path / "none.hdf5", max_attempts=3,
             make_env=make_hopeless_env, progress=False,
         )  # fmt: skip
@@ -120,13 +122,13 @@ def test_distill_gives_up_clearly_and_writes_nothing(tmp_path):
 
 
 def test_distill_fallback_keeps_the_last_failed_rollout_and_counts_it(tmp_path):
-    summary = rollout.distill_replay(
+    summary = replay.distill_replay(
         saved_policy(tmp_path), "solo", 2, 7, tmp_path / "fallback.hdf5", max_attempts=3,
         fallback_failed=True, make_env=make_hopeless_env, progress=False,
     )  # fmt: skip
     assert summary["attempts"] == 6 and summary["successes"] == 0 and summary["kept_failed"] == 2
     kept = [read_demo(tmp_path / "fallback.hdf5", k)["attrs"] for k in range(2)]
-    assert [a["seed"] for a in kept] == [rollout.replay_seed(7, k, 2) for k in range(2)]  # the last attempt
+    assert [a["seed"] for a in kept] == [replay.replay_seed(7, k, 2) for k in range(2)]  # the last attempt
     assert not any(a["success"] for a in kept)
 
 
@@ -209,17 +211,17 @@ def test_select_picks_the_best_checkpoint_ties_to_the_later_and_exports(files, t
     assert sorted(p.name for p in (run / "checkpoints").iterdir()) == [
         "ema_0000002.safetensors", "ema_0000004.safetensors", "ema_0000006.safetensors"
     ]  # fmt: skip
-    selection = rollout.select_checkpoint(run, 3, 1000, task="duo", make_env=make_wide_env, progress=False)
+    selection = selecting.select_checkpoint(run, 3, 1000, task="duo", make_env=make_wide_env, progress=False)
     rates = {c["step"]: c["success_rate"] for c in selection["checkpoints"]}
     assert len(set(rates.values())) == 1 and selection["chosen"]["step"] == 6  # env decides: a tie -> later
-    batched = rollout.select_checkpoint(run, 3, 1000, task="duo", make_env=make_wide_env, progress=False,
+    batched = selecting.select_checkpoint(run, 3, 1000, task="duo", make_env=make_wide_env, progress=False,
                                         batch_episodes=2)  # fmt: skip
     assert batched["batch_episodes"] == 2 and selection["batch_episodes"] == 1
     assert [c["per_episode"] for c in batched["checkpoints"]] == [
         c["per_episode"] for c in selection["checkpoints"]
     ]
 
-    real = rollout.evaluate_panel
+    real = panels.evaluate_panel
     scores = {"ema_0000002": 2, "ema_0000004": 3, "ema_0000006": 1}
 
     def scored(path, task, n, seed, **kwargs):
@@ -228,8 +230,8 @@ def test_select_picks_the_best_checkpoint_ties_to_the_later_and_exports(files, t
         report["success_rate"] = report["successes"] / n
         return report
 
-    monkeypatch.setattr(rollout, "evaluate_panel", scored)
-    selection = rollout.select_checkpoint(run, 3, 1000, task="duo", make_env=make_wide_env, progress=False)
+    monkeypatch.setattr(selecting, "evaluate_panel", scored)
+    selection = selecting.select_checkpoint(run, 3, 1000, task="duo", make_env=make_wide_env, progress=False)
     assert selection["chosen"]["step"] == 4
     from alter.checkpoints import export_policy
 
@@ -272,10 +274,10 @@ def test_real_env_panel_on_two_workers_matches_one_process(tmp_path, monkeypatch
     built = []
     real = alter.envs.make
     monkeypatch.setattr(alter.envs, "make", lambda *a, **k: built.append(a) or real(*a, **k))
-    one = rollout.evaluate_panel(tmp_path / "base", "place_return", 2, 7, progress=False)
+    one = panels.evaluate_panel(tmp_path / "base", "place_return", 2, 7, progress=False)
     assert built == [("place_return",)]  # one process: its env
     built.clear()
-    two = rollout.evaluate_panel(tmp_path / "base", "place_return", 2, 7, workers=2, progress=False)
+    two = panels.evaluate_panel(tmp_path / "base", "place_return", 2, 7, workers=2, progress=False)
     assert built == []  # two workers: the parent built none (spawned workers use the real factory)
     strip = lambda r: [{k: v for k, v in e.items() if k != "wall_s"} for e in r["per_episode"]]  # noqa: E731
     assert strip(one) == strip(two) and one["config_hash"] == two["config_hash"]
@@ -322,10 +324,10 @@ def test_hidden_partner_objects_leave_an_rgb_policys_camera(tmp_path, monkeypatc
 
     monkeypatch.setattr(DiffusionPolicy, "act", act)
     sampling = EvalConfig(steps=2, max_steps=15)
-    rollout.evaluate_panel(tmp_path / "base", "place_wipe", 1, 5, progress=False, sampling=sampling)
+    panels.evaluate_panel(tmp_path / "base", "place_wipe", 1, 5, progress=False, sampling=sampling)
     (plain0, proprio0), (plain1, proprio1) = seen[0]
     seen.clear()
-    hidden = rollout.evaluate_panel(tmp_path / "base", "place_wipe", 1, 5, progress=False, hide_partner=[0],
+    hidden = panels.evaluate_panel(tmp_path / "base", "place_wipe", 1, 5, progress=False, hide_partner=[0],
                                     sampling=sampling)  # fmt: skip
     (hidden0, hproprio0), (same1, hproprio1) = seen[0]
     assert hidden0.shape == plain0.shape == (32, 32, 3) and (hidden0 != plain0).any()
@@ -341,18 +343,18 @@ def test_ceiling_panels_hand_arms_to_the_scripted_expert(tmp_path, monkeypatch, 
     from alter.models.config import EvalConfig
 
     seen = _two_arm_base(tmp_path, monkeypatch)
-    experts = rollout.evaluate_panel(
+    experts = panels.evaluate_panel(
         tmp_path / "base", "place_wipe", 1, 5, progress=False, expert_agents=(1, 0)
     )
     assert seen == [] and experts["successes"] == 1 and experts["expert_agents"] == [0, 1]
     assert experts["per_episode"][0]["subgoals"]["wiped"]
-    partner = rollout.evaluate_panel(
+    partner = panels.evaluate_panel(
         tmp_path / "base", "place_wipe", 2, 5, progress=False, expert_agents=[1], batch_episodes=2,
         sampling=EvalConfig(steps=2, max_steps=30),
     )  # fmt: skip
     assert seen and {len(rows) for rows in seen} == {2}  # one row per episode: robot 0's, never robot 1's
     assert partner["expert_agents"] == [1] and partner["per_episode"][0]["length"] == 30
-    plain = rollout.evaluate_panel(tmp_path / "base", "place_wipe", 2, 5, progress=False, batch_episodes=2,
+    plain = panels.evaluate_panel(tmp_path / "base", "place_wipe", 2, 5, progress=False, batch_episodes=2,
                                    sampling=EvalConfig(steps=2, max_steps=30))  # fmt: skip
     assert plain["expert_agents"] == [] and plain["config_hash"] != partner["config_hash"]
     out = tmp_path / "bad.json"
@@ -370,7 +372,7 @@ def test_hidden_partner_objects_reach_the_policy_as_absent(tmp_path, monkeypatch
 
     seen = _two_arm_base(tmp_path, monkeypatch)
     sampling = EvalConfig(steps=2, max_steps=15)
-    hidden = rollout.evaluate_panel(tmp_path / "base", "place_wipe", 1, 5, progress=False, hide_partner=[0],
+    hidden = panels.evaluate_panel(tmp_path / "base", "place_wipe", 1, 5, progress=False, hide_partner=[0],
                                     sampling=sampling)  # fmt: skip
     robot0, robot1 = seen[0]
     sponge = [O.STATE_SLICES[name] for name in O.SPONGE_FIELDS]
@@ -378,10 +380,10 @@ def test_hidden_partner_objects_reach_the_policy_as_absent(tmp_path, monkeypatch
     assert not any(robot0[s].any() for s in sponge) and any(robot0[s].any() for s in tray)
     assert any(robot1[s].any() for s in tray)  # robot 1 still sees the tray
     assert hidden["hide_partner"] == [0]
-    plain = rollout.evaluate_panel(tmp_path / "base", "place_wipe", 1, 5, progress=False, sampling=sampling)
+    plain = panels.evaluate_panel(tmp_path / "base", "place_wipe", 1, 5, progress=False, sampling=sampling)
     assert plain["hide_partner"] == [] and plain["config_hash"] != hidden["config_hash"]
     seen.clear()
-    beside = rollout.evaluate_panel(tmp_path / "base", "place_wipe", 1, 5, progress=False, hide_partner=[1],
+    beside = panels.evaluate_panel(tmp_path / "base", "place_wipe", 1, 5, progress=False, hide_partner=[1],
                                     expert_agents=[0], sampling=sampling)  # fmt: skip
     assert {len(rows) for rows in seen} == {1} and not any(seen[0][0][s].any() for s in tray)
     assert beside["expert_agents"] == [0] and beside["hide_partner"] == [1]

@@ -45,8 +45,12 @@ def test_every_rule_with_outputs_is_a_stage(stages):
     ("stage", "needed"),
     [
         ("expert_demos", ["src/alter/experts/rollout.py", "src/alter/envs/tasks.py"]),  # the demo loop
-        ("eval_base", ["src/alter/policy.py", "src/alter/models/dit.py", "src/alter/rollout.py"]),
-        ("distill_replay", ["src/alter/envs/scene.py", "src/alter/policy.py"]),
+        (
+            "eval_base",
+            ["src/alter/policy.py", "src/alter/models/dit.py", "src/alter/panels.py", "src/alter/rollout.py"],
+        ),
+        ("distill_replay", ["src/alter/envs/scene.py", "src/alter/policy.py", "src/alter/replay.py"]),
+        ("select_checkpoint", ["src/alter/selection.py", "src/alter/panels.py", "src/alter/rollout.py"]),
         ("tables", ["src/alter/report/results.py", "src/alter/report/tables.py", "data/reference/paper.csv"]),
         ("hardware_trials", ["data/hardware/trials.csv", "src/alter/hardware.py"]),
     ],

@@ -291,7 +291,8 @@ def test_adapt_schema_defaults_are_the_dataclass_defaults_and_panels_are_disjoin
     assert adapt["replay"]["episodes_per_task"] * 2 >= max(adapt["budgets"])
     with pytest.raises(AlterError, match="unknown key"):
         adapt_section({"adapt": {"lambda": 1.0}})
-    from alter.rollout import make_panel, replay_seed
+    from alter.panels import make_panel
+    from alter.replay import replay_seed
 
     seeds = {}
     for name in ("selection", "coordination", "source"):

@@ -9,8 +9,9 @@ import torch
 from alter.checkpoints import load_diffusion_policy, save_policy
 from alter.errors import AlterError
 from alter.models.config import EvalConfig, ModelConfig
+from alter.panels import evaluate_panel, make_panel
 from alter.policy import DiffusionPolicy
-from alter.rollout import evaluate_panel, make_panel, run_episode
+from alter.rollout import run_episode
 
 TINY = ModelConfig(
     obs_keys=("state", "proprio"),

@@ -144,7 +144,7 @@ def gpu_estimate(scale: str = "paper", tflops: float = 100.0, batch: int = 2) ->
 
 def run_panel(panel: tuple) -> dict:
     """One fresh panel (its journal in a new temporary folder, so nothing is resumed)."""
-    from alter.rollout import evaluate_panel
+    from alter.panels import evaluate_panel
 
     policy, task, episodes, seed, workers, batch, sampling = panel
     with tempfile.TemporaryDirectory() as scratch:
@@ -248,7 +248,7 @@ def panel_profile(
     from alter.checkpoints import load_policy
     from alter.config import load_config
     from alter.envs import make
-    from alter.rollout import evaluate_panel
+    from alter.panels import evaluate_panel
 
     torch.set_num_threads(1)
     max_steps = max_steps or load_config(scale)["sim"]["max_steps"][task]

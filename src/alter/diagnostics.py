@@ -132,14 +132,8 @@ def episode_ends(
 
     from alter.envs import make, scene
     from alter.experts import run_episode as run_expert
-    from alter.rollout import (
-        env_subgoals,
-        episode_cap,
-        make_panel,
-        noise_seed,
-        policy_env_kwargs,
-        run_episode,
-    )
+    from alter.panels import make_panel
+    from alter.rollout import env_subgoals, episode_cap, noise_seed, policy_env_kwargs, run_episode
 
     if task not in ENDS:
         raise AlterError(f"task {task!r}: choose a source task, {' or '.join(ENDS)}")

@@ -51,7 +51,7 @@ def adapt(args: argparse.Namespace) -> int:
 def resolve_distill(args: argparse.Namespace) -> None:
     """Fill `alter distill`'s unset options from --scale (alter.config.replay_options), then the
     plain defaults."""
-    from alter.rollout import DISTILL_MAX_ATTEMPTS
+    from alter.replay import DISTILL_MAX_ATTEMPTS
 
     options = {}
     if args.scale is not None:
@@ -65,7 +65,7 @@ def resolve_distill(args: argparse.Namespace) -> None:
 
 def distill(args: argparse.Namespace) -> int:
     from alter.logs import stage
-    from alter.rollout import distill_replay
+    from alter.replay import distill_replay
 
     resolve_distill(args)
 
@@ -104,7 +104,7 @@ def resolve_select(args: argparse.Namespace) -> None:
 
 def select(args: argparse.Namespace) -> int:
     from alter.checkpoints import export_policy, load_policy
-    from alter.rollout import select_checkpoint
+    from alter.selection import select_checkpoint
 
     resolve_select(args)
 

@@ -210,7 +210,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser = bench.add_parser(
         "eval-scaling",
         help="wall time of an evaluation panel against worker processes, batched episodes and jobs",
-        description="Run fresh evaluation panels (alter.rollout.evaluate_panel, one torch thread per worker, "
+        description="Run fresh evaluation panels (alter.panels.evaluate_panel, one torch thread per worker, "
         "as the DAG's eval rules) and report the median wall time per worker count and batch size and the "
         "speed-up over the first; the successes must not depend on the worker count. --jobs 2 runs two "
         "one-process copies at once (as Snakemake runs two evaluation jobs). Run it on idle cores.",
@@ -228,7 +228,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser = bench.add_parser(
         "panel-profile",
         help="where an evaluation panel's wall time goes: the policy's act calls, the env's steps, the rest",
-        description="Run one fresh panel in this process (alter.rollout.evaluate_panel, one torch thread, "
+        description="Run one fresh panel in this process (alter.panels.evaluate_panel, one torch thread, "
         "as the DAG's eval jobs) with the policy's act and every env's step timed, and report the panel's "
         "env steps per second, the policy's share of the wall time and the env's (panel_over_env_rate: "
         "the panel's rate over the env's own rate inside it). Run it on idle cores.",

@@ -106,7 +106,7 @@ def resolve_panel(args: argparse.Namespace) -> None:
 
 def evaluate(args: argparse.Namespace) -> int:
     from alter.checkpoints import load_policy
-    from alter.rollout import evaluate_panel
+    from alter.panels import evaluate_panel
 
     resolve_panel(args)
     sampling = load_policy(args.policy).eval_config  # any kind: base, ALTER, FS, FT-mixed, FT-multi

@@ -22,7 +22,7 @@ DATA_REVISION = 3
 LAYOUT_FINGERPRINT = "7c6f0680"  # format version 2: checksums on every dataset and group
 DATA_VERSION = f"r{DATA_REVISION}-{LAYOUT_FINGERPRINT}"
 
-# The evaluation panels' JSON (alter.rollout.evaluate_panel): its fields, the per-episode fields and
+# The evaluation panels' JSON (alter.panels.evaluate_panel): its fields, the per-episode fields and
 # the sub-goals of each task. The eval rules carry PANEL_VERSION among their params, so panels written
 # by an alter whose reports lack a field the tables read are evaluated again. tests/test_policy.py
 # checks these tuples against what evaluate_panel writes and tests/test_envs.py the sub-goal names.
