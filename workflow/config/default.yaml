@@ -22,6 +22,7 @@ demos:  # 60 expert demos per source task for the base; 60 two-arm demos (budget
 
 model:  # low-dimensional `state` view + proprioception, a small DiT trunk (1.36M parameters)
   obs_keys: [state, proprio]
+  obs_norm: range  # state and proprio onto [-1, 1] by the source data's min-max, not z-scored (docs/policy.md)
   state_tokens: 4
   state_with_proprio: true
   cross_attention: true

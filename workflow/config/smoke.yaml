@@ -18,6 +18,7 @@ demos:
 
 model:  # base denoiser: 32 x 32 images (1 image token) + state + proprio, a tiny trunk
   obs_keys: [rgb, state, proprio]
+  obs_norm: range  # as the default scale
   image_size: 32
   resnet_width: 16
   state_tokens: 2

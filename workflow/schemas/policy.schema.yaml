@@ -2,9 +2,10 @@ $schema: https://json-schema.org/draft/2020-12/schema
 title: Diffusion-policy settings
 description: >
   Schema fragment for the `model`, `train` and `eval` sections of a scale file; reference them as
-  policy.schema.yaml#/$defs/model (and /train, /eval). Defaults are the `default` scale; the values of
-  every scale live in src/alter/models/config.py (SCALES) and tests/test_train.py checks that these
-  defaults agree with it.
+  policy.schema.yaml#/$defs/model (and /train, /eval). A key a scale file leaves out takes the default
+  given here, which is the dataclass default in src/alter/models/config.py (ModelConfig, TrainConfig,
+  EvalConfig; tests/test_train.py checks that they agree); each scale's own values are in
+  workflow/config/SCALE.yaml.
 $defs:
   model:
     description: Base denoiser (observation tokenisers + DiT trunk), alter.models.config.ModelConfig.
