@@ -285,28 +285,9 @@ def train(
     optimizer = torch.optim.AdamW(trainable, lr=config.lr, weight_decay=config.weight_decay)
     ema = copy.deepcopy(model).requires_grad_(False)
 
-    step, resumed_from = 0, 0
     state_path = out / STATE_FILE
-    state, stale = _resume_problem(out, device)  # stale: why the folder's files cannot be resumed from
-    stale = stale or _other_run(state, out, run_hash, config.steps)
-    if stale and not restart_changed:
-        raise AlterError(_refusal(stale, out))
-    if stale:
-        LOG.warning("%s; deleting that run's files and starting over", stale)
-        clear_run(out)
-        state = None
-    if state is not None:
-        try:
-            model.load_state_dict(state["model"])
-            ema.load_state_dict(state["ema"])
-            optimizer.load_state_dict(state["optimizer"])
-            torch.set_rng_state(state["torch_rng"].cpu())
-        except (RuntimeError, KeyError, ValueError, TypeError, AttributeError) as error:
-            detail = str(error).splitlines()[0] if str(error) else error.__class__.__name__
-            raise AlterError(
-                _refusal(f"{state_path}: does not fit this model ({detail[:200]})", out)
-            ) from None
-        step = resumed_from = int(state["step"])
+    step = resumed_from = _resume(out, model, ema, optimizer, device, run_hash, config.steps, restart_changed)
+    if step:
         LOG.info("%s: resuming %s at step %d of %d", description, out, step, config.steps)
     rows = _read_loss_log(out / "loss.csv", step)
     summary_path = out / "train.json"
@@ -321,8 +302,7 @@ def train(
     write_json_atomic(out / "config.json", config_json)
     model.train()
     start = time.perf_counter()
-    # window sums stay on the device (no host sync per step); they are read every log_every steps
-    window_loss, window_norm, window_n, window_start, total_samples = 0.0, 0.0, 0, start, 0
+    window, total_samples = _LossWindow(start), 0
     data_wait = 0.0  # seconds blocked on the prefetched batch: the data-loading stall
     loss_value = float(rows[-1]["loss"]) if rows else math.nan
     bar = progress_bar(config.steps, description, "step", initial=step, disable=not progress)
@@ -344,28 +324,17 @@ def train(
             step += 1
             batch_rows = len(next(iter(batch.values())))
             total_samples += batch_rows
-            window_loss = window_loss + loss.detach()
-            window_norm = window_norm + grad_norm.detach()
-            window_n += 1
+            window.add(loss, grad_norm)
             bar.update(1)
             if step % config.log_every == 0 or step == config.steps:
-                now = time.perf_counter()
-                loss_value = float(window_loss) / window_n
+                row = window.row(step, batch_rows, start)
+                loss_value = row["loss"]
                 if not math.isfinite(loss_value):
                     raise AlterError(
                         f"{description}: loss is {loss_value} before step {step}; lower train.lr"
                     )
-                rows.append(
-                    {
-                        "step": step,
-                        "loss": loss_value,
-                        "grad_norm": float(window_norm) / window_n,
-                        "samples_per_s": window_n * batch_rows / max(now - window_start, 1e-9),
-                        "elapsed_s": now - start,
-                    }
-                )
+                rows.append(row)
                 bar.set_postfix(loss=f"{loss_value:.4f}", refresh=False)
-                window_loss, window_norm, window_n, window_start = 0.0, 0.0, 0, now
             if step % config.checkpoint_every == 0 or step == config.steps:
                 save_weights(
                     ema,
@@ -386,13 +355,78 @@ def train(
         {**config_json, "step": step},
         checkpoint_tensors(ema) if checkpoint_tensors else None,
     )
+    result = TrainResult(step, ema, loss_value, samples_per_s, resumed_from, data_wait, elapsed)
+    _write_summary(summary_path, result, run_hash, model, trainable)
+    LOG.info("%s: %d steps in %.1f s, %.1f %% of it waiting for data", description, step - resumed_from,
+             elapsed, 100.0 * data_wait / elapsed if elapsed > 0 else 0.0)  # fmt: skip
+    return result
+
+
+class _LossWindow:
+    """Sums of the loss and the gradient norm over the steps since the last loss.csv row. They stay
+    on the device (no host sync per step) until `row` reads them, every log_every steps."""
+
+    def __init__(self, start: float):
+        self.loss, self.norm, self.n, self.start = 0.0, 0.0, 0, start
+
+    def add(self, loss: Tensor, grad_norm: Tensor) -> None:
+        self.loss = self.loss + loss.detach()
+        self.norm = self.norm + grad_norm.detach()
+        self.n += 1
+
+    def row(self, step: int, batch_rows: int, run_start: float) -> dict[str, float]:
+        """The loss.csv row of the window ending at `step`; the next window starts now."""
+        now = time.perf_counter()
+        row = {
+            "step": step,
+            "loss": float(self.loss) / self.n,
+            "grad_norm": float(self.norm) / self.n,
+            "samples_per_s": self.n * batch_rows / max(now - self.start, 1e-9),
+            "elapsed_s": now - run_start,
+        }
+        self.loss, self.norm, self.n, self.start = 0.0, 0.0, 0, now
+        return row
+
+
+def _resume(
+    out: Path, model, ema, optimizer, device, run_hash: str, steps: int, restart_changed: bool
+) -> int:
+    """The step to go on from: that of out_dir's resume state (loaded into `model`, `ema`, `optimizer`
+    and torch's RNG), else 0. A state of another run, or a damaged one, is an AlterError unless
+    `restart_changed`, which deletes that run's files and starts over."""
+    state, stale = _resume_problem(out, device)  # stale: why the folder's files cannot be resumed from
+    stale = stale or _other_run(state, out, run_hash, steps)
+    if stale and not restart_changed:
+        raise AlterError(_refusal(stale, out))
+    if stale:
+        LOG.warning("%s; deleting that run's files and starting over", stale)
+        clear_run(out)
+        return 0
+    if state is None:
+        return 0
+    try:
+        model.load_state_dict(state["model"])
+        ema.load_state_dict(state["ema"])
+        optimizer.load_state_dict(state["optimizer"])
+        torch.set_rng_state(state["torch_rng"].cpu())
+    except (RuntimeError, KeyError, ValueError, TypeError, AttributeError) as error:
+        detail = str(error).splitlines()[0] if str(error) else error.__class__.__name__
+        raise AlterError(
+            _refusal(f"{out / STATE_FILE}: does not fit this model ({detail[:200]})", out)
+        ) from None
+    return int(state["step"])
+
+
+def _write_summary(path: Path, result: TrainResult, run_hash: str, model: nn.Module, trainable) -> None:
+    """train.json: what the finished run did and how fast (read back when a finished run is asked again)."""
+    elapsed, data_wait = result.wall_time_s, result.data_wait_s
     write_json_atomic(
-        summary_path,
+        path,
         {
-            "steps": step,
-            "resumed_from": resumed_from,
-            "final_loss": loss_value,
-            "samples_per_s": samples_per_s,
+            "steps": result.step,
+            "resumed_from": result.resumed_from,
+            "final_loss": result.final_loss,
+            "samples_per_s": result.samples_per_s,
             "wall_time_s": elapsed,
             "data_wait_s": data_wait,
             "compute_fraction": 1.0 - data_wait / elapsed if elapsed > 0 else None,
@@ -402,6 +436,3 @@ def train(
             "total_parameters": sum(p.numel() for p in model.parameters()),
         },
     )
-    LOG.info("%s: %d steps in %.1f s, %.1f %% of it waiting for data", description, step - resumed_from,
-             elapsed, 100.0 * data_wait / elapsed if elapsed > 0 else 0.0)  # fmt: skip
-    return TrainResult(step, ema, loss_value, samples_per_s, resumed_from, data_wait, elapsed)
