@@ -163,6 +163,11 @@ def load_config(scale_or_path: str = "default", overrides: list[str] | tuple[str
     return config
 
 
+def _rollout_cap(config: dict, task: str) -> int:
+    """The step cap of a policy's episodes in `task`: eval.max_steps when set, else sim.max_steps."""
+    return config["eval"]["max_steps"] or config["sim"]["max_steps"][task]
+
+
 def panel_options(config: dict, panel: str, task: str) -> dict[str, Any]:
     """The settings of one of the protocol's evaluation panels under a loaded config (load_config):
     `episodes`, `seed`, `batch_episodes`, `workers`, `robot` and `max_steps`, named as the options of
@@ -172,14 +177,15 @@ def panel_options(config: dict, panel: str, task: str) -> dict[str, Any]:
     from alter.study import PANELS, PAPER_EPISODE_CAP
 
     keys, panels = PANELS[panel], config["panels"]
-    fallback_cap = PAPER_EPISODE_CAP if panel == "ceiling" else config["sim"]["max_steps"][task]
     return {
         "episodes": panels[keys.episodes],
         "seed": panels[keys.seed],
         "batch_episodes": panels[keys.batch],
         "workers": 1 if panel == "ceiling" else panels["workers"],
         "robot": config["sim"]["robot"],
-        "max_steps": config["eval"]["max_steps"] or fallback_cap,
+        "max_steps": (config["eval"]["max_steps"] or PAPER_EPISODE_CAP)
+        if panel == "ceiling"
+        else _rollout_cap(config, task),
     }
 
 
@@ -195,7 +201,7 @@ def replay_options(config: dict, task: str) -> dict[str, Any]:
         "fallback_failed": replay["fallback_failed"],
         "robot": config["sim"]["robot"],
         "workers": config["panels"]["workers"],
-        "max_steps": config["eval"]["max_steps"] or config["sim"]["max_steps"][task],
+        "max_steps": _rollout_cap(config, task),
     }
 
 

@@ -24,12 +24,18 @@ def add_protocol_scale(parser: argparse.ArgumentParser, what: str) -> None:
     )
 
 
-def fill_from_scale(args: argparse.Namespace, options: dict, fallbacks: dict, required: tuple = ()) -> None:
-    """Every option of `args` left unset (None) takes its value from `options` (a scale's settings,
-    alter.config.*_options), else from `fallbacks`; an option in `required` still unset is an error."""
+def fill_from_scale(args: argparse.Namespace, options, fallbacks: dict, required: tuple = ()) -> None:
+    """Every option of `args` left unset (None) takes its value from the scale's settings,
+    `options(config)` on the config --scale names (alter.config.*_options; not called without
+    --scale), else from `fallbacks`; an option in `required` still unset is an error."""
     from alter.errors import AlterError
 
-    for source in (options, fallbacks):
+    scale = {}
+    if args.scale is not None:
+        from alter.config import load_config
+
+        scale = options(load_config(args.scale))
+    for source in (scale, fallbacks):
         for key, value in source.items():
             if getattr(args, key, None) is None:
                 setattr(args, key, value)

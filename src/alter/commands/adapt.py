@@ -51,16 +51,12 @@ def adapt(args: argparse.Namespace) -> int:
 def resolve_distill(args: argparse.Namespace) -> None:
     """Fill `alter distill`'s unset options from --scale (alter.config.replay_options), then the
     plain defaults."""
+    from alter.config import replay_options
     from alter.replay import DISTILL_MAX_ATTEMPTS
 
-    options = {}
-    if args.scale is not None:
-        from alter.config import load_config, replay_options
-
-        options = replay_options(load_config(args.scale), args.task)
     fallbacks = {"workers": 1, "max_attempts": DISTILL_MAX_ATTEMPTS, "robot": ROBOT,
                  "keep_failed": False, "fallback_failed": False}  # fmt: skip
-    fill_from_scale(args, options, fallbacks, required=("episodes", "seed"))
+    fill_from_scale(args, lambda config: replay_options(config, args.task), fallbacks, ("episodes", "seed"))
 
 
 def distill(args: argparse.Namespace) -> int:
@@ -94,12 +90,10 @@ def distill(args: argparse.Namespace) -> int:
 def resolve_select(args: argparse.Namespace) -> None:
     """Fill `alter select`'s unset options from --scale's selection panel (alter.config.panel_options),
     then the plain defaults."""
-    options = {}
-    if args.scale is not None:
-        from alter.config import load_config, panel_options
+    from alter.config import panel_options
 
-        options = panel_options(load_config(args.scale), "selection", args.task)
-    fill_from_scale(args, options, {"workers": 1, "batch_episodes": 1, "robot": ROBOT}, ("episodes", "seed"))
+    fill_from_scale(args, lambda config: panel_options(config, "selection", args.task),
+                    {"workers": 1, "batch_episodes": 1, "robot": ROBOT}, ("episodes", "seed"))  # fmt: skip
 
 
 def select(args: argparse.Namespace) -> int:

@@ -80,20 +80,13 @@ def pretrain(args: argparse.Namespace) -> int:
 def resolve_panel(args: argparse.Namespace) -> None:
     """Fill `alter evaluate`'s unset options from --scale and --panel (alter.config.panel_options),
     and --expert-agents / --hide-partner-objects from --partner; then the plain defaults."""
+    from alter.config import panel_options
     from alter.errors import AlterError
 
-    options: dict = {}
     if (args.scale is None) != (args.panel is None):
         raise AlterError("--scale and --panel: give both (a panel of that scale's config) or neither")
     if args.partner is not None and args.panel != "ceiling":
         raise AlterError(f"--partner {args.partner}: only the ceiling panel has partners (--panel ceiling)")
-    if args.panel is not None:
-        from alter.config import load_config, panel_options
-
-        options = panel_options(load_config(args.scale), args.panel, args.task)
-    if args.partner is not None:
-        experts, hidden = CEILING_PARTNERS[args.partner]
-        options.update(expert_agents=list(experts), hide_partner_objects=list(hidden))
     fallbacks = {
         "workers": 1,
         "batch_episodes": 1,
@@ -101,7 +94,12 @@ def resolve_panel(args: argparse.Namespace) -> None:
         "expert_agents": [],
         "hide_partner_objects": [],
     }
-    fill_from_scale(args, options, fallbacks, required=("episodes", "seed"))
+    if args.partner is not None:  # the partner's arms, before the plain defaults
+        experts, hidden = CEILING_PARTNERS[args.partner]
+        fallbacks.update(expert_agents=list(experts), hide_partner_objects=list(hidden))
+    fill_from_scale(
+        args, lambda config: panel_options(config, args.panel, args.task), fallbacks, ("episodes", "seed")
+    )
 
 
 def evaluate(args: argparse.Namespace) -> int:

@@ -24,12 +24,9 @@ def parse_obs(text: str) -> tuple[str, ...]:
 
 def resolve_demos(args: argparse.Namespace) -> None:
     """Fill `alter demos`' unset options from --scale (alter.config.demo_options), then DEMO_DEFAULTS."""
-    options = {}
-    if args.scale is not None:
-        from alter.config import demo_options, load_config
+    from alter.config import demo_options
 
-        options = demo_options(load_config(args.scale), args.task)
-    fill_from_scale(args, options, DEMO_DEFAULTS, required=("episodes", "seed"))
+    fill_from_scale(args, lambda config: demo_options(config, args.task), DEMO_DEFAULTS, ("episodes", "seed"))
 
 
 def demos(args: argparse.Namespace) -> int:
