@@ -867,6 +867,7 @@ stages:
     - src/alter/commands/setup.py
     - src/alter/commands/sim.py
     - src/alter/commands/validate.py
+    - src/alter/config.py
     - src/alter/errors.py
     - src/alter/hardware.py
     - src/alter/integrity.py
@@ -961,6 +962,7 @@ stages:
     - src/alter/commands/setup.py
     - src/alter/commands/sim.py
     - src/alter/commands/validate.py
+    - src/alter/config.py
     - src/alter/errors.py
     - src/alter/integrity.py
     - src/alter/io.py
@@ -1077,6 +1079,7 @@ stages:
     - src/alter/commands/setup.py
     - src/alter/commands/sim.py
     - src/alter/commands/validate.py
+    - src/alter/config.py
     - src/alter/errors.py
     - src/alter/integrity.py
     - src/alter/io.py
@@ -1162,6 +1165,7 @@ stages:
     - src/alter/commands/setup.py
     - src/alter/commands/sim.py
     - src/alter/commands/validate.py
+    - src/alter/config.py
     - src/alter/errors.py
     - src/alter/integrity.py
     - src/alter/io.py
@@ -1254,6 +1258,7 @@ stages:
     - src/alter/commands/setup.py
     - src/alter/commands/sim.py
     - src/alter/commands/validate.py
+    - src/alter/config.py
     - src/alter/errors.py
     - src/alter/integrity.py
     - src/alter/io.py
