@@ -543,3 +543,34 @@ def test_importing_the_envs_prints_nothing_but_keeps_robosuites_other_warnings()
     code = "import logging, alter.envs; logging.getLogger('robosuite_logs').warning('kept')"
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert done.stdout == "" and done.stderr.strip().splitlines() == ["[robosuite WARNING] kept (<string>:1)"]
+
+
+def test_partner_reaches_name_the_arm_at_the_other_arms_object():
+    """An arm counts as at its partner's object when its finger pads are within 3 cm of that object's
+    grasp point: robot 0 at the sponge's upper half, robot 1 at the tray's bar."""
+    tray, sponge = RETURN.copy(), _sponge_on_pad(0)
+    far = np.array((0.0, 0.0, 2.0))
+    assert scene.partner_reaches(tray, sponge, [far, far]) == {
+        "tray_arm_at_sponge": False, "sponge_arm_at_bar": False
+    }  # fmt: skip
+    bar, grip = scene.bar_point(tray), scene.sponge_grasp_point(sponge)
+    assert bar[2] == pytest.approx(scene.TRAY_BAR_Z) and grip[2] > sponge[2]
+    near = scene.REACHED - 1e-3
+    parts = scene.partner_reaches(tray, sponge, [grip + (near, 0, 0), bar + (0, 0, near)])
+    assert parts == {"tray_arm_at_sponge": True, "sponge_arm_at_bar": True}
+    # an arm at its own object is not at its partner's
+    assert scene.partner_reaches(tray, sponge, [bar, grip]) == {
+        "tray_arm_at_sponge": False, "sponge_arm_at_bar": False
+    }  # fmt: skip
+
+
+def test_partner_reaches_are_two_arm_milestones(place_wipe, place_return, wipe_return):
+    """The two-arm env ORs them over the episode with the other milestones; a source env has none."""
+    place_wipe.reset(seed=3, mode=0)
+    assert not place_wipe.subgoals()["sponge_arm_at_bar"]  # both arms start at home
+    place_wipe._reached["sponge_arm_at_bar"] = True
+    place_wipe.step([np.zeros(7), np.zeros(7)])
+    assert place_wipe.subgoals()["sponge_arm_at_bar"]  # kept once reached
+    for env in (place_return, wipe_return):
+        env.reset(seed=3, mode=0)
+        assert "sponge_arm_at_bar" not in env.subgoals() and "tray_arm_at_sponge" not in env.subgoals()

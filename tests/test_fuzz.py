@@ -63,7 +63,8 @@ def _results_tree(root: Path) -> list[str]:
         per_episode = [{"index": i, "success": i < successes, "length": 50, "seed": i, "mode": "m",
                         "subgoals": {"tray_lifted": True, "wiped": i < successes}} for i in range(episodes)]  # fmt: skip
         parts = {"episodes": episodes, "tray_lifted": episodes, "tray_cleared": 2, "sponge_lifted": 3,
-                 "wiped": successes, "sponge_home": 1, "tray_home": 1, "tray_error_cm": {"median": 3.0, "mean": 3.5}}  # fmt: skip
+                 "wiped": successes, "sponge_home": 1, "tray_home": 1, "tray_arm_at_sponge": 0,
+                 "sponge_arm_at_bar": 1, "tray_error_cm": {"median": 3.0, "mean": 3.5}}  # fmt: skip
         return {"task": task, "successes": successes, "episodes": episodes, "per_episode": per_episode,
                 "subgoals": parts, "eval": {"max_steps": 60}}  # fmt: skip
 

@@ -102,7 +102,8 @@ def test_subgoal_table_shows_each_part_and_refuses_old_panels():
     from alter.report.tables import SUBGOALS, subgoal_table
 
     parts = {"episodes": 10, "tray_lifted": 9, "tray_cleared": 8, "sponge_lifted": 7, "wiped": 6,
-             "sponge_home": 5, "tray_home": 1, "tray_error_cm": {"median": 4.25}}  # fmt: skip
+             "sponge_home": 5, "tray_home": 1, "tray_arm_at_sponge": 2, "sponge_arm_at_bar": 3,
+             "tray_error_cm": {"median": 4.25}}  # fmt: skip
     coordination = _panel(1, 10) | {"subgoals": parts}
     runs = {
         ("ALTER", "L", 20): {"coordination": coordination},
@@ -112,7 +113,7 @@ def test_subgoal_table_shows_each_part_and_refuses_old_panels():
     header = csv[1].split(",")
     row = dict(zip(header, next(line for line in csv if ",ALTER," in line).split(","), strict=True))
     for (key, title), expected in zip(
-        SUBGOALS, ("90.0", "80.0", "70.0", "60.0", "50.0", "10.0"), strict=True
+        SUBGOALS, ("90.0", "80.0", "70.0", "60.0", "50.0", "10.0", "20.0", "30.0"), strict=True
     ):
         assert row[title] == expected, key
     assert row["All (success)"] == "10.0" and row["Tray error (cm)"] == "4.2"
@@ -125,7 +126,8 @@ def test_ceiling_table_rows_follow_the_panels_it_is_given():
     from alter.report.tables import CEILING_PANELS, ceiling_table
 
     parts = {"episodes": 8, "tray_lifted": 8, "tray_cleared": 8, "sponge_lifted": 6, "wiped": 4,
-             "sponge_home": 3, "tray_home": 2, "tray_error_cm": {"median": 3.0}}  # fmt: skip
+             "sponge_home": 3, "tray_home": 2, "tray_arm_at_sponge": 0, "sponge_arm_at_bar": 1,
+             "tray_error_cm": {"median": 3.0}}  # fmt: skip
     ceiling = {
         "expert1_hidden": _panel(2, 8) | {"subgoals": parts},
         "base": _panel(0, 8) | {"subgoals": parts | {"tray_home": 0}},

@@ -36,8 +36,8 @@ SUBGOALS = {
     PLACE_RETURN: ("tray_error_cm", "tray_home", "tray_lifted"),
     WIPE_RETURN: ("coverage", "sponge_home", "sponge_lifted", "wiped"),
     COLLAB_TASK: (
-        "coverage", "sponge_home", "sponge_lifted", "tray_cleared", "tray_error_cm", "tray_home", "tray_lifted",
-        "wiped",
+        "coverage", "sponge_arm_at_bar", "sponge_home", "sponge_lifted", "tray_arm_at_sponge", "tray_cleared",
+        "tray_error_cm", "tray_home", "tray_lifted", "wiped",
     ),
 }  # fmt: skip
 PANEL_REVISION = 2  # bump by hand when a panel's numbers change meaning with the same fields

@@ -63,7 +63,6 @@ SPONGE_FIELDS = (
 )  # fmt: skip
 # In the two-arm task, the objects of each agent's partner: robot 0 carries the tray, robot 1 the sponge.
 PARTNER_FIELDS = {0: SPONGE_FIELDS, 1: TRAY_FIELDS}
-SPONGE_GRASP_ABOVE = 0.012  # m above the sponge centre: where the scripted grasp puts the pads
 PROPRIO_FIELDS = (
     ("eef_pos", 3),  # grip site
     ("eef_quat", 4),  # w, x, y, z with w >= 0
@@ -153,8 +152,7 @@ def agent_state(env, agent: int) -> np.ndarray:
 
     if env.HAS_TRAY:
         tray = env.tray_pos()
-        bar = tray + np.array((0.0, 0.0, scene.TRAY_BAR_Z - scene.TRAY_REST_Z))
-        put_offset("bar_from_pads", bar - pads)
+        put_offset("bar_from_pads", scene.bar_point(tray) - pads)
         for i, pad_offset in enumerate(scene.DEST_PAD_OFFSETS):
             put_offset(f"tray_from_dest_pad{i}", tray - scene.table_point(pad_offset, scene.TRAY_REST_Z))
         put_offset(
@@ -172,7 +170,7 @@ def agent_state(env, agent: int) -> np.ndarray:
         put("return_pad_pos", frame.point(scene.table_point(scene.RETURN_PAD_OFFSET)))
     if env.HAS_SPONGE:
         sponge = env.sponge_pos()
-        put_offset("sponge_from_pads", sponge + np.array((0.0, 0.0, SPONGE_GRASP_ABOVE)) - pads)
+        put_offset("sponge_from_pads", scene.sponge_grasp_point(sponge) - pads)
         pad = scene.table_point(scene.SPONGE_PAD_OFFSETS[env.sponge_side], scene.SPONGE_REST_Z)
         put_offset("sponge_from_sponge_pad", sponge - pad)
         put("sponge_present", 1.0)

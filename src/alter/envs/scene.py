@@ -205,6 +205,29 @@ def two_arm_subgoals(tray_pos, sponge_pos, wiped, sponge_side: int) -> dict:
 
 
 LIFTED = 0.03  # m above its resting height: an object counts as picked up
+REACHED = 0.03  # m from an object's grasp point to an agent's finger-pad midpoint: the agent went for it
+SPONGE_GRASP_ABOVE = 0.012  # m above the sponge centre: where the scripted grasp puts the pads
+
+
+def bar_point(tray_pos) -> np.ndarray:
+    """The centre of the tray's handle bar, from the centre of its base (where a grasp closes)."""
+    return np.asarray(tray_pos, dtype=float) + (0.0, 0.0, TRAY_BAR_Z - TRAY_REST_Z)
+
+
+def sponge_grasp_point(sponge_pos) -> np.ndarray:
+    """The sponge's upper half, where a grasp closes."""
+    return np.asarray(sponge_pos, dtype=float) + (0.0, 0.0, SPONGE_GRASP_ABOVE)
+
+
+def partner_reaches(tray_pos, sponge_pos, pads) -> dict:
+    """Whether an arm of the two-arm task is at its partner's object now: robot 0's finger pads
+    (pads[0]) within REACHED of the sponge's grasp point, robot 1's (pads[1]) of the tray's bar. Each
+    source skill is drawn to the object it was trained on; these show when an arm runs the other
+    arm's skill (the wrapper ORs them over an episode, as the other milestones)."""
+    return {
+        "tray_arm_at_sponge": bool(np.linalg.norm(sponge_grasp_point(sponge_pos) - pads[0]) < REACHED),
+        "sponge_arm_at_bar": bool(np.linalg.norm(bar_point(tray_pos) - pads[1]) < REACHED),
+    }
 
 
 def milestones(tray_pos=None, sponge_pos=None, two_arm: bool = False) -> dict:

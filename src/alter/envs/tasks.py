@@ -277,12 +277,15 @@ class AlterScene:
         return scene.coverage(self.wiped)
 
     def milestones(self) -> dict:
-        """scene.milestones of the current state (the wrapper ORs them over an episode)."""
-        return scene.milestones(
-            self.tray_pos() if self.HAS_TRAY else None,
-            self.sponge_pos() if self.HAS_SPONGE else None,
-            two_arm=len(self.SLOTS) == 2,
-        )
+        """scene.milestones of the current state, and in the two-arm task scene.partner_reaches (the
+        wrapper ORs them over an episode)."""
+        two_arm = len(self.SLOTS) == 2
+        tray = self.tray_pos() if self.HAS_TRAY else None
+        sponge = self.sponge_pos() if self.HAS_SPONGE else None
+        out = scene.milestones(tray, sponge, two_arm=two_arm)
+        if two_arm:
+            out.update(scene.partner_reaches(tray, sponge, [self.pad_midpoint(0), self.pad_midpoint(1)]))
+        return out
 
     def set_flat_state(self, flat_state) -> None:
         """Set qpos/qvel from a flattened MuJoCo state and update derived quantities (not the tiles)."""

@@ -202,12 +202,14 @@ SUBGOALS = (
     ("wiped", "Wiped"),
     ("sponge_home", "Sponge on pad"),
     ("tray_home", "Tray on marker"),
-)  # the first three at any time in the episode, the last three at its end
+    ("tray_arm_at_sponge", "Tray arm at sponge"),
+    ("sponge_arm_at_bar", "Sponge arm at bar"),
+)  # lifted, off the dirt and at the partner's object at any time in the episode; the other three at its end
 
 
 def subgoal_table(runs: dict, primary_size: str) -> Table:
     """How far the coordination episodes got: milestones reached at any time (tray lifted, tray off
-    the dirt, sponge lifted), each part of the two-arm success criterion at the end (wiped >= 60 %,
+    the dirt, sponge lifted, an arm's fingers at its partner's object), each part of the two-arm success criterion at the end (wiped >= 60 %,
     sponge on its pad, tray within 1.5 cm of the return marker) and the median distance of the tray
     from that marker. Not in the paper; it shows where a failing method stops."""
     rows, groups = [], []
@@ -229,7 +231,8 @@ def subgoal_table(runs: dict, primary_size: str) -> Table:
         groups.append(len(rows) - 1)
     return Table(
         name="subgoals",
-        caption="TwoArmPlaceWipe coordination episodes by sub-goal (%): lifted / off the dirt at any "
+        caption="TwoArmPlaceWipe coordination episodes by sub-goal (%): lifted / off the dirt / an arm "
+        "at its partner's object (its fingers within 3 cm of the other arm's grasp point) at any "
         "time, wiped / on pad / on marker at the end; and the tray's median distance from the return "
         "marker. A return counts only after its object moved (the tray off the dirt, the sponge lifted): "
         "the tray starts on its marker.",
