@@ -461,30 +461,23 @@ stages:
       - adapt.log_every
       - adapt.size
       - adapt.sizes
+      - adapt.ablation_budget
       - adapt.budgets
       - adapt.methods
     outs:
     - results/default/models/ALTER/L/20/train.json:
         persist: true
-    - results/default/models/ALTER/L/40/train.json:
-        persist: true
     - results/default/models/ALTER/L/60/train.json:
         persist: true
     - results/default/models/FS/L/20/train.json:
-        persist: true
-    - results/default/models/FS/L/40/train.json:
         persist: true
     - results/default/models/FS/L/60/train.json:
         persist: true
     - results/default/models/FT-mixed/full/20/train.json:
         persist: true
-    - results/default/models/FT-mixed/full/40/train.json:
-        persist: true
     - results/default/models/FT-mixed/full/60/train.json:
         persist: true
     - results/default/models/FT-multi/full/20/train.json:
-        persist: true
-    - results/default/models/FT-multi/full/40/train.json:
         persist: true
     - results/default/models/FT-multi/full/60/train.json:
         persist: true
@@ -492,16 +485,12 @@ stages:
     cmd: snakemake --cores 2 --config scale=default --until select_checkpoint
     deps:
     - results/default/models/ALTER/L/20/train.json
-    - results/default/models/ALTER/L/40/train.json
     - results/default/models/ALTER/L/60/train.json
     - results/default/models/FS/L/20/train.json
-    - results/default/models/FS/L/40/train.json
     - results/default/models/FS/L/60/train.json
     - results/default/models/FT-mixed/full/20/train.json
-    - results/default/models/FT-mixed/full/40/train.json
     - results/default/models/FT-mixed/full/60/train.json
     - results/default/models/FT-multi/full/20/train.json
-    - results/default/models/FT-multi/full/40/train.json
     - results/default/models/FT-multi/full/60/train.json
     - src/alter/__init__.py
     - src/alter/checkpoints.py
@@ -562,6 +551,7 @@ stages:
       - sim.max_steps.place_wipe
       - adapt.size
       - adapt.sizes
+      - adapt.ablation_budget
       - adapt.budgets
       - adapt.methods
       - panels.selection_episodes
@@ -571,49 +561,33 @@ stages:
     outs:
     - results/default/eval/ALTER/L/20/selection.json:
         persist: true
-    - results/default/eval/ALTER/L/40/selection.json:
-        persist: true
     - results/default/eval/ALTER/L/60/selection.json:
         persist: true
     - results/default/eval/FS/L/20/selection.json:
-        persist: true
-    - results/default/eval/FS/L/40/selection.json:
         persist: true
     - results/default/eval/FS/L/60/selection.json:
         persist: true
     - results/default/eval/FT-mixed/full/20/selection.json:
         persist: true
-    - results/default/eval/FT-mixed/full/40/selection.json:
-        persist: true
     - results/default/eval/FT-mixed/full/60/selection.json:
         persist: true
     - results/default/eval/FT-multi/full/20/selection.json:
-        persist: true
-    - results/default/eval/FT-multi/full/40/selection.json:
         persist: true
     - results/default/eval/FT-multi/full/60/selection.json:
         persist: true
     - results/default/models/ALTER/L/20/selected/model.safetensors:
         persist: true
-    - results/default/models/ALTER/L/40/selected/model.safetensors:
-        persist: true
     - results/default/models/ALTER/L/60/selected/model.safetensors:
         persist: true
     - results/default/models/FS/L/20/selected/model.safetensors:
-        persist: true
-    - results/default/models/FS/L/40/selected/model.safetensors:
         persist: true
     - results/default/models/FS/L/60/selected/model.safetensors:
         persist: true
     - results/default/models/FT-mixed/full/20/selected/model.safetensors:
         persist: true
-    - results/default/models/FT-mixed/full/40/selected/model.safetensors:
-        persist: true
     - results/default/models/FT-mixed/full/60/selected/model.safetensors:
         persist: true
     - results/default/models/FT-multi/full/20/selected/model.safetensors:
-        persist: true
-    - results/default/models/FT-multi/full/40/selected/model.safetensors:
         persist: true
     - results/default/models/FT-multi/full/60/selected/model.safetensors:
         persist: true
@@ -621,16 +595,12 @@ stages:
     cmd: snakemake --cores 2 --config scale=default --until eval_coord
     deps:
     - results/default/models/ALTER/L/20/selected/model.safetensors
-    - results/default/models/ALTER/L/40/selected/model.safetensors
     - results/default/models/ALTER/L/60/selected/model.safetensors
     - results/default/models/FS/L/20/selected/model.safetensors
-    - results/default/models/FS/L/40/selected/model.safetensors
     - results/default/models/FS/L/60/selected/model.safetensors
     - results/default/models/FT-mixed/full/20/selected/model.safetensors
-    - results/default/models/FT-mixed/full/40/selected/model.safetensors
     - results/default/models/FT-mixed/full/60/selected/model.safetensors
     - results/default/models/FT-multi/full/20/selected/model.safetensors
-    - results/default/models/FT-multi/full/40/selected/model.safetensors
     - results/default/models/FT-multi/full/60/selected/model.safetensors
     - src/alter/__init__.py
     - src/alter/checkpoints.py
@@ -690,6 +660,7 @@ stages:
       - sim.max_steps.place_wipe
       - adapt.size
       - adapt.sizes
+      - adapt.ablation_budget
       - adapt.budgets
       - adapt.methods
       - panels.coordination_episodes
@@ -699,25 +670,17 @@ stages:
     outs:
     - results/default/eval/ALTER/L/20/coordination.json:
         persist: true
-    - results/default/eval/ALTER/L/40/coordination.json:
-        persist: true
     - results/default/eval/ALTER/L/60/coordination.json:
         persist: true
     - results/default/eval/FS/L/20/coordination.json:
-        persist: true
-    - results/default/eval/FS/L/40/coordination.json:
         persist: true
     - results/default/eval/FS/L/60/coordination.json:
         persist: true
     - results/default/eval/FT-mixed/full/20/coordination.json:
         persist: true
-    - results/default/eval/FT-mixed/full/40/coordination.json:
-        persist: true
     - results/default/eval/FT-mixed/full/60/coordination.json:
         persist: true
     - results/default/eval/FT-multi/full/20/coordination.json:
-        persist: true
-    - results/default/eval/FT-multi/full/40/coordination.json:
         persist: true
     - results/default/eval/FT-multi/full/60/coordination.json:
         persist: true
@@ -725,16 +688,12 @@ stages:
     cmd: snakemake --cores 2 --config scale=default --until eval_source
     deps:
     - results/default/models/ALTER/L/20/selected/model.safetensors
-    - results/default/models/ALTER/L/40/selected/model.safetensors
     - results/default/models/ALTER/L/60/selected/model.safetensors
     - results/default/models/FS/L/20/selected/model.safetensors
-    - results/default/models/FS/L/40/selected/model.safetensors
     - results/default/models/FS/L/60/selected/model.safetensors
     - results/default/models/FT-mixed/full/20/selected/model.safetensors
-    - results/default/models/FT-mixed/full/40/selected/model.safetensors
     - results/default/models/FT-mixed/full/60/selected/model.safetensors
     - results/default/models/FT-multi/full/20/selected/model.safetensors
-    - results/default/models/FT-multi/full/40/selected/model.safetensors
     - results/default/models/FT-multi/full/60/selected/model.safetensors
     - src/alter/__init__.py
     - src/alter/checkpoints.py
@@ -795,6 +754,7 @@ stages:
       - sim.max_steps.wipe_return
       - adapt.size
       - adapt.sizes
+      - adapt.ablation_budget
       - adapt.budgets
       - adapt.methods
       - panels.source_episodes
@@ -806,10 +766,6 @@ stages:
         persist: true
     - results/default/eval/ALTER/L/20/source_wipe_return.json:
         persist: true
-    - results/default/eval/ALTER/L/40/source_place_return.json:
-        persist: true
-    - results/default/eval/ALTER/L/40/source_wipe_return.json:
-        persist: true
     - results/default/eval/ALTER/L/60/source_place_return.json:
         persist: true
     - results/default/eval/ALTER/L/60/source_wipe_return.json:
@@ -817,10 +773,6 @@ stages:
     - results/default/eval/FS/L/20/source_place_return.json:
         persist: true
     - results/default/eval/FS/L/20/source_wipe_return.json:
-        persist: true
-    - results/default/eval/FS/L/40/source_place_return.json:
-        persist: true
-    - results/default/eval/FS/L/40/source_wipe_return.json:
         persist: true
     - results/default/eval/FS/L/60/source_place_return.json:
         persist: true
@@ -830,10 +782,6 @@ stages:
         persist: true
     - results/default/eval/FT-mixed/full/20/source_wipe_return.json:
         persist: true
-    - results/default/eval/FT-mixed/full/40/source_place_return.json:
-        persist: true
-    - results/default/eval/FT-mixed/full/40/source_wipe_return.json:
-        persist: true
     - results/default/eval/FT-mixed/full/60/source_place_return.json:
         persist: true
     - results/default/eval/FT-mixed/full/60/source_wipe_return.json:
@@ -841,10 +789,6 @@ stages:
     - results/default/eval/FT-multi/full/20/source_place_return.json:
         persist: true
     - results/default/eval/FT-multi/full/20/source_wipe_return.json:
-        persist: true
-    - results/default/eval/FT-multi/full/40/source_place_return.json:
-        persist: true
-    - results/default/eval/FT-multi/full/40/source_wipe_return.json:
         persist: true
     - results/default/eval/FT-multi/full/60/source_place_return.json:
         persist: true
@@ -895,10 +839,6 @@ stages:
     - results/default/eval/ALTER/L/20/selection.json
     - results/default/eval/ALTER/L/20/source_place_return.json
     - results/default/eval/ALTER/L/20/source_wipe_return.json
-    - results/default/eval/ALTER/L/40/coordination.json
-    - results/default/eval/ALTER/L/40/selection.json
-    - results/default/eval/ALTER/L/40/source_place_return.json
-    - results/default/eval/ALTER/L/40/source_wipe_return.json
     - results/default/eval/ALTER/L/60/coordination.json
     - results/default/eval/ALTER/L/60/selection.json
     - results/default/eval/ALTER/L/60/source_place_return.json
@@ -907,10 +847,6 @@ stages:
     - results/default/eval/FS/L/20/selection.json
     - results/default/eval/FS/L/20/source_place_return.json
     - results/default/eval/FS/L/20/source_wipe_return.json
-    - results/default/eval/FS/L/40/coordination.json
-    - results/default/eval/FS/L/40/selection.json
-    - results/default/eval/FS/L/40/source_place_return.json
-    - results/default/eval/FS/L/40/source_wipe_return.json
     - results/default/eval/FS/L/60/coordination.json
     - results/default/eval/FS/L/60/selection.json
     - results/default/eval/FS/L/60/source_place_return.json
@@ -919,10 +855,6 @@ stages:
     - results/default/eval/FT-mixed/full/20/selection.json
     - results/default/eval/FT-mixed/full/20/source_place_return.json
     - results/default/eval/FT-mixed/full/20/source_wipe_return.json
-    - results/default/eval/FT-mixed/full/40/coordination.json
-    - results/default/eval/FT-mixed/full/40/selection.json
-    - results/default/eval/FT-mixed/full/40/source_place_return.json
-    - results/default/eval/FT-mixed/full/40/source_wipe_return.json
     - results/default/eval/FT-mixed/full/60/coordination.json
     - results/default/eval/FT-mixed/full/60/selection.json
     - results/default/eval/FT-mixed/full/60/source_place_return.json
@@ -931,10 +863,6 @@ stages:
     - results/default/eval/FT-multi/full/20/selection.json
     - results/default/eval/FT-multi/full/20/source_place_return.json
     - results/default/eval/FT-multi/full/20/source_wipe_return.json
-    - results/default/eval/FT-multi/full/40/coordination.json
-    - results/default/eval/FT-multi/full/40/selection.json
-    - results/default/eval/FT-multi/full/40/source_place_return.json
-    - results/default/eval/FT-multi/full/40/source_wipe_return.json
     - results/default/eval/FT-multi/full/60/coordination.json
     - results/default/eval/FT-multi/full/60/selection.json
     - results/default/eval/FT-multi/full/60/source_place_return.json
@@ -1019,10 +947,6 @@ stages:
     - results/default/eval/ALTER/L/20/selection.json
     - results/default/eval/ALTER/L/20/source_place_return.json
     - results/default/eval/ALTER/L/20/source_wipe_return.json
-    - results/default/eval/ALTER/L/40/coordination.json
-    - results/default/eval/ALTER/L/40/selection.json
-    - results/default/eval/ALTER/L/40/source_place_return.json
-    - results/default/eval/ALTER/L/40/source_wipe_return.json
     - results/default/eval/ALTER/L/60/coordination.json
     - results/default/eval/ALTER/L/60/selection.json
     - results/default/eval/ALTER/L/60/source_place_return.json
@@ -1031,10 +955,6 @@ stages:
     - results/default/eval/FS/L/20/selection.json
     - results/default/eval/FS/L/20/source_place_return.json
     - results/default/eval/FS/L/20/source_wipe_return.json
-    - results/default/eval/FS/L/40/coordination.json
-    - results/default/eval/FS/L/40/selection.json
-    - results/default/eval/FS/L/40/source_place_return.json
-    - results/default/eval/FS/L/40/source_wipe_return.json
     - results/default/eval/FS/L/60/coordination.json
     - results/default/eval/FS/L/60/selection.json
     - results/default/eval/FS/L/60/source_place_return.json
@@ -1043,10 +963,6 @@ stages:
     - results/default/eval/FT-mixed/full/20/selection.json
     - results/default/eval/FT-mixed/full/20/source_place_return.json
     - results/default/eval/FT-mixed/full/20/source_wipe_return.json
-    - results/default/eval/FT-mixed/full/40/coordination.json
-    - results/default/eval/FT-mixed/full/40/selection.json
-    - results/default/eval/FT-mixed/full/40/source_place_return.json
-    - results/default/eval/FT-mixed/full/40/source_wipe_return.json
     - results/default/eval/FT-mixed/full/60/coordination.json
     - results/default/eval/FT-mixed/full/60/selection.json
     - results/default/eval/FT-mixed/full/60/source_place_return.json
@@ -1055,10 +971,6 @@ stages:
     - results/default/eval/FT-multi/full/20/selection.json
     - results/default/eval/FT-multi/full/20/source_place_return.json
     - results/default/eval/FT-multi/full/20/source_wipe_return.json
-    - results/default/eval/FT-multi/full/40/coordination.json
-    - results/default/eval/FT-multi/full/40/selection.json
-    - results/default/eval/FT-multi/full/40/source_place_return.json
-    - results/default/eval/FT-multi/full/40/source_wipe_return.json
     - results/default/eval/FT-multi/full/60/coordination.json
     - results/default/eval/FT-multi/full/60/selection.json
     - results/default/eval/FT-multi/full/60/source_place_return.json
@@ -1191,10 +1103,6 @@ stages:
     - results/default/eval/ALTER/L/20/selection.json
     - results/default/eval/ALTER/L/20/source_place_return.json
     - results/default/eval/ALTER/L/20/source_wipe_return.json
-    - results/default/eval/ALTER/L/40/coordination.json
-    - results/default/eval/ALTER/L/40/selection.json
-    - results/default/eval/ALTER/L/40/source_place_return.json
-    - results/default/eval/ALTER/L/40/source_wipe_return.json
     - results/default/eval/ALTER/L/60/coordination.json
     - results/default/eval/ALTER/L/60/selection.json
     - results/default/eval/ALTER/L/60/source_place_return.json
@@ -1203,10 +1111,6 @@ stages:
     - results/default/eval/FS/L/20/selection.json
     - results/default/eval/FS/L/20/source_place_return.json
     - results/default/eval/FS/L/20/source_wipe_return.json
-    - results/default/eval/FS/L/40/coordination.json
-    - results/default/eval/FS/L/40/selection.json
-    - results/default/eval/FS/L/40/source_place_return.json
-    - results/default/eval/FS/L/40/source_wipe_return.json
     - results/default/eval/FS/L/60/coordination.json
     - results/default/eval/FS/L/60/selection.json
     - results/default/eval/FS/L/60/source_place_return.json
@@ -1215,10 +1119,6 @@ stages:
     - results/default/eval/FT-mixed/full/20/selection.json
     - results/default/eval/FT-mixed/full/20/source_place_return.json
     - results/default/eval/FT-mixed/full/20/source_wipe_return.json
-    - results/default/eval/FT-mixed/full/40/coordination.json
-    - results/default/eval/FT-mixed/full/40/selection.json
-    - results/default/eval/FT-mixed/full/40/source_place_return.json
-    - results/default/eval/FT-mixed/full/40/source_wipe_return.json
     - results/default/eval/FT-mixed/full/60/coordination.json
     - results/default/eval/FT-mixed/full/60/selection.json
     - results/default/eval/FT-mixed/full/60/source_place_return.json
@@ -1227,10 +1127,6 @@ stages:
     - results/default/eval/FT-multi/full/20/selection.json
     - results/default/eval/FT-multi/full/20/source_place_return.json
     - results/default/eval/FT-multi/full/20/source_wipe_return.json
-    - results/default/eval/FT-multi/full/40/coordination.json
-    - results/default/eval/FT-multi/full/40/selection.json
-    - results/default/eval/FT-multi/full/40/source_place_return.json
-    - results/default/eval/FT-multi/full/40/source_wipe_return.json
     - results/default/eval/FT-multi/full/60/coordination.json
     - results/default/eval/FT-multi/full/60/selection.json
     - results/default/eval/FT-multi/full/60/source_place_return.json
@@ -1277,6 +1173,7 @@ stages:
       - scale
       - adapt.size
       - adapt.sizes
+      - adapt.ablation_budget
       - adapt.budgets
       - adapt.methods
     outs:

@@ -556,7 +556,7 @@ def test_partner_reaches_name_the_arm_at_the_other_arms_object():
     bar, grip = scene.bar_point(tray), scene.sponge_grasp_point(sponge)
     assert bar[2] == pytest.approx(scene.TRAY_BAR_Z) and grip[2] > sponge[2]
     near = scene.REACHED - 1e-3
-    parts = scene.partner_reaches(tray, sponge, [grip + (near, 0, 0), bar + (0, 0, near)])
+    parts = scene.partner_reaches(tray, sponge, [grip + np.array((near, 0, 0)), bar + np.array((0, 0, near))])
     assert parts == {"tray_arm_at_sponge": True, "sponge_arm_at_bar": True}
     # an arm at its own object is not at its partner's
     assert scene.partner_reaches(tray, sponge, [bar, grip]) == {

@@ -10,7 +10,7 @@ sim:
   # the paper's 1,800-step cap for the source tasks; two-arm 1,200, the budget's (docs/departures.md, caps)
   max_steps: {place_return: 1800, wipe_return: 1800, place_wipe: 1200}
 
-demos:  # 60 expert demos per source task for the base; 60 two-arm demos (budgets 20/40/60 are prefixes)
+demos:  # 60 expert demos per source task for the base; 60 two-arm demos (budgets 20 and 60 are prefixes)
   source_episodes: {place_return: 60, wipe_return: 60}
   collab_episodes: 60
   action_noise: 0.1  # source demos, DART-style: executed actions drift (AR(1)), recorded ones correct it
@@ -61,7 +61,7 @@ adapt:  # 1,800 steps of 64 + 64 rows, EMA checkpoints at 600 / 1,200 / 1,800 (d
   size: L
   sizes: [L]  # the head-size ablation's other sizes do not fit the two hours (docs/departures.md)
   ablation_budget: 20
-  budgets: [20, 40, 60]
+  budgets: [20, 60]  # the paper's 20 / 40 / 60 without 40: the two hours (docs/departures.md, budgets)
   methods: [ALTER, FS, FT-mixed, FT-multi]
   # successful rollouts only, but a slot that fails twice keeps its last rollout (counted in the file)
   replay: {episodes_per_task: 30, seed: 401, max_attempts: 2, keep_failed: false, fallback_failed: true}

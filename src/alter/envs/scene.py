@@ -211,12 +211,12 @@ SPONGE_GRASP_ABOVE = 0.012  # m above the sponge centre: where the scripted gras
 
 def bar_point(tray_pos) -> np.ndarray:
     """The centre of the tray's handle bar, from the centre of its base (where a grasp closes)."""
-    return np.asarray(tray_pos, dtype=float) + (0.0, 0.0, TRAY_BAR_Z - TRAY_REST_Z)
+    return np.asarray(tray_pos, dtype=float) + np.array((0.0, 0.0, TRAY_BAR_Z - TRAY_REST_Z))
 
 
 def sponge_grasp_point(sponge_pos) -> np.ndarray:
     """The sponge's upper half, where a grasp closes."""
-    return np.asarray(sponge_pos, dtype=float) + (0.0, 0.0, SPONGE_GRASP_ABOVE)
+    return np.asarray(sponge_pos, dtype=float) + np.array((0.0, 0.0, SPONGE_GRASP_ABOVE))
 
 
 def partner_reaches(tray_pos, sponge_pos, pads) -> dict:
