@@ -4,6 +4,7 @@ import pytest
 import torch
 
 from alter.models import edm
+from alter.errors import AlterError
 from alter.models.config import ModelConfig, get_scale
 from alter.models.dit import DiT, parameter_breakdown
 from alter.models.encoders import ResNet18GroupNorm, random_resized_crop
@@ -159,3 +160,46 @@ def test_state_with_proprio_feeds_proprio_into_the_state_tokens():
         c = fused_net.observation(moved)[:, : config.state_tokens]
     assert torch.allclose(a, b, atol=1e-6)
     assert not torch.allclose(b + fused_net.observation.pos[: config.state_tokens], c)
+
+
+def test_objects_tokenizer_keeps_each_group_in_its_own_tokens():
+    """With state_tokenizer = objects, each group's tokens read only that group's entries (and proprio):
+    changing the other group moves the other tokens only."""
+    import dataclasses
+
+    from alter.models.encoders import GroupedStateTokenizer
+
+    config = dataclasses.replace(
+        SMALL, obs_keys=("state", "proprio"), state_with_proprio=True, state_tokenizer="objects",
+        state_groups=((0, 1, 4), (2, 3)),
+    )  # fmt: skip
+    net = DiT(config)
+    tokenizer = net.observation.state_tokenizer
+    assert isinstance(tokenizer, GroupedStateTokenizer)
+    assert [g.mlp[0].in_features for g in tokenizer.groups] == [3 + 3, 2 + 3]
+    obs = observation(config, 3)
+    moved = dict(obs, state=obs["state"].clone())
+    moved["state"][:, 2:4] += 1.0  # the second group
+    with torch.no_grad():
+        a, b = net.observation(obs), net.observation(moved)
+    assert a.shape == (3, config.state_tokens + 1, config.d_model)
+    assert torch.equal(a[:, :1], b[:, :1]) and not torch.allclose(a[:, 1:2], b[:, 1:2])
+    moved_proprio = dict(obs, proprio=obs["proprio"] + 1.0)
+    with torch.no_grad():
+        c = net.observation(moved_proprio)
+    assert not torch.allclose(a[:, :1], c[:, :1]) and not torch.allclose(a[:, 1:2], c[:, 1:2])
+    with pytest.raises(AlterError, match="not divisible by the 3 object groups"):
+        dataclasses.replace(config, state_groups=((0,), (1,), (2, 3, 4)))
+    with pytest.raises(AlterError, match="state_tokenizer = 'cnn': choose from mlp, objects"):
+        dataclasses.replace(config, state_tokenizer="cnn")
+    with pytest.raises(ValueError, match="needs model.state_groups"):
+        DiT(dataclasses.replace(config, state_groups=()))
+
+
+def test_object_groups_cover_the_state_once():
+    from alter.envs.observations import OBJECT_GROUPS, STATE_DIM, STATE_FIELDS, object_groups
+
+    groups = object_groups()
+    assert len(groups) == len(OBJECT_GROUPS) == 2
+    assert sorted(i for g in groups for i in g) == list(range(STATE_DIM))
+    assert {name for g in OBJECT_GROUPS for name in g} == {name for name, _ in STATE_FIELDS}

@@ -319,3 +319,21 @@ def test_lr_schedules():
     assert all(a >= b for a, b in itertools.pairwise(values))
     with pytest.raises(AlterError, match="lr_schedule"):
         TrainConfig(lr_schedule="linear")
+
+
+def test_objects_tokenizer_gets_the_state_layouts_groups_and_reloads(tmp_path):
+    """At pretraining the objects tokeniser's groups are filled from alter.envs' layout, recorded in the
+    checkpoint's config and reloaded with it; data of another layout is one clear error."""
+    from alter.envs.observations import STATE_DIM, object_groups
+    from alter.models.config import EvalConfig
+    from alter.pretrain import build_policy
+
+    model = TINY.replace(state_tokenizer="objects", state_groups=())
+    with pytest.raises(AlterError, match=f"needs the {STATE_DIM}-D state layout"):
+        build_policy(model, EvalConfig(), None, {"state_dim": 5, "proprio_dim": 3})
+    demos = write_demo_file(tmp_path / "d.hdf5", episodes=[("m0", 10), ("m1", 12)], state_dim=STATE_DIM)
+    run(demos, tmp_path / "out", model=model)
+    loaded = load_diffusion_policy(tmp_path / "out")
+    assert loaded.model_config.state_groups == object_groups()
+    config = json.loads((tmp_path / "out" / "config.json").read_text())
+    assert config["model"]["state_tokenizer"] == "objects" and len(config["model"]["state_groups"]) == 2

@@ -121,6 +121,15 @@ def build_policy(
     from alter.data.sampler import normalisers_from
 
     model = model.replace(**(data_dims or {}))
+    if "state" in model.obs_keys and model.state_tokenizer == "objects" and not model.state_groups:
+        from alter.envs.observations import STATE_DIM, object_groups
+
+        if model.state_dim != STATE_DIM:
+            raise AlterError(
+                f"model.state_tokenizer = objects needs the {STATE_DIM}-D state layout of alter.envs; "
+                f"the data's state has {model.state_dim} entries"
+            )
+        model = model.replace(state_groups=object_groups())
     policy = DiffusionPolicy(model, sampling)
     for key, normaliser in normalisers_from(sampler, model.obs_norm).items():
         if key in policy.normalisers:

@@ -27,6 +27,8 @@ $defs:
       obs_norm: {description: "How `state` and `proprio` are scaled - zscore (mean / std) or range (the training data's min-max onto [-1, 1]); actions are always z-scored.", enum: [zscore, range], default: zscore}
       state_tokens: {description: Tokens made from the `state` vector by its MLP tokeniser., type: integer, minimum: 1, default: 4}
       state_with_proprio: {description: "The state tokeniser also reads proprio, so its first layer can form object-minus-gripper offsets.", type: boolean, default: false}
+      state_tokenizer: {description: "mlp (one MLP reads the whole state) or objects (one MLP per object group - the tray's, the sponge's - each making state_tokens / 2 tokens).", enum: [mlp, objects], default: mlp}
+      state_groups: {description: "Indices into `state` of each object group of the objects tokeniser; filled at pretraining from the state layout (leave empty).", type: array, items: {type: array, items: {type: integer, minimum: 0}}, default: []}
       d_model: {description: Transformer width., type: integer, minimum: 8, default: 128}
       depth: {description: Encoder blocks (= decoder blocks)., type: integer, minimum: 1, default: 2}
       heads: {description: Attention heads (must divide d_model)., type: integer, minimum: 1, default: 4}

@@ -61,6 +61,9 @@ SPONGE_FIELDS = (
     "dirt_present", "dirt_pos", "dirt_mask",
     "sponge_from_pads", "sponge_from_pads_near", "sponge_from_sponge_pad",
 )  # fmt: skip
+# The object groups of the `objects` state tokeniser (alter.models.encoders.GroupedStateTokenizer): each
+# source task's objects, so every STATE_FIELDS entry is in exactly one.
+OBJECT_GROUPS = (TRAY_FIELDS, SPONGE_FIELDS)
 # In the two-arm task, the objects of each agent's partner: robot 0 carries the tray, robot 1 the sponge.
 PARTNER_FIELDS = {0: SPONGE_FIELDS, 1: TRAY_FIELDS}
 PROPRIO_FIELDS = (
@@ -80,6 +83,14 @@ def _slices(fields):
 
 STATE_SLICES, STATE_DIM = _slices(STATE_FIELDS)
 PROPRIO_SLICES, PROPRIO_DIM = _slices(PROPRIO_FIELDS)
+
+
+def object_groups() -> tuple[tuple[int, ...], ...]:
+    """The indices into `state` of each of OBJECT_GROUPS (ModelConfig.state_groups)."""
+    return tuple(
+        tuple(i for name in group for i in range(STATE_SLICES[name].start, STATE_SLICES[name].stop))
+        for group in OBJECT_GROUPS
+    )
 
 
 def mat_to_quat(mat) -> np.ndarray:

@@ -18,6 +18,7 @@ from alter.errors import AlterError
 
 OBS_KEYS = ("rgb", "state", "proprio")
 OBS_NORMS = ("zscore", "range")  # ModelConfig.obs_norm: how low-dimensional observations are scaled
+STATE_TOKENIZERS = ("mlp", "objects")  # ModelConfig.state_tokenizer: one MLP, or one per object group
 SAMPLER_NAMES = ("heun", "euler")
 LR_SCHEDULES = ("constant", "cosine")
 
@@ -37,6 +38,11 @@ def _has_type(value: Any, annotation: Any) -> bool:
     return isinstance(value, annotation) if isinstance(annotation, type) else True
 
 
+def _tuples(value: Any) -> Any:
+    """JSON's and YAML's lists as tuples, nested lists too."""
+    return tuple(_tuples(v) for v in value) if isinstance(value, list | tuple) else value
+
+
 def _type_name(annotation: Any) -> str:
     return annotation.__name__ if isinstance(annotation, type) else str(annotation)
 
@@ -50,7 +56,7 @@ class _Config:
         unknown = sorted(set(values) - names)
         if unknown:
             raise AlterError(f"{source}: unknown key {unknown[0]}; allowed: {', '.join(sorted(names))}")
-        values = {k: tuple(v) if isinstance(v, list) else v for k, v in values.items()}
+        values = {k: _tuples(v) for k, v in values.items()}
         for f in dataclasses.fields(cls):  # type: ignore[arg-type]
             if f.name in values and not _has_type(values[f.name], f.type):
                 raise AlterError(
@@ -82,6 +88,11 @@ class ModelConfig(_Config):
     # the state tokeniser's MLP also reads proprio, so its first layer can form object-minus-gripper
     # offsets directly (a closed-loop reach needs them; the proprio token stays as well)
     state_with_proprio: bool = False
+    # "mlp": one MLP reads the whole state; "objects": one MLP per object group of `state_groups` (each
+    # with proprio, as above) makes state_tokens / len(state_groups) tokens, so an object that a
+    # source scene never showed beside the others enters through its own tokens (docs/policy.md)
+    state_tokenizer: str = "mlp"
+    state_groups: tuple[tuple[int, ...], ...] = ()  # indices into `state` per group; filled at pretraining
     d_model: int = 128
     depth: int = 2  # encoder blocks = decoder blocks
     heads: int = 4
@@ -99,6 +110,15 @@ class ModelConfig(_Config):
             raise AlterError(f"model.obs_keys = {list(self.obs_keys)}: choose from {', '.join(OBS_KEYS)}")
         if self.obs_norm not in OBS_NORMS:
             raise AlterError(f"model.obs_norm = {self.obs_norm!r}: choose from {', '.join(OBS_NORMS)}")
+        if self.state_tokenizer not in STATE_TOKENIZERS:
+            raise AlterError(
+                f"model.state_tokenizer = {self.state_tokenizer!r}: choose from {', '.join(STATE_TOKENIZERS)}"
+            )
+        if self.state_groups and self.state_tokens % len(self.state_groups):
+            raise AlterError(
+                f"model.state_tokens = {self.state_tokens} is not divisible by the {len(self.state_groups)} "
+                "object groups of model.state_tokenizer = objects"
+            )
         if self.d_model % self.heads:
             raise AlterError(f"model.d_model = {self.d_model} is not divisible by model.heads = {self.heads}")
 

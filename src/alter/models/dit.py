@@ -26,6 +26,7 @@ from torch import Tensor, nn
 
 from alter.models.config import ModelConfig
 from alter.models.encoders import (
+    GroupedStateTokenizer,
     ProprioTokenizer,
     ResNet18GroupNorm,
     StateTokenizer,
@@ -226,8 +227,15 @@ class ObservationTokenizer(nn.Module):
             n_tokens += image_tokens(config.image_size)
         if "state" in self.obs_keys:
             self.state_with_proprio = config.state_with_proprio and "proprio" in self.obs_keys
-            state_in = config.state_dim + (config.proprio_dim if self.state_with_proprio else 0)
-            self.state_tokenizer = StateTokenizer(state_in, d, config.state_tokens)
+            shared = config.proprio_dim if self.state_with_proprio else 0
+            if config.state_tokenizer == "objects":
+                if not config.state_groups:
+                    raise ValueError("model.state_tokenizer = objects needs model.state_groups (filled at pretraining)")
+                self.state_tokenizer = GroupedStateTokenizer(
+                    config.state_dim, config.state_groups, shared, d, config.state_tokens
+                )
+            else:
+                self.state_tokenizer = StateTokenizer(config.state_dim + shared, d, config.state_tokens)
             n_tokens += config.state_tokens
         if "proprio" in self.obs_keys:
             self.proprio_tokenizer = ProprioTokenizer(config.proprio_dim, d)

@@ -127,6 +127,28 @@ class StateTokenizer(nn.Module):
         return self.mlp(state).reshape(state.shape[0], self.n_tokens, self.d_model)
 
 
+class GroupedStateTokenizer(nn.Module):
+    """state (B, S) -> (B, n_tokens, d): one StateTokenizer per object group, on that group's entries of
+    `state` (`groups`: index tuples) followed by the last `shared` entries (proprio, when the state
+    tokeniser reads it), n_tokens / len(groups) tokens each, in group order. An object group that is
+    all zeros (absent) gives a token that depends on `shared` only."""
+
+    def __init__(self, state_dim: int, groups: tuple[tuple[int, ...], ...], shared: int, d_model: int, n_tokens: int):
+        super().__init__()
+        if not groups or n_tokens % len(groups):
+            raise ValueError(f"{n_tokens} tokens cannot be split over {len(groups)} object groups")
+        shared_index = list(range(state_dim, state_dim + shared))
+        for i, group in enumerate(groups):
+            self.register_buffer(f"index{i}", torch.tensor([*group, *shared_index]), persistent=False)
+        self.groups = nn.ModuleList(
+            StateTokenizer(len(group) + shared, d_model, n_tokens // len(groups)) for group in groups
+        )
+
+    def forward(self, state: Tensor) -> Tensor:
+        parts = [mlp(state[:, getattr(self, f"index{i}")]) for i, mlp in enumerate(self.groups)]
+        return torch.cat(parts, dim=1)
+
+
 class ProprioTokenizer(nn.Module):
     """proprio (B, P) -> one token (B, 1, d): Linear(P, d)."""
 
