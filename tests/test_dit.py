@@ -3,8 +3,8 @@
 import pytest
 import torch
 
-from alter.models import edm
 from alter.errors import AlterError
+from alter.models import edm
 from alter.models.config import ModelConfig, get_scale
 from alter.models.dit import DiT, parameter_breakdown
 from alter.models.encoders import ResNet18GroupNorm, random_resized_crop
@@ -190,7 +190,7 @@ def test_objects_tokenizer_keeps_each_group_in_its_own_tokens():
     assert not torch.allclose(a[:, :1], c[:, :1]) and not torch.allclose(a[:, 1:2], c[:, 1:2])
     with pytest.raises(AlterError, match="not divisible by the 3 object groups"):
         dataclasses.replace(config, state_groups=((0,), (1,), (2, 3, 4)))
-    with pytest.raises(AlterError, match="state_tokenizer = 'cnn': choose from mlp, objects"):
+    with pytest.raises(AlterError, match=r"state_tokenizer = 'cnn': choose from mlp, objects"):
         dataclasses.replace(config, state_tokenizer="cnn")
     with pytest.raises(ValueError, match="needs model.state_groups"):
         DiT(dataclasses.replace(config, state_groups=()))

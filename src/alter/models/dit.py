@@ -230,7 +230,9 @@ class ObservationTokenizer(nn.Module):
             shared = config.proprio_dim if self.state_with_proprio else 0
             if config.state_tokenizer == "objects":
                 if not config.state_groups:
-                    raise ValueError("model.state_tokenizer = objects needs model.state_groups (filled at pretraining)")
+                    raise ValueError(
+                        "model.state_tokenizer = objects needs model.state_groups (filled at pretraining)"
+                    )
                 self.state_tokenizer = GroupedStateTokenizer(
                     config.state_dim, config.state_groups, shared, d, config.state_tokens
                 )

@@ -133,7 +133,9 @@ class GroupedStateTokenizer(nn.Module):
     tokeniser reads it), n_tokens / len(groups) tokens each, in group order. An object group that is
     all zeros (absent) gives a token that depends on `shared` only."""
 
-    def __init__(self, state_dim: int, groups: tuple[tuple[int, ...], ...], shared: int, d_model: int, n_tokens: int):
+    def __init__(
+        self, state_dim: int, groups: tuple[tuple[int, ...], ...], shared: int, d_model: int, n_tokens: int
+    ):
         super().__init__()
         if not groups or n_tokens % len(groups):
             raise ValueError(f"{n_tokens} tokens cannot be split over {len(groups)} object groups")
