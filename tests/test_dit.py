@@ -192,7 +192,7 @@ def test_objects_tokenizer_keeps_each_group_in_its_own_tokens():
         dataclasses.replace(config, state_groups=((0,), (1,), (2, 3, 4)))
     with pytest.raises(AlterError, match=r"state_tokenizer = 'cnn': choose from mlp, objects"):
         dataclasses.replace(config, state_tokenizer="cnn")
-    with pytest.raises(ValueError, match="needs model.state_groups"):
+    with pytest.raises(ValueError, match=r"needs model\.state_groups"):
         DiT(dataclasses.replace(config, state_groups=()))
 
 
