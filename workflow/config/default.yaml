@@ -25,6 +25,7 @@ model:  # low-dimensional `state` view + proprioception, a small DiT trunk (1.36
   obs_norm: range  # state and proprio onto [-1, 1] by the source data's min-max, not z-scored (docs/policy.md)
   state_tokens: 4
   state_with_proprio: true
+  state_tokenizer: objects  # one MLP per object group (the tray's, the sponge's), 2 tokens each (docs/policy.md)
   cross_attention: true
   d_model: 128
   depth: 2
