@@ -21,9 +21,12 @@ def test_expert_episode_succeeds(task, mode):
     try:
         ep = run_episode(env, seed=100 + mode, mode=mode)
         assert ep.success, f"{task} mode {mode} failed after {ep.length} steps"
-        # a successful episode reaches every sub-goal and milestone of its task
+        # a successful episode reaches every sub-goal and milestone of its task, and no arm of the
+        # two-arm task goes to its partner's object
         parts = env.subgoals()
-        assert all(v for v in parts.values() if isinstance(v, bool)), parts
+        wrong = {"tray_arm_at_sponge", "sponge_arm_at_bar"}
+        assert all(v for k, v in parts.items() if isinstance(v, bool) and k not in wrong), parts
+        assert not any(parts.get(k, False) for k in wrong), parts
         env.reset(seed=100 + mode, mode=mode)  # and at reset none of the milestones
         assert not any(v for k, v in env.subgoals().items() if k.endswith(("_lifted", "_cleared"))), task
         assert ep.length <= MAX_LENGTH[task]

@@ -19,6 +19,7 @@ from alter.models.sizing import (
     head_parameters,
     match_from_scratch,
 )
+from alter.pretrain import with_state_groups
 
 
 @pytest.fixture(autouse=True)
@@ -66,7 +67,8 @@ def test_fs_is_matched_to_base_plus_head_within_0_0013_percent_by_widths_only(si
 
 
 def test_meta_device_counts_are_the_real_modules_counts():
-    default = get_scale("default").model.replace(state_dim=78, proprio_dim=8)
+    halves = (tuple(range(39)), tuple(range(39, 78)))  # the objects tokeniser's groups of a 78-D state
+    default = get_scale("default").model.replace(state_dim=78, proprio_dim=8, state_groups=halves)
     for model in (default, get_scale("smoke").model.replace(state_dim=78, proprio_dim=8)):
         for size in ("XS", "L"):
             head = head_config(model, size)
@@ -79,7 +81,7 @@ def test_meta_device_counts_are_the_real_modules_counts():
 
 
 def test_smaller_scales_keep_the_papers_trainable_fractions():
-    default = get_scale("default").model.replace(state_dim=103, proprio_dim=8)
+    default = with_state_groups(get_scale("default").model.replace(state_dim=103, proprio_dim=8))
     heads = [head_config(default, size) for size in SIZES]
     assert [(h.d_model, h.depth) for h in heads] == [(16, 3), (32, 4), (48, 4), (64, 5)]
     base = base_parameters(default)

@@ -111,7 +111,22 @@ def scale_model(scale: str, state_dim: int | None = None, proprio_dim: int | Non
 
         env_dims = {"state_dim": STATE_DIM, "proprio_dim": PROPRIO_DIM}
         model = model.replace(**{k: env_dims[k] for k in needs if needs[k] and getattr(model, k) == 0})
-    return model
+    return with_state_groups(model)
+
+
+def with_state_groups(model: ModelConfig) -> ModelConfig:
+    """`model` with the object groups of alter.envs' state layout filled in, where its state tokeniser
+    is `objects` and they are not set yet (one clear error for a state of another length)."""
+    if "state" not in model.obs_keys or model.state_tokenizer != "objects" or model.state_groups:
+        return model
+    from alter.envs.observations import STATE_DIM, object_groups
+
+    if model.state_dim != STATE_DIM:
+        raise AlterError(
+            f"model.state_tokenizer = objects needs the {STATE_DIM}-D state layout of alter.envs; "
+            f"the data's state has {model.state_dim} entries (set model.state_tokenizer: mlp)"
+        )
+    return model.replace(state_groups=object_groups())
 
 
 def build_policy(
@@ -120,16 +135,7 @@ def build_policy(
     """A fresh policy sized to the data (state/proprio/image dims) with normalisers fitted on it."""
     from alter.data.sampler import normalisers_from
 
-    model = model.replace(**(data_dims or {}))
-    if "state" in model.obs_keys and model.state_tokenizer == "objects" and not model.state_groups:
-        from alter.envs.observations import STATE_DIM, object_groups
-
-        if model.state_dim != STATE_DIM:
-            raise AlterError(
-                f"model.state_tokenizer = objects needs the {STATE_DIM}-D state layout of alter.envs; "
-                f"the data's state has {model.state_dim} entries"
-            )
-        model = model.replace(state_groups=object_groups())
+    model = with_state_groups(model.replace(**(data_dims or {})))
     policy = DiffusionPolicy(model, sampling)
     for key, normaliser in normalisers_from(sampler, model.obs_norm).items():
         if key in policy.normalisers:

@@ -22,7 +22,6 @@ model:  # base denoiser: 32 x 32 images (1 image token) + state + proprio, a tin
   image_size: 32
   resnet_width: 16
   state_tokens: 2
-  state_tokenizer: objects  # as the default scale: one token per object group
   d_model: 32
   depth: 1
   heads: 2
