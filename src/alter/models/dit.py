@@ -229,10 +229,6 @@ class ObservationTokenizer(nn.Module):
             self.state_with_proprio = config.state_with_proprio and "proprio" in self.obs_keys
             shared = config.proprio_dim if self.state_with_proprio else 0
             if config.state_tokenizer == "objects":
-                if not config.state_groups:
-                    raise ValueError(
-                        "model.state_tokenizer = objects needs model.state_groups (filled at pretraining)"
-                    )
                 self.state_tokenizer = GroupedStateTokenizer(
                     config.state_dim, config.state_groups, shared, d, config.state_tokens
                 )

@@ -137,8 +137,10 @@ class GroupedStateTokenizer(nn.Module):
         self, state_dim: int, groups: tuple[tuple[int, ...], ...], shared: int, d_model: int, n_tokens: int
     ):
         super().__init__()
-        if not groups or n_tokens % len(groups):
-            raise ValueError(f"{n_tokens} tokens cannot be split over {len(groups)} object groups")
+        if not groups:  # ModelConfig checks that n_tokens divides over them
+            raise ValueError(
+                "model.state_tokenizer = objects needs model.state_groups (filled at pretraining)"
+            )
         shared_index = list(range(state_dim, state_dim + shared))
         for i, group in enumerate(groups):
             self.register_buffer(f"index{i}", torch.tensor([*group, *shared_index]), persistent=False)
