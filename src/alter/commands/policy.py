@@ -283,10 +283,8 @@ def bench_loss(args: argparse.Namespace) -> int:
     return 0
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:
-    from alter.config import SCALES
-
-    scales = list(SCALES)
+def _add_params_parser(subparsers: argparse._SubParsersAction, scales: list[str]) -> None:
+    """`alter params`: the parameter counts of a scale's base, its heads and the matched FS networks."""
     parser = subparsers.add_parser(
         "params",
         help="parameter counts: base, coordination heads, matched FS (JSON)",
@@ -302,6 +300,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.set_defaults(func=params)
 
+
+def _add_pretrain_parser(subparsers: argparse._SubParsersAction) -> None:
+    """`alter pretrain`: train the base diffusion policy on single-arm demos."""
     parser = subparsers.add_parser(
         "pretrain",
         help="train the base diffusion policy on single-arm demos",
@@ -319,6 +320,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add_restart_flag(parser)
     parser.set_defaults(func=pretrain)
 
+
+def _add_evaluate_parser(subparsers: argparse._SubParsersAction) -> None:
+    """`alter evaluate`: run an evaluation panel of a policy."""
     parser = subparsers.add_parser(
         "evaluate",
         help="run an evaluation panel of a policy (JSON)",
@@ -375,7 +379,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.set_defaults(func=evaluate)
 
-    bench = bench_group(subparsers)
+
+def _add_bench_caps_parser(bench: argparse._SubParsersAction) -> None:
+    """`alter bench caps`: success against the episode cap, from panels run at a long cap."""
     parser = bench.add_parser(
         "caps",
         help="success against the episode cap, from panels run at a long cap",
@@ -390,6 +396,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--out", default="results/bench/caps.json")
     parser.set_defaults(func=bench_caps)
 
+
+def _add_bench_loss_parser(bench: argparse._SubParsersAction) -> None:
+    """`alter bench loss`: the denoising loss of policies on an episode file's rows."""
     parser = bench.add_parser(
         "loss",
         help="the denoising objective of policies on an episode file's rows (training fit, held-out demos)",
@@ -417,6 +426,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--out", default="results/bench/loss.json")
     parser.set_defaults(func=bench_loss)
 
+
+def _add_bench_policy_parser(bench: argparse._SubParsersAction, scales: list[str]) -> None:
+    """`alter bench policy`: training samples/s and inference ms of the diffusion policy."""
     parser = bench.add_parser(
         "policy",
         help="training samples/s and inference ms of the diffusion policy",
@@ -435,3 +447,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="also time ALTER with a coordination head of these sizes (none: base only)",
     )  # fmt: skip
     parser.set_defaults(func=bench_policy)
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    from alter.config import SCALES
+
+    scales = list(SCALES)
+    _add_params_parser(subparsers, scales)
+    _add_pretrain_parser(subparsers)
+    _add_evaluate_parser(subparsers)
+    bench = bench_group(subparsers)
+    _add_bench_caps_parser(bench)
+    _add_bench_loss_parser(bench)
+    _add_bench_policy_parser(bench, scales)
