@@ -126,10 +126,8 @@ def _add_threads(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:
-    from alter.config import SCALES
-
-    bench = bench_group(subparsers)
+def _add_episode_ends_parser(bench: argparse._SubParsersAction) -> None:
+    """`alter bench episode-ends`: how a policy's (or the expert's) source-task episodes end."""
     parser = bench.add_parser(
         "episode-ends",
         help="how a policy's (or the expert's) source-task episodes end: final pose, sub-goal steps",
@@ -153,6 +151,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--out", help="the JSON to write (default: results/bench/episode_ends_TASK.json)")
     parser.set_defaults(func=bench_ends)
 
+
+def _add_plan_consistency_parser(bench: argparse._SubParsersAction) -> None:
+    """`alter bench plan-consistency`: executed actions in a policy's rollouts against its fresh plans."""
     parser = bench.add_parser(
         "plan-consistency",
         help="a policy's executed actions in its rollouts against its own fresh plans",
@@ -171,6 +172,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--out", default="results/bench/plan_consistency.json")
     parser.set_defaults(func=bench_plans)
 
+
+def _add_denoiser_fit_parser(bench: argparse._SubParsersAction) -> None:
+    """`alter bench denoiser-fit`: one-step denoising against sampled-chunk error."""
     parser = bench.add_parser(
         "denoiser-fit",
         help="does a policy use its observation? one-step denoising vs sampled-chunk error",
@@ -186,6 +190,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--out", default="results/bench/denoiser_fit.json")
     parser.set_defaults(func=bench_denoiser)
 
+
+def _add_action_noise_parser(bench: argparse._SubParsersAction) -> None:
+    """`alter bench action-noise`: expert episodes under Gaussian action noise."""
     parser = bench.add_parser(
         "action-noise",
         help="how precise must a policy be? expert episodes under Gaussian action noise",
@@ -207,6 +214,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--out", default="results/bench/action_noise.json")
     parser.set_defaults(func=bench_noise)
 
+
+def _add_eval_scaling_parser(bench: argparse._SubParsersAction) -> None:
+    """`alter bench eval-scaling`: a panel's wall time against workers, batched episodes and jobs."""
     parser = bench.add_parser(
         "eval-scaling",
         help="wall time of an evaluation panel against worker processes, batched episodes and jobs",
@@ -225,6 +235,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--out", default="results/bench/eval_scaling.json")
     parser.set_defaults(func=bench_eval_scaling)
 
+
+def _add_panel_profile_parser(bench: argparse._SubParsersAction) -> None:
+    """`alter bench panel-profile`: where an evaluation panel's wall time goes."""
     parser = bench.add_parser(
         "panel-profile",
         help="where an evaluation panel's wall time goes: the policy's act calls, the env's steps, the rest",
@@ -237,6 +250,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--batch-episodes", type=int, default=16, help="episodes in lockstep")
     parser.add_argument("--out", default="results/bench/panel_profile.json")
     parser.set_defaults(func=bench_panel_profile)
+
+
+def _add_gpu_estimate_parser(bench: argparse._SubParsersAction) -> None:
+    """`alter bench gpu-estimate`: GPU-hours of a scale's training, from counted FLOPs."""
+    from alter.config import SCALES
 
     parser = bench.add_parser(
         "gpu-estimate",
@@ -254,3 +272,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     _add_threads(parser)
     parser.add_argument("--out", default="results/bench/gpu_estimate.json")
     parser.set_defaults(func=bench_gpu)
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    bench = bench_group(subparsers)
+    _add_episode_ends_parser(bench)
+    _add_plan_consistency_parser(bench)
+    _add_denoiser_fit_parser(bench)
+    _add_action_noise_parser(bench)
+    _add_eval_scaling_parser(bench)
+    _add_panel_profile_parser(bench)
+    _add_gpu_estimate_parser(bench)
