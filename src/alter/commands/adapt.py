@@ -12,7 +12,21 @@ import argparse
 import json
 import sys
 
-from alter.commands import ROBOT, fill_from_scale
+from alter.commands import (
+    COLLAB_TASK,
+    METHOD_NAMES,
+    PRIMARY_SIZE,
+    ROBOT,
+    ROBOTS,
+    SIZES,
+    SOURCE_TASKS,
+    TASKS,
+    add_protocol_scale,
+    add_restart_flag,
+    add_scale_arguments,
+    bench_group,
+    fill_from_scale,
+)
 
 
 def adapt(args: argparse.Namespace) -> int:
@@ -150,23 +164,8 @@ def bench_adapt(args: argparse.Namespace) -> int:
     return 0
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:
-    from alter.commands import (
-        COLLAB_TASK,
-        METHOD_NAMES,
-        PRIMARY_SIZE,
-        ROBOT,
-        ROBOTS,
-        SIZES,
-        SOURCE_TASKS,
-        TASKS,
-        add_protocol_scale,
-        add_restart_flag,
-        add_scale_arguments,
-        bench_group,
-    )
-    from alter.config import SCALES
-
+def _add_adapt_parser(subparsers: argparse._SubParsersAction) -> None:
+    """`alter adapt`: train ALTER's coordination head or a baseline on a budget of two-arm demos."""
     parser = subparsers.add_parser(
         "adapt",
         help="train ALTER's coordination head or a baseline on a budget",
@@ -197,6 +196,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add_restart_flag(parser)
     parser.set_defaults(func=adapt)
 
+
+def _add_distill_parser(subparsers: argparse._SubParsersAction) -> None:
+    """`alter distill`: policy-distilled replay, rollouts of the frozen base."""
     parser = subparsers.add_parser(
         "distill",
         help="policy-distilled replay: rollouts of the frozen base -> HDF5",
@@ -230,6 +232,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--max-steps", type=int, help="episode cap (default: the env's)")
     parser.set_defaults(func=distill)
 
+
+def _add_select_parser(subparsers: argparse._SubParsersAction) -> None:
+    """`alter select`: evaluate every EMA checkpoint of a run and pick the best."""
     parser = subparsers.add_parser(
         "select",
         help="evaluate every EMA checkpoint of a run, pick the best (JSON)",
@@ -255,7 +260,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.set_defaults(func=select)
 
-    bench = bench_group(subparsers)
+
+def _add_bench_adapt_parser(bench: argparse._SubParsersAction) -> None:
+    """`alter bench adapt`: training samples/s of each adaptation method."""
+    from alter.config import SCALES
+
     parser = bench.add_parser(
         "adapt",
         help="training samples/s of each adaptation method (JSON)",
@@ -271,3 +280,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--threads", type=int, default=2, help="torch threads")
     parser.add_argument("--out", default="results/bench/adapt.json")
     parser.set_defaults(func=bench_adapt)
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    _add_adapt_parser(subparsers)
+    _add_distill_parser(subparsers)
+    _add_select_parser(subparsers)
+    bench = bench_group(subparsers)
+    _add_bench_adapt_parser(bench)
