@@ -197,7 +197,8 @@ def bench_sim(args: argparse.Namespace) -> int:
     return 0
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:
+def _add_demos_parser(subparsers: argparse._SubParsersAction) -> None:
+    """`alter demos`: scripted-expert demonstrations into an HDF5 episode file."""
     parser = subparsers.add_parser(
         "demos",
         help="scripted expert demonstrations -> HDF5 (successful episodes only)",
@@ -251,6 +252,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.set_defaults(func=demos)
 
+
+def _add_experts_parser(subparsers: argparse._SubParsersAction) -> None:
+    """`alter experts`: a task's scripted-expert success rate and episode length per mode."""
     parser = subparsers.add_parser(
         "experts",
         help="scripted-expert success rate and episode length per mode (JSON)",
@@ -265,6 +269,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--out", default=None, help="also write the JSON here")
     parser.set_defaults(func=experts)
 
+
+def _add_video_parser(subparsers: argparse._SubParsersAction) -> None:
+    """`alter video`: replay a stored episode, both shoulder views beside a front view."""
     parser = subparsers.add_parser(
         "video",
         help="replay a stored episode: both shoulder views + a front view",
@@ -278,7 +285,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--every", type=int, default=1, help="keep every n-th step")
     parser.set_defaults(func=video)
 
-    bench = bench_group(subparsers)
+
+def _add_bench_sim_parser(bench: argparse._SubParsersAction) -> None:
+    """`alter bench sim`: env steps/s, render and reset times and the physics bound."""
     parser = bench.add_parser(
         "sim",
         help="env steps/s, render ms/frame, reset ms, physics bound (JSON)",
@@ -296,3 +305,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="also write one sample PNG per task and camera here, and stock / full-mesh / low-poly frames",
     )
     parser.set_defaults(func=bench_sim)
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    _add_demos_parser(subparsers)
+    _add_experts_parser(subparsers)
+    _add_video_parser(subparsers)
+    bench = bench_group(subparsers)
+    _add_bench_sim_parser(bench)
