@@ -243,6 +243,111 @@ def clear_run(out: Path) -> None:
             file.unlink()
 
 
+def _run_hash(config: TrainConfig, checkpoint_config: dict[str, Any], seed: int) -> str:
+    """The hash of what changes a run's numbers: a resume state of another hash is another run's."""
+    # steps / log_every / checkpoint_every may change between a run and its resume
+    # (a cosine schedule depends on steps, so then steps stays in)
+    volatile = ("log_every", "checkpoint_every") + (("steps",) if config.lr_schedule == "constant" else ())
+    math_config = {k: v for k, v in config.to_dict().items() if k not in volatile}
+    return config_hash({"train": math_config, "checkpoint": checkpoint_config, "seed": seed})
+
+
+def _set_trainable(model: nn.Module, trainable: Iterable[nn.Parameter] | None) -> list[nn.Parameter]:
+    """The parameters AdamW updates (default: all with requires_grad); every other one is frozen."""
+    trainable = (
+        list(trainable) if trainable is not None else [p for p in model.parameters() if p.requires_grad]
+    )
+    trainable_ids = {id(p) for p in trainable}
+    for p in model.parameters():
+        p.requires_grad_(id(p) in trainable_ids)
+    return trainable
+
+
+def _finished_result(summary_path: Path, step: int, ema: nn.Module, resumed_from: int) -> TrainResult:
+    """The TrainResult of a run that had already finished, from its train.json."""
+    summary = read_json(summary_path)
+    return TrainResult(
+        step, ema, summary["final_loss"], summary["samples_per_s"], resumed_from,
+        summary.get("data_wait_s", 0.0), summary.get("wall_time_s", 0.0),
+    )  # fmt: skip
+
+
+def _training_step(
+    model: nn.Module,
+    ema: nn.Module,
+    optimizer: torch.optim.Optimizer,
+    trainable: list[nn.Parameter],
+    loss_fn: LossFn,
+    batch: dict[str, Tensor],
+    config: TrainConfig,
+    seed: int,
+    step: int,
+) -> tuple[Tensor, Tensor]:
+    """One optimiser step (0-based `step`) on `batch`, gradients clipped, then the EMA update:
+    (loss, gradient norm before clipping)."""
+    loss = loss_fn(model, batch, step_generator(seed, step))
+    optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    grad_norm = torch.nn.utils.clip_grad_norm_(trainable, config.grad_clip)
+    for group in optimizer.param_groups:
+        group["lr"] = lr_at(step, config)
+    optimizer.step()
+    update_ema(ema, model, ema_decay_at(step, config))
+    return loss, grad_norm
+
+
+def _append_loss_row(
+    rows: list[dict[str, float]],
+    window: "_LossWindow",
+    bar,
+    step: int,
+    batch_rows: int,
+    start: float,
+    description: str,
+) -> float:
+    """Close the loss window ending at `step` into a loss.csv row (an AlterError if its loss is not
+    finite), show it on the progress bar; its mean loss."""
+    row = window.row(step, batch_rows, start)
+    loss_value = row["loss"]
+    if not math.isfinite(loss_value):
+        raise AlterError(f"{description}: loss is {loss_value} before step {step}; lower train.lr")
+    rows.append(row)
+    bar.set_postfix(loss=f"{loss_value:.4f}", refresh=False)
+    return loss_value
+
+
+def _save_ema(
+    ema: nn.Module,
+    path: Path,
+    config_json: dict[str, Any],
+    step: int,
+    checkpoint_tensors: Callable[[nn.Module], dict[str, Tensor]] | None,
+) -> None:
+    """Write the EMA weights at `step` (all of them, or what `checkpoint_tensors` picks) to `path`."""
+    save_weights(
+        ema, path, {**config_json, "step": step}, checkpoint_tensors(ema) if checkpoint_tensors else None
+    )
+
+
+def _save_checkpoint(
+    out: Path,
+    step: int,
+    rows: list[dict[str, float]],
+    config_json: dict[str, Any],
+    model: nn.Module,
+    ema: nn.Module,
+    optimizer: torch.optim.Optimizer,
+    run_hash: str,
+    checkpoint_tensors: Callable[[nn.Module], dict[str, Tensor]] | None,
+) -> None:
+    """The checkpoint of `step`: its EMA weights, the loss log so far and the resume state."""
+    _save_ema(ema, out / "checkpoints" / checkpoint_name(step), config_json, step, checkpoint_tensors)
+    # the log before the state: a kill between them leaves rows past the state, which a
+    # resume drops and writes again (the other order would lose the rows of this window)
+    _write_loss_rows(out / "loss.csv", rows)
+    _save_state(out / STATE_FILE, step, model, ema, optimizer, run_hash)
+
+
 def train(
     model: nn.Module,
     loss_fn: LossFn,
@@ -270,33 +375,19 @@ def train(
     out = Path(out_dir)
     (out / "checkpoints").mkdir(parents=True, exist_ok=True)
     checkpoint_config = dict(checkpoint_config or {})
-    # what changes the numbers; steps / log_every / checkpoint_every may change between a run and its resume
-    # (a cosine schedule depends on steps, so then steps stays in)
-    volatile = ("log_every", "checkpoint_every") + (("steps",) if config.lr_schedule == "constant" else ())
-    math_config = {k: v for k, v in config.to_dict().items() if k not in volatile}
-    run_hash = config_hash({"train": math_config, "checkpoint": checkpoint_config, "seed": seed})
+    run_hash = _run_hash(config, checkpoint_config, seed)
     model.to(device)
-    trainable = (
-        list(trainable) if trainable is not None else [p for p in model.parameters() if p.requires_grad]
-    )
-    trainable_ids = {id(p) for p in trainable}
-    for p in model.parameters():
-        p.requires_grad_(id(p) in trainable_ids)
+    trainable = _set_trainable(model, trainable)
     optimizer = torch.optim.AdamW(trainable, lr=config.lr, weight_decay=config.weight_decay)
     ema = copy.deepcopy(model).requires_grad_(False)
 
-    state_path = out / STATE_FILE
     step = resumed_from = _resume(out, model, ema, optimizer, device, run_hash, config.steps, restart_changed)
     if step:
         LOG.info("%s: resuming %s at step %d of %d", description, out, step, config.steps)
     rows = _read_loss_log(out / "loss.csv", step)
     summary_path = out / "train.json"
     if step >= config.steps and (out / FINAL_WEIGHTS).exists() and summary_path.exists():
-        summary = read_json(summary_path)
-        return TrainResult(
-            step, ema, summary["final_loss"], summary["samples_per_s"], resumed_from,
-            summary.get("data_wait_s", 0.0), summary.get("wall_time_s", 0.0),
-        )  # fmt: skip
+        return _finished_result(summary_path, step, ema, resumed_from)
 
     config_json = {**checkpoint_config, "train": config.to_dict(), "seed": seed}
     write_json_atomic(out / "config.json", config_json)
@@ -313,48 +404,24 @@ def train(
             batch = to_tensors(upcoming.result(), device)
             data_wait += time.perf_counter() - waited
             upcoming = prefetch.submit(sample_batch, step + 1) if step + 1 < config.steps else None
-            loss = loss_fn(model, batch, step_generator(seed, step))
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            grad_norm = torch.nn.utils.clip_grad_norm_(trainable, config.grad_clip)
-            for group in optimizer.param_groups:
-                group["lr"] = lr_at(step, config)
-            optimizer.step()
-            update_ema(ema, model, ema_decay_at(step, config))
+            loss, grad_norm = _training_step(
+                model, ema, optimizer, trainable, loss_fn, batch, config, seed, step
+            )
             step += 1
             batch_rows = len(next(iter(batch.values())))
             total_samples += batch_rows
             window.add(loss, grad_norm)
             bar.update(1)
             if step % config.log_every == 0 or step == config.steps:
-                row = window.row(step, batch_rows, start)
-                loss_value = row["loss"]
-                if not math.isfinite(loss_value):
-                    raise AlterError(
-                        f"{description}: loss is {loss_value} before step {step}; lower train.lr"
-                    )
-                rows.append(row)
-                bar.set_postfix(loss=f"{loss_value:.4f}", refresh=False)
+                loss_value = _append_loss_row(rows, window, bar, step, batch_rows, start, description)
             if step % config.checkpoint_every == 0 or step == config.steps:
-                save_weights(
-                    ema,
-                    out / "checkpoints" / checkpoint_name(step),
-                    {**config_json, "step": step},
-                    checkpoint_tensors(ema) if checkpoint_tensors else None,
+                _save_checkpoint(
+                    out, step, rows, config_json, model, ema, optimizer, run_hash, checkpoint_tensors
                 )
-                # the log before the state: a kill between them leaves rows past the state, which a
-                # resume drops and writes again (the other order would lose the rows of this window)
-                _write_loss_rows(out / "loss.csv", rows)
-                _save_state(state_path, step, model, ema, optimizer, run_hash)
     bar.close()
     elapsed = time.perf_counter() - start
     samples_per_s = total_samples / elapsed if elapsed > 0 and total_samples else 0.0
-    save_weights(
-        ema,
-        out / FINAL_WEIGHTS,
-        {**config_json, "step": step},
-        checkpoint_tensors(ema) if checkpoint_tensors else None,
-    )
+    _save_ema(ema, out / FINAL_WEIGHTS, config_json, step, checkpoint_tensors)
     result = TrainResult(step, ema, loss_value, samples_per_s, resumed_from, data_wait, elapsed)
     _write_summary(summary_path, result, run_hash, model, trainable)
     LOG.info("%s: %d steps in %.1f s, %.1f %% of it waiting for data", description, step - resumed_from,
