@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from alter.io import with_checksum
+from alter.io import with_checksum, write_json_atomic
 from alter.logs import progress as progress_bar
 from alter.metrics import subgoal_summary
 from alter.models.config import EvalConfig
@@ -135,8 +135,7 @@ def evaluate_panel(
     they read one, without the partner's objects (`run_episodes`): the diagnostic of the frozen skills
     when nothing new is in view. It runs like `expert_agents` and is recorded the same way.
     """
-    from alter.io import write_json_atomic
-    from alter.provenance import config_hash, package_versions
+    from alter.provenance import config_hash
 
     expert_agents, hide_partner = _diagnostic_agents(
         task, n_episodes, workers, batch_episodes, expert_agents, hide_partner
@@ -151,34 +150,17 @@ def evaluate_panel(
     env, modes, env_cap = _panel_env(task, env_kwargs, make_env, workers)
     max_steps = episode_cap(sampling.max_steps, env_cap)
     _check_agents(env, task, expert_agents, hide_partner)
-    jobs = [
-        {**episode, "noise_seed": noise_seed(panel_seed, episode["seed"]), "replan_every": sampling.replan_every,
-         "max_steps": max_steps}
-        for episode in make_panel(n_episodes, panel_seed, modes)
-    ]  # fmt: skip
+    jobs = _panel_jobs(n_episodes, panel_seed, modes, sampling, max_steps)
     described = _panel_identity(
         task, n_episodes, panel_seed, sampling, max_steps, env_kwargs, policy, batch_episodes, expert_agents,
         hide_partner,
     )  # fmt: skip
     panel_hash = config_hash(described)
     policy_sha = policy_weights_sha256(policy_path)
-    # finished episodes go to a journal beside `out`, so a killed panel resumes where it stopped and
-    # no episode is counted twice; the journal is removed once the report is in place
-    journal = EpisodeJournal(out, {"config_hash": panel_hash, "policy_sha256": policy_sha})
-    results, groups = _groups_to_run(jobs, journal.load(), batch_episodes)
+    journal, results, groups = _resume_from_journal(out, panel_hash, policy_sha, jobs, batch_episodes, task)
     resumed = len(results)
-    if resumed:
-        LOG.info(
-            "evaluate %s: resuming with %d of %d episodes from %s", task, resumed, len(jobs), journal.path
-        )
     bar = progress_bar(n_episodes, f"evaluate {task}", "episode", initial=resumed, disable=not progress)
-
-    def finished(result: dict[str, Any]) -> None:
-        results.append(result)
-        journal.append(result)
-        bar.set_postfix(success=sum(r["success"] for r in results), refresh=False)
-        bar.update(1)
-
+    finished = _episode_recorder(results, journal, bar)
     if groups:
         _run_groups(
             groups, finished, env, policy, workers=workers, make_env=make_env, load_policy=load_policy, task=task,
@@ -188,9 +170,85 @@ def evaluate_panel(
     elif env is not None:
         env.close()
     bar.close()
+    report = _panel_report(
+        described, results, modes, n_episodes, policy_path, policy_sha, panel_hash, workers, batch_episodes,
+        expert_agents, hide_partner, resumed, start,
+    )  # fmt: skip
+    if out is not None:
+        write_json_atomic(out, report)
+    journal.remove()
+    return report
+
+
+def _panel_jobs(
+    n_episodes: int, panel_seed: int, modes: Sequence[str], sampling: EvalConfig, max_steps: int
+) -> list[dict[str, Any]]:
+    """The panel's episodes (`make_panel`), each with its noise seed, replanning interval and cap."""
+    return [
+        {**episode, "noise_seed": noise_seed(panel_seed, episode["seed"]), "replan_every": sampling.replan_every,
+         "max_steps": max_steps}
+        for episode in make_panel(n_episodes, panel_seed, modes)
+    ]  # fmt: skip
+
+
+def _resume_from_journal(
+    out: str | os.PathLike | None,
+    panel_hash: str,
+    policy_sha: str,
+    jobs: list[dict[str, Any]],
+    batch_episodes: int,
+    task: str,
+) -> tuple[EpisodeJournal, list[dict[str, Any]], list[list[dict[str, Any]]]]:
+    """(the panel's journal, results kept from it, groups of jobs left to run) (`_groups_to_run`),
+    logged when the panel resumes."""
+    # finished episodes go to a journal beside `out`, so a killed panel resumes where it stopped and
+    # no episode is counted twice; the journal is removed once the report is in place
+    journal = EpisodeJournal(out, {"config_hash": panel_hash, "policy_sha256": policy_sha})
+    results, groups = _groups_to_run(jobs, journal.load(), batch_episodes)
+    resumed = len(results)
+    if resumed:
+        LOG.info(
+            "evaluate %s: resuming with %d of %d episodes from %s", task, resumed, len(jobs), journal.path
+        )
+    return journal, results, groups
+
+
+def _episode_recorder(
+    results: list[dict[str, Any]], journal: EpisodeJournal, bar: Any
+) -> Callable[[dict[str, Any]], None]:
+    """The `finished` of `_run_groups`: keep an episode's result, journal it, count it on the progress bar."""
+
+    def finished(result: dict[str, Any]) -> None:
+        results.append(result)
+        journal.append(result)
+        bar.set_postfix(success=sum(r["success"] for r in results), refresh=False)
+        bar.update(1)
+
+    return finished
+
+
+def _panel_report(
+    described: dict[str, Any],
+    results: list[dict[str, Any]],
+    modes: list[str],
+    n_episodes: int,
+    policy_path: str,
+    policy_sha: str,
+    panel_hash: str,
+    workers: int,
+    batch_episodes: int,
+    expert_agents: Sequence[int],
+    hide_partner: Sequence[int],
+    resumed: int,
+    start: float,
+) -> dict[str, Any]:
+    """The panel's JSON: its identity, successes, sub-goals and episodes (sorted), how it ran and its
+    wall time since `start`."""
+    from alter.provenance import package_versions
+
     results.sort(key=lambda r: r["index"])
     successes = sum(r["success"] for r in results)
-    report = {
+    return {
         "subgoals": subgoal_summary(results),
         **{k: described[k] for k in ("task", "episodes", "panel_seed", "eval", "env")},
         "policy_path": policy_path,
@@ -208,10 +266,6 @@ def evaluate_panel(
         "resumed_episodes": resumed,
         "wall_time_s": time.perf_counter() - start,
     }
-    if out is not None:
-        write_json_atomic(out, report)
-    journal.remove()
-    return report
 
 
 def _diagnostic_agents(
