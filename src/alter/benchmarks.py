@@ -29,10 +29,10 @@ from alter.methods import (
 )
 from alter.models import edm
 from alter.models.config import EvalConfig, ModelConfig, TrainConfig, get_scale
-from alter.policy import AdaptedPolicy
+from alter.policy import AdaptedPolicy, DiffusionPolicy
 from alter.pretrain import base_denoising_loss, build_policy, scale_model
 from alter.study import COLLAB_TASK, METHODS, PRIMARY_SIZE
-from alter.train import train
+from alter.train import TrainResult, train
 
 
 def synthetic_streams(model: ModelConfig, episodes: int = 8, length: int = 100, seed: int = 0):
@@ -56,25 +56,24 @@ def synthetic_streams(model: ModelConfig, episodes: int = 8, length: int = 100, 
 BATCHED_CHUNKS = 16  # observations per act() call in the batched latency figure
 
 
-def benchmark_policy(
-    model: ModelConfig,
+def _mean_ms(fn, repeats: int) -> float:
+    """Milliseconds per call of `fn`, the mean of `repeats` calls."""
+    start = time.perf_counter()
+    for _ in range(repeats):
+        fn()
+    return (time.perf_counter() - start) / repeats * 1e3
+
+
+def _time_training(
+    policy: DiffusionPolicy,
+    sampler: ChunkSampler,
     train_config: TrainConfig,
-    sampling: EvalConfig,
     train_steps: int,
     batch_size: int,
-    act_repeats: int = 20,
-    threads: int | None = None,
-    head_sizes: Sequence[str] = (),
-) -> dict[str, Any]:
-    """Training samples/s (the real loop: loss, AdamW, EMA, prefetch) and inference latency on this CPU;
-    with `head_sizes`, ALTER's chunk latency with a head of each size on the same base."""
-    from alter.models.dit import parameter_breakdown
-
-    if threads:
-        torch.set_num_threads(threads)
-    torch.manual_seed(0)
-    sampler = ChunkSampler(synthetic_streams(model), model.horizon)
-    policy = build_policy(model, sampling, sampler)
+    threads: int | None,
+) -> tuple[TrainResult, float]:
+    """Train `policy` with the real loop for train_steps + 3 steps: (its TrainResult, the seconds of
+    steps 1 .. train_steps, from when each step's batch was requested)."""
     config = train_config.replace(
         steps=train_steps + 3, batch_size=batch_size, checkpoint_every=10**9, log_every=1
     )
@@ -96,49 +95,107 @@ def benchmark_policy(
             threads=threads,
         )
     train_seconds = starts[train_steps + 1] - starts[1]  # steps 1 .. train_steps (step 0 warms up)
-    policy.eval()
-    obs = sampler.sample(2, seed=1)
-    single = [{k: obs[k][0] for k in model.obs_keys}]
-    pair = [single[0], {k: obs[k][1] for k in model.obs_keys}]
+    return result, train_seconds
+
+
+def _time_base_inference(
+    policy: DiffusionPolicy,
+    model: ModelConfig,
+    sampling: EvalConfig,
+    single: list[dict[str, Any]],
+    pair: list[dict[str, Any]],
+    crowd: list[dict[str, Any]],
+    act_repeats: int,
+) -> dict[str, Any]:
+    """The base policy's inference latency: encoder, one denoiser call, a chunk for one agent, for
+    two and for BATCHED_CHUNKS at once (milliseconds)."""
     policy.act(single, generator=0)  # warm-up
-
-    def timed(fn, repeats: int) -> float:
-        start = time.perf_counter()
-        for _ in range(repeats):
-            fn()
-        return (time.perf_counter() - start) / repeats * 1e3
-
     with torch.no_grad():
         tensors = policy.stack_observations(single)
         context = policy.network.cache_keys_values(policy.encode(tensors))  # as the sampler calls it
         x = torch.randn(1, model.horizon, model.action_dim)
         sigma = torch.ones(1)
-        encode_ms = timed(lambda: policy.encode(tensors), act_repeats)
-        call_ms = timed(lambda: policy.denoiser(x, sigma, context), act_repeats * 5)
-    chunk_ms = timed(lambda: policy.act(single, generator=0), act_repeats)
-    pair_ms = timed(lambda: policy.act(pair, generator=0), act_repeats)
+        encode_ms = _mean_ms(lambda: policy.encode(tensors), act_repeats)
+        call_ms = _mean_ms(lambda: policy.denoiser(x, sigma, context), act_repeats * 5)
+    chunk_ms = _mean_ms(lambda: policy.act(single, generator=0), act_repeats)
+    pair_ms = _mean_ms(lambda: policy.act(pair, generator=0), act_repeats)
+    crowd_ms = _mean_ms(lambda: policy.act(crowd, generator=0), max(3, act_repeats // 4))
+    return {
+        "sampler": sampling.sampler,
+        "sampler_steps": sampling.steps,
+        "denoiser_calls_per_chunk": edm.denoiser_calls(sampling.sampler, sampling.steps),
+        "encode_ms": encode_ms,
+        "denoiser_call_ms": call_ms,
+        "chunk_ms": chunk_ms,
+        "two_agent_chunks_ms": pair_ms,
+        f"chunks_x{BATCHED_CHUNKS}_ms": crowd_ms,
+    }
+
+
+def _time_alter_head(
+    policy: DiffusionPolicy,
+    model: ModelConfig,
+    sampling: EvalConfig,
+    size: str,
+    single: list[dict[str, Any]],
+    pair: list[dict[str, Any]],
+    crowd: list[dict[str, Any]],
+    base: dict[str, Any],
+    act_repeats: int,
+) -> dict[str, Any]:
+    """ALTER's chunk latency: the same base plus a coordination head of `size`, against the base's
+    latencies `base` (`_time_base_inference`)."""
+    from alter.models.sizing import head_config
+
+    alter_policy = AdaptedPolicy(model, head_config(model, size), sampling)
+    alter_policy.load_state_dict(policy.state_dict(), strict=False)
+    alter_policy.eval()
+    alter_policy.act(single, generator=0)  # warm-up
+    alter_ms = _mean_ms(lambda p=alter_policy: p.act(single, generator=0), act_repeats)
+    alter_pair_ms = _mean_ms(lambda p=alter_policy: p.act(pair, generator=0), act_repeats)
+    alter_crowd_ms = _mean_ms(lambda p=alter_policy: p.act(crowd, generator=0), max(3, act_repeats // 4))
+    return {
+        "trainable_parameters": sum(p.numel() for p in alter_policy.head.parameters()),
+        "chunk_ms": alter_ms,
+        "two_agent_chunks_ms": alter_pair_ms,
+        "chunk_ms_vs_base": alter_ms / base["chunk_ms"],
+        f"chunks_x{BATCHED_CHUNKS}_ms": alter_crowd_ms,
+        f"chunks_x{BATCHED_CHUNKS}_ms_vs_base": alter_crowd_ms / base[f"chunks_x{BATCHED_CHUNKS}_ms"],
+    }
+
+
+def benchmark_policy(
+    model: ModelConfig,
+    train_config: TrainConfig,
+    sampling: EvalConfig,
+    train_steps: int,
+    batch_size: int,
+    act_repeats: int = 20,
+    threads: int | None = None,
+    head_sizes: Sequence[str] = (),
+) -> dict[str, Any]:
+    """Training samples/s (the real loop: loss, AdamW, EMA, prefetch) and inference latency on this CPU;
+    with `head_sizes`, ALTER's chunk latency with a head of each size on the same base."""
+    from alter.models.dit import parameter_breakdown
+
+    if threads:
+        torch.set_num_threads(threads)
+    torch.manual_seed(0)
+    sampler = ChunkSampler(synthetic_streams(model), model.horizon)
+    policy = build_policy(model, sampling, sampler)
+    result, train_seconds = _time_training(policy, sampler, train_config, train_steps, batch_size, threads)
+    policy.eval()
+    obs = sampler.sample(2, seed=1)
+    single = [{k: obs[k][0] for k in model.obs_keys}]
+    pair = [single[0], {k: obs[k][1] for k in model.obs_keys}]
     # many episodes' agents in one call: per-call overheads amortise, FLOPs dominate
     crowd = [single[0]] * BATCHED_CHUNKS
-    crowd_ms = timed(lambda: policy.act(crowd, generator=0), max(3, act_repeats // 4))
+    inference = _time_base_inference(policy, model, sampling, single, pair, crowd, act_repeats)
     adapted = {}
     for size in head_sizes:  # ALTER: the same base plus a coordination head of each size
-        from alter.models.sizing import head_config
-
-        alter_policy = AdaptedPolicy(model, head_config(model, size), sampling)
-        alter_policy.load_state_dict(policy.state_dict(), strict=False)
-        alter_policy.eval()
-        alter_policy.act(single, generator=0)  # warm-up
-        alter_ms = timed(lambda p=alter_policy: p.act(single, generator=0), act_repeats)
-        alter_pair_ms = timed(lambda p=alter_policy: p.act(pair, generator=0), act_repeats)
-        alter_crowd_ms = timed(lambda p=alter_policy: p.act(crowd, generator=0), max(3, act_repeats // 4))
-        adapted[size] = {
-            "trainable_parameters": sum(p.numel() for p in alter_policy.head.parameters()),
-            "chunk_ms": alter_ms,
-            "two_agent_chunks_ms": alter_pair_ms,
-            "chunk_ms_vs_base": alter_ms / chunk_ms,
-            f"chunks_x{BATCHED_CHUNKS}_ms": alter_crowd_ms,
-            f"chunks_x{BATCHED_CHUNKS}_ms_vs_base": alter_crowd_ms / crowd_ms,
-        }
+        adapted[size] = _time_alter_head(
+            policy, model, sampling, size, single, pair, crowd, inference, act_repeats
+        )
     return {
         "parameters": parameter_breakdown(policy.network),
         "train": {
@@ -150,16 +207,7 @@ def benchmark_policy(
             "compute_fraction": 1.0 - result.data_wait_s / result.wall_time_s,
             "data_wait_ms_per_step": 1e3 * result.data_wait_s / (train_steps + 3),
         },
-        "inference": {
-            "sampler": sampling.sampler,
-            "sampler_steps": sampling.steps,
-            "denoiser_calls_per_chunk": edm.denoiser_calls(sampling.sampler, sampling.steps),
-            "encode_ms": encode_ms,
-            "denoiser_call_ms": call_ms,
-            "chunk_ms": chunk_ms,
-            "two_agent_chunks_ms": pair_ms,
-            f"chunks_x{BATCHED_CHUNKS}_ms": crowd_ms,
-        },
+        "inference": inference,
         "alter_inference": adapted,
         "threads": torch.get_num_threads(),
     }
