@@ -15,6 +15,7 @@ import numpy as np
 import torch
 
 from alter.logs import progress as progress_bar
+from alter.models.config import EvalConfig
 from alter.rollout import (
     DEFAULT_ENV_FACTORY,
     WORKER,
@@ -106,13 +107,56 @@ def distill_replay(
     modes, env_cap = list(env.modes), int(env.max_steps)
     cap = episode_cap(sampling.max_steps, env_cap)
     meta = env_metadata(env)
-    jobs = [
+    jobs = _slot_jobs(episodes, modes, seed, max_attempts, keep_failed, fallback_failed, sampling, cap)
+    extra = _replay_attrs(seed, episodes, policy_path, policy, keep_failed, fallback_failed, sampling, cap)
+    per_mode = {m: {"attempts": 0, "successes": 0, "kept": 0, "kept_failed": 0} for m in modes}
+    bar = progress_bar(episodes, f"distill {task}", "episode", disable=not progress)
+    record = _slot_recorder(per_mode, bar, out, max_attempts)
+    start = time.perf_counter()
+    with EpisodeWriter(out, meta, extra) as writer:
+        init_args = (make_env, load_policy, task, env_kwargs, policy_path, sampling, threads_per_worker)
+        _replay_slots(jobs, lambda result: record(result, writer), env, policy, workers, threads_per_worker,
+                      init_args)  # fmt: skip
+        summary = _replay_summary(task, episodes, per_mode, time.perf_counter() - start)
+        writer.extra.update(
+            {"attempts": summary["attempts"], "successes": summary["successes"],
+             "success_rate": summary["success_rate"], "rollout_stats": summary["per_mode"]}
+        )  # fmt: skip
+    bar.close()
+    return summary
+
+
+def _slot_jobs(
+    episodes: int,
+    modes: list[str],
+    seed: int,
+    max_attempts: int,
+    keep_failed: bool,
+    fallback_failed: bool,
+    sampling: EvalConfig,
+    cap: int,
+) -> list[dict[str, Any]]:
+    """The replay's slots (`_distill_slot`'s jobs): slot k runs mode k mod M."""
+    return [
         {"index": k, "mode": modes[k % len(modes)], "seed": seed, "max_attempts": max_attempts,
          "keep_failed": keep_failed, "fallback_failed": fallback_failed,
          "replan_every": sampling.replan_every, "max_steps": cap}
         for k in range(episodes)
     ]  # fmt: skip
-    extra = {
+
+
+def _replay_attrs(
+    seed: int,
+    episodes: int,
+    policy_path: str,
+    policy: Any,
+    keep_failed: bool,
+    fallback_failed: bool,
+    sampling: EvalConfig,
+    cap: int,
+) -> dict[str, Any]:
+    """The replay file's attrs beside the env's metadata: its seed, size, policy and settings."""
+    return {
         "seed": seed,
         "episodes": episodes,
         "source": "policy-distilled replay (alter distill)",
@@ -123,8 +167,15 @@ def distill_replay(
         "fallback_failed": bool(fallback_failed),
         "eval": sampling.to_dict() | {"max_steps": cap},
     }
-    per_mode = {m: {"attempts": 0, "successes": 0, "kept": 0, "kept_failed": 0} for m in modes}
-    bar = progress_bar(episodes, f"distill {task}", "episode", disable=not progress)
+
+
+def _slot_recorder(
+    per_mode: dict[str, dict[str, int]], bar: Any, out: str | os.PathLike, max_attempts: int
+) -> Callable[[dict[str, Any], Any], None]:
+    """`record(result, writer)`: count a slot's attempts per mode and write its kept episode; an
+    AlterError when the slot kept none."""
+    from alter.data.store import EpisodeWriter
+    from alter.errors import AlterError
 
     def record(result: dict[str, Any], writer: EpisodeWriter) -> None:
         stats = per_mode[result["mode"]]
@@ -144,18 +195,7 @@ def distill_replay(
         bar.set_postfix(attempts=sum(s["attempts"] for s in per_mode.values()), refresh=False)
         bar.update(1)
 
-    start = time.perf_counter()
-    with EpisodeWriter(out, meta, extra) as writer:
-        init_args = (make_env, load_policy, task, env_kwargs, policy_path, sampling, threads_per_worker)
-        _replay_slots(jobs, lambda result: record(result, writer), env, policy, workers, threads_per_worker,
-                      init_args)  # fmt: skip
-        summary = _replay_summary(task, episodes, per_mode, time.perf_counter() - start)
-        writer.extra.update(
-            {"attempts": summary["attempts"], "successes": summary["successes"],
-             "success_rate": summary["success_rate"], "rollout_stats": summary["per_mode"]}
-        )  # fmt: skip
-    bar.close()
-    return summary
+    return record
 
 
 def _replay_slots(
