@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from alter.envs import scene
-from alter.experts.motion import CLOSE, OPEN
+from alter.experts.motion import CLOSE, OPEN, ArmScript
 from alter.experts.scripts import SPONGE_CLEAR, make_expert
 from alter.study import COLLAB_TASK, DEMO_MAX_ATTEMPTS
 
@@ -76,6 +76,44 @@ class Episode:
         return len(self.actions)
 
 
+def _with_pose_noise(
+    actions: list[np.ndarray],
+    noise: list[np.ndarray],
+    arms: list[ArmScript],
+    keep: float,
+    rng: np.random.Generator,
+    action_noise: float,
+    precise_noise: float,
+) -> list[np.ndarray]:
+    """`actions` as executed with pose noise: each arm's noise takes one AR(1) step in place,
+    n_t = keep n_(t-1) + sqrt(1 - keep^2) e_t, and is added (times `precise_noise` in a precise phase)."""
+    executed = [a.copy() for a in actions]
+    for a, n, arm in zip(executed, noise, arms, strict=True):
+        n *= keep
+        n += np.sqrt(1.0 - keep**2) * rng.normal(0.0, action_noise, size=6)
+        scale = precise_noise if arm.precise else 1.0
+        a[:6] = np.clip(a[:6] + scale * n, -1.0, 1.0)
+    return executed
+
+
+def _with_false_closes(
+    executed: list[np.ndarray], false_close: list[int], grip_rng: np.random.Generator, gripper_noise: float
+) -> list[np.ndarray]:
+    """`executed` with false gripper closes: an open gripper starts one of 2-6 steps with probability
+    `gripper_noise`; `false_close` (steps left per agent) is updated in place."""
+    executed = [a.copy() for a in executed]
+    for i, a in enumerate(executed):
+        if a[6] != OPEN:
+            false_close[i] = 0
+            continue
+        if false_close[i] == 0 and grip_rng.random() < gripper_noise:
+            false_close[i] = int(grip_rng.integers(2, 7))
+        if false_close[i] > 0:
+            a[6] = CLOSE
+            false_close[i] -= 1
+    return executed
+
+
 def run_episode(
     env,
     seed: int,
@@ -125,23 +163,9 @@ def run_episode(
             ep.states.append(env.flat_state())
         executed = actions
         if action_noise > 0:
-            executed = [a.copy() for a in actions]
-            for a, n, arm in zip(executed, noise, expert.arms, strict=True):
-                n *= keep
-                n += np.sqrt(1.0 - keep**2) * rng.normal(0.0, action_noise, size=6)
-                scale = precise_noise if arm.precise else 1.0
-                a[:6] = np.clip(a[:6] + scale * n, -1.0, 1.0)
+            executed = _with_pose_noise(actions, noise, expert.arms, keep, rng, action_noise, precise_noise)
         if gripper_noise > 0:
-            executed = [a.copy() for a in executed]
-            for i, a in enumerate(executed):
-                if a[6] != OPEN:
-                    false_close[i] = 0
-                    continue
-                if false_close[i] == 0 and grip_rng.random() < gripper_noise:
-                    false_close[i] = int(grip_rng.integers(2, 7))
-                if false_close[i] > 0:
-                    a[6] = CLOSE
-                    false_close[i] -= 1
+            executed = _with_false_closes(executed, false_close, grip_rng, gripper_noise)
         obs, done, info = env.step(executed)
         if timer is not None:
             timer.update(env.env)
