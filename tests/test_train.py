@@ -44,6 +44,7 @@ def test_a_killed_run_resumes_from_its_checkpoint_to_the_same_weights(demos, tmp
     assert whole.step == 14 and whole.resumed_from == 0
     summary = json.loads((tmp_path / "whole" / "train.json").read_text())
     assert 0.0 <= summary["data_wait_s"] <= summary["wall_time_s"]  # the data-loading stall, measured
+    assert summary["device"] == "cpu" and "autocast" not in summary  # where it computed (alter.devices)
     assert summary["compute_fraction"] == pytest.approx(1.0 - summary["data_wait_s"] / summary["wall_time_s"])
 
     import alter.pretrain as pretrain_module

@@ -13,6 +13,7 @@ import os
 import sys
 import traceback
 
+from alter.devices import egl_device_for_process
 from alter.errors import AlterError
 
 COMMAND_MODULES = (
@@ -151,8 +152,10 @@ SPIN_COUNT = 10_000  # OpenMP busy-wait iterations before a thread sleeps (libgo
 
 
 def main(argv: list[str] | None = None) -> int:
-    # Headless rendering: EGL on Mesa's llvmpipe unless the caller chose (osmesa also works).
+    # Headless rendering: EGL on Mesa's llvmpipe unless the caller chose (osmesa also works); on the
+    # GPU a job was given (CUDA_VISIBLE_DEVICES), when it was given one (alter.devices).
     os.environ.setdefault("MUJOCO_GL", "egl")
+    egl_device_for_process()
     parser = build_parser()
     args = parser.parse_args(argv)
     set_omp_wait_policy(getattr(args, "threads", None))

@@ -353,7 +353,7 @@ def adapt(
     steps: int | None = None,
     seed: int = 0,
     threads: int | None = None,
-    device: str = "cpu",
+    device: str | torch.device = "cpu",
     progress: bool = True,
     config: AdaptConfig | None = None,
     restart_changed: bool = False,

@@ -151,7 +151,7 @@ def pretrain_base(
     sampling: EvalConfig,
     seed: int = 0,
     threads: int | None = None,
-    device: str = "cpu",
+    device: str | torch.device = "cpu",
     progress: bool = True,
     scale: str | None = None,
     restart_changed: bool = False,

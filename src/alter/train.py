@@ -45,6 +45,7 @@ import torch
 from torch import Tensor, nn
 
 from alter.checkpoints import FINAL_WEIGHTS, save_weights
+from alter.devices import set_precision, training_autocast, uses_autocast
 from alter.errors import AlterError
 from alter.integrity import nested_sha256
 from alter.io import atomic_path, read_json, write_json_atomic, write_text_atomic
@@ -107,6 +108,22 @@ def step_generator(seed: int, step: int) -> torch.Generator:
 
 def to_tensors(batch: dict[str, Any], device: torch.device | str = "cpu") -> dict[str, Tensor]:
     return {k: (torch.from_numpy(v) if isinstance(v, np.ndarray) else v).to(device) for k, v in batch.items()}
+
+
+def pinned_batch(batch: dict[str, Any]) -> dict[str, Tensor]:
+    """A batch as tensors in page-locked host memory, so that its copy to a GPU can overlap compute
+    (`.to(device, non_blocking=True)`). CUDA only: a CPU-only torch cannot pin memory."""
+    return {
+        k: (torch.from_numpy(v) if isinstance(v, np.ndarray) else v).pin_memory() for k, v in batch.items()
+    }
+
+
+def device_batch(batch: dict[str, Any], device: torch.device) -> dict[str, Tensor]:
+    """The batch on the training device: on the CPU as `to_tensors` always made it; on a GPU from the
+    pinned copy that the prefetch thread made (`pinned_batch`), without blocking the host."""
+    if device.type != "cuda":
+        return to_tensors(batch, device)
+    return {k: v.to(device, non_blocking=True) for k, v in batch.items()}
 
 
 @dataclass
@@ -282,10 +299,13 @@ def _training_step(
     config: TrainConfig,
     seed: int,
     step: int,
+    device: torch.device,
 ) -> tuple[Tensor, Tensor]:
     """One optimiser step (0-based `step`) on `batch`, gradients clipped, then the EMA update:
-    (loss, gradient norm before clipping)."""
-    loss = loss_fn(model, batch, step_generator(seed, step))
+    (loss, gradient norm before clipping). On a CUDA device with train.amp = auto the forward pass and
+    the loss run under bf16 autocast (alter.devices.training_autocast); on the CPU never."""
+    with training_autocast(device, config.amp):
+        loss = loss_fn(model, batch, step_generator(seed, step))
     optimizer.zero_grad(set_to_none=True)
     loss.backward()
     grad_norm = torch.nn.utils.clip_grad_norm_(trainable, config.grad_clip)
@@ -372,6 +392,8 @@ def train(
     """
     if threads:
         torch.set_num_threads(threads)
+    device = torch.device(device)
+    set_precision(device, config.amp)  # TF32 on CUDA unless train.amp = fp32; nothing on the CPU
     out = Path(out_dir)
     (out / "checkpoints").mkdir(parents=True, exist_ok=True)
     checkpoint_config = dict(checkpoint_config or {})
@@ -397,15 +419,17 @@ def train(
     data_wait = 0.0  # seconds blocked on the prefetched batch: the data-loading stall
     loss_value = float(rows[-1]["loss"]) if rows else math.nan
     bar = progress_bar(config.steps, description, "step", initial=step, disable=not progress)
+    # on a GPU the prefetch thread also pins the batch, so its copy overlaps the step before it
+    draw = (lambda k: pinned_batch(sample_batch(k))) if device.type == "cuda" else sample_batch
     with ThreadPoolExecutor(max_workers=1) as prefetch:
-        upcoming = prefetch.submit(sample_batch, step) if step < config.steps else None
+        upcoming = prefetch.submit(draw, step) if step < config.steps else None
         while step < config.steps:
             waited = time.perf_counter()
-            batch = to_tensors(upcoming.result(), device)
+            batch = device_batch(upcoming.result(), device)
             data_wait += time.perf_counter() - waited
-            upcoming = prefetch.submit(sample_batch, step + 1) if step + 1 < config.steps else None
+            upcoming = prefetch.submit(draw, step + 1) if step + 1 < config.steps else None
             loss, grad_norm = _training_step(
-                model, ema, optimizer, trainable, loss_fn, batch, config, seed, step
+                model, ema, optimizer, trainable, loss_fn, batch, config, seed, step, device
             )
             step += 1
             batch_rows = len(next(iter(batch.values())))
@@ -423,7 +447,7 @@ def train(
     samples_per_s = total_samples / elapsed if elapsed > 0 and total_samples else 0.0
     _save_ema(ema, out / FINAL_WEIGHTS, config_json, step, checkpoint_tensors)
     result = TrainResult(step, ema, loss_value, samples_per_s, resumed_from, data_wait, elapsed)
-    _write_summary(summary_path, result, run_hash, model, trainable)
+    _write_summary(summary_path, result, run_hash, model, trainable, _compute_record(device, config.amp))
     LOG.info("%s: %d steps in %.1f s, %.1f %% of it waiting for data", description, step - resumed_from,
              elapsed, 100.0 * data_wait / elapsed if elapsed > 0 else 0.0)  # fmt: skip
     return result
@@ -484,8 +508,21 @@ def _resume(
     return int(state["step"])
 
 
-def _write_summary(path: Path, result: TrainResult, run_hash: str, model: nn.Module, trainable) -> None:
-    """train.json: what the finished run did and how fast (read back when a finished run is asked again)."""
+def _compute_record(device: torch.device, amp: str) -> dict[str, Any]:
+    """Where the run computed, for train.json: the device, the GPU's name, the precision of a step."""
+    record: dict[str, Any] = {"device": str(device)}
+    if device.type == "cuda":
+        record["gpu"] = torch.cuda.get_device_name(device)
+        record["autocast"] = "bf16" if uses_autocast(device, amp) else None
+        record["tf32"] = amp != "fp32"
+    return record
+
+
+def _write_summary(
+    path: Path, result: TrainResult, run_hash: str, model: nn.Module, trainable, compute: dict[str, Any]
+) -> None:
+    """train.json: what the finished run did and how fast (read back when a finished run is asked
+    again), and where it computed (`compute`: _compute_record)."""
     elapsed, data_wait = result.wall_time_s, result.data_wait_s
     write_json_atomic(
         path,
@@ -501,5 +538,6 @@ def _write_summary(path: Path, result: TrainResult, run_hash: str, model: nn.Mod
             "versions": package_versions(),
             "trainable_parameters": sum(p.numel() for p in trainable),
             "total_parameters": sum(p.numel() for p in model.parameters()),
+            **compute,
         },
     )

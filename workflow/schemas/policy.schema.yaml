@@ -60,6 +60,7 @@ $defs:
       random_crop: {description: Random resized crop (area 0.8-1.0) of training images., type: boolean, default: true}
       p_mean: {description: "Training noise levels: ln sigma ~ N(p_mean, p_std^2).", type: number, default: -1.2}
       p_std: {description: See p_mean., type: number, exclusiveMinimum: 0, default: 1.2}
+      amp: {description: "Precision of a training step on a CUDA device (alter.devices) - auto (TF32 matmuls, forward and loss under bf16 autocast where the GPU supports bf16), tf32 (TF32, no autocast) or fp32 (float32 throughout). The CPU always computes in float32.", enum: [auto, tf32, fp32], default: auto}
   eval:
     description: Receding-horizon execution and the ODE sampler, alter.models.config.EvalConfig.
     type: object

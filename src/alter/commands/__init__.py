@@ -85,3 +85,17 @@ def add_scale_arguments(parser: argparse.ArgumentParser) -> None:
         help="dotted changes of the scale's config, e.g. train.lr=0.003 adapt.collab_batch=32 "
         "(recorded in the run's checkpoint config)",
     )
+
+
+def add_device_argument(parser: argparse.ArgumentParser, default: str, what: str) -> None:
+    """`--device auto|cpu|cuda` (alter.devices.resolve_device: auto = cuda where torch sees a GPU)."""
+    from alter.devices import DEVICES, device_choice
+
+    parser.add_argument(
+        "--device",
+        type=device_choice,
+        default=default,
+        metavar="|".join(DEVICES),
+        help=f"where {what} computes: auto = cuda when torch sees a GPU, else cpu; cuda (or cuda:N) "
+        "where there is none is an error (default: %(default)s)",
+    )

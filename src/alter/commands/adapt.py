@@ -21,6 +21,7 @@ from alter.commands import (
     SIZES,
     SOURCE_TASKS,
     TASKS,
+    add_device_argument,
     add_protocol_scale,
     add_restart_flag,
     add_scale_arguments,
@@ -30,10 +31,12 @@ from alter.commands import (
 
 
 def adapt(args: argparse.Namespace) -> int:
+    from alter.devices import resolve_device
     from alter.errors import AlterError
     from alter.methods import adapt as run_adapt
     from alter.methods import get_method
 
+    device = resolve_device(args.device)  # before any work: --device cuda without CUDA fails at once
     if args.steps is not None and args.steps < 1:
         raise AlterError(f"--steps {args.steps}: must be at least 1")
     method = get_method(args.method)
@@ -53,7 +56,7 @@ def adapt(args: argparse.Namespace) -> int:
         steps=args.steps,
         seed=args.seed,
         threads=args.threads,
-        device=args.device,
+        device=device,
         restart_changed=args.restart_changed,
         overrides=args.override,
     )
@@ -192,7 +195,7 @@ def _add_adapt_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--steps", type=int, help="override adapt.steps")
     parser.add_argument("--threads", type=int, default=2, help="torch threads (Snakemake passes {threads})")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--device", default="cpu", help="cpu or cuda")
+    add_device_argument(parser, "auto", "training")
     add_restart_flag(parser)
     parser.set_defaults(func=adapt)
 

@@ -15,6 +15,7 @@ from alter.commands import (
     ROBOTS,
     SIZES,
     TASKS,
+    add_device_argument,
     add_protocol_scale,
     add_restart_flag,
     add_scale_arguments,
@@ -44,10 +45,12 @@ def params(args: argparse.Namespace) -> int:
 
 
 def pretrain(args: argparse.Namespace) -> int:
+    from alter.devices import resolve_device
     from alter.errors import AlterError
     from alter.models.config import get_scale
     from alter.pretrain import pretrain_base
 
+    device = resolve_device(args.device)  # before any work: --device cuda without CUDA fails at once
     scale = get_scale(args.scale, args.override)
     train_config = scale.train
     if args.steps is not None:
@@ -67,7 +70,7 @@ def pretrain(args: argparse.Namespace) -> int:
         scale.eval,
         seed=args.seed,
         threads=args.threads,
-        device=args.device,
+        device=device,
         scale=args.scale,
         restart_changed=args.restart_changed,
         overrides=args.override,
@@ -103,9 +106,13 @@ def resolve_panel(args: argparse.Namespace) -> None:
 
 
 def evaluate(args: argparse.Namespace) -> int:
+    from functools import partial
+
     from alter.checkpoints import load_policy
+    from alter.devices import resolve_device
     from alter.panels import evaluate_panel
 
+    device = resolve_device(args.device)
     resolve_panel(args)
     sampling = load_policy(args.policy).eval_config  # any kind: base, ALTER, FS, FT-mixed, FT-multi
     changes = {
@@ -129,6 +136,8 @@ def evaluate(args: argparse.Namespace) -> int:
         batch_episodes=args.batch_episodes,
         expert_agents=args.expert_agents,
         hide_partner=args.hide_partner_objects,
+        # the policy on the device in this process and in every worker; on the CPU the default loader
+        load_policy=partial(load_policy, device=device) if device.type != "cpu" else None,
     )
     print(f"{args.task}: {report['successes']}/{report['episodes']} successes -> {args.out}")
     parts = report.get("subgoals") or {}
@@ -316,7 +325,7 @@ def _add_pretrain_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--batch-size", type=int, help="override train.batch_size")
     parser.add_argument("--threads", type=int, default=2, help="torch threads (Snakemake passes {threads})")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--device", default="cpu", help="cpu or cuda")
+    add_device_argument(parser, "auto", "training")
     add_restart_flag(parser)
     parser.set_defaults(func=pretrain)
 
@@ -360,6 +369,7 @@ def _add_evaluate_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--replan-every", type=int, help="override eval.replan_every")
     parser.add_argument("--noise-scale", type=float, help="override eval.noise_scale (sampler temperature)")
     parser.add_argument("--max-steps", type=int, help="override the episode cap")
+    add_device_argument(parser, "cpu", "the policy (in this process and in every worker)")
     parser.add_argument(
         "--expert-agents",
         type=int,

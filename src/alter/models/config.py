@@ -21,6 +21,7 @@ OBS_NORMS = ("zscore", "range")  # ModelConfig.obs_norm: how low-dimensional obs
 STATE_TOKENIZERS = ("mlp", "objects")  # ModelConfig.state_tokenizer: one MLP, or one per object group
 SAMPLER_NAMES = ("heun", "euler")
 LR_SCHEDULES = ("constant", "cosine")
+AMP_MODES = ("auto", "tf32", "fp32")  # TrainConfig.amp: the precision of a CUDA step (alter.devices)
 
 
 def _has_type(value: Any, annotation: Any) -> bool:
@@ -142,8 +143,13 @@ class TrainConfig(_Config):
     random_crop: bool = True  # random resized crop (area 0.8-1.0) of images, training only
     p_mean: float = -1.2  # ln sigma ~ N(p_mean, p_std^2)
     p_std: float = 1.2
+    # precision of a CUDA step (alter.devices.AMP_MODES): auto = TF32 + bf16 autocast of the forward
+    # and loss where supported, tf32 = no autocast, fp32 = neither; the CPU always computes in float32
+    amp: str = "auto"
 
     def __post_init__(self) -> None:
+        if self.amp not in AMP_MODES:
+            raise AlterError(f"train.amp = {self.amp!r}: choose from {', '.join(AMP_MODES)}")
         if self.lr_schedule not in LR_SCHEDULES:
             raise AlterError(
                 f"train.lr_schedule = {self.lr_schedule!r}: choose from {', '.join(LR_SCHEDULES)}"
