@@ -21,6 +21,7 @@ stages:
     - src/alter/config.py
     - src/alter/data/__init__.py
     - src/alter/data/store.py
+    - src/alter/devices.py
     - src/alter/envs/__init__.py
     - src/alter/envs/control.py
     - src/alter/envs/meshes.py
@@ -81,6 +82,7 @@ stages:
     - src/alter/config.py
     - src/alter/data/__init__.py
     - src/alter/data/store.py
+    - src/alter/devices.py
     - src/alter/envs/__init__.py
     - src/alter/envs/control.py
     - src/alter/envs/meshes.py
@@ -139,6 +141,7 @@ stages:
     - src/alter/data/__init__.py
     - src/alter/data/sampler.py
     - src/alter/data/store.py
+    - src/alter/devices.py
     - src/alter/envs/__init__.py
     - src/alter/envs/control.py
     - src/alter/envs/meshes.py
@@ -171,6 +174,7 @@ stages:
     - workflow/config/default.yaml:
       - scale
       - seed
+      - device
       - model
       - train
       - eval
@@ -201,6 +205,7 @@ stages:
     - src/alter/data/__init__.py
     - src/alter/data/sampler.py
     - src/alter/data/store.py
+    - src/alter/devices.py
     - src/alter/envs/__init__.py
     - src/alter/envs/control.py
     - src/alter/envs/meshes.py
@@ -271,6 +276,7 @@ stages:
     - src/alter/data/__init__.py
     - src/alter/data/sampler.py
     - src/alter/data/store.py
+    - src/alter/devices.py
     - src/alter/envs/__init__.py
     - src/alter/envs/control.py
     - src/alter/envs/meshes.py
@@ -348,6 +354,7 @@ stages:
     - src/alter/data/__init__.py
     - src/alter/data/sampler.py
     - src/alter/data/store.py
+    - src/alter/devices.py
     - src/alter/envs/__init__.py
     - src/alter/envs/control.py
     - src/alter/envs/meshes.py
@@ -418,6 +425,7 @@ stages:
     - src/alter/data/__init__.py
     - src/alter/data/sampler.py
     - src/alter/data/store.py
+    - src/alter/devices.py
     - src/alter/envs/__init__.py
     - src/alter/envs/control.py
     - src/alter/envs/meshes.py
@@ -452,6 +460,7 @@ stages:
     - workflow/config/default.yaml:
       - scale
       - seed
+      - device
       - adapt.retention_weight
       - adapt.zero_head_inputs
       - adapt.steps
@@ -510,6 +519,7 @@ stages:
     - src/alter/data/__init__.py
     - src/alter/data/sampler.py
     - src/alter/data/store.py
+    - src/alter/devices.py
     - src/alter/envs/__init__.py
     - src/alter/envs/control.py
     - src/alter/envs/meshes.py
@@ -620,6 +630,7 @@ stages:
     - src/alter/data/__init__.py
     - src/alter/data/sampler.py
     - src/alter/data/store.py
+    - src/alter/devices.py
     - src/alter/envs/__init__.py
     - src/alter/envs/control.py
     - src/alter/envs/meshes.py
@@ -713,6 +724,7 @@ stages:
     - src/alter/data/__init__.py
     - src/alter/data/sampler.py
     - src/alter/data/store.py
+    - src/alter/devices.py
     - src/alter/envs/__init__.py
     - src/alter/envs/control.py
     - src/alter/envs/meshes.py
@@ -812,6 +824,7 @@ stages:
     - src/alter/commands/sim.py
     - src/alter/commands/validate.py
     - src/alter/config.py
+    - src/alter/devices.py
     - src/alter/errors.py
     - src/alter/hardware.py
     - src/alter/integrity.py
@@ -891,6 +904,7 @@ stages:
     - src/alter/commands/sim.py
     - src/alter/commands/validate.py
     - src/alter/config.py
+    - src/alter/devices.py
     - src/alter/errors.py
     - src/alter/integrity.py
     - src/alter/io.py
@@ -992,6 +1006,7 @@ stages:
     - src/alter/commands/sim.py
     - src/alter/commands/validate.py
     - src/alter/config.py
+    - src/alter/devices.py
     - src/alter/errors.py
     - src/alter/integrity.py
     - src/alter/io.py
@@ -1078,6 +1093,7 @@ stages:
     - src/alter/commands/sim.py
     - src/alter/commands/validate.py
     - src/alter/config.py
+    - src/alter/devices.py
     - src/alter/errors.py
     - src/alter/integrity.py
     - src/alter/io.py
@@ -1155,6 +1171,7 @@ stages:
     - src/alter/commands/sim.py
     - src/alter/commands/validate.py
     - src/alter/config.py
+    - src/alter/devices.py
     - src/alter/errors.py
     - src/alter/integrity.py
     - src/alter/io.py

@@ -25,12 +25,12 @@ from collections.abc import MutableMapping
 from typing import TYPE_CHECKING
 
 from alter.errors import AlterError
-from alter.models.config import AMP_MODES  # train.amp (TrainConfig.amp), see above
 
 if TYPE_CHECKING:
     import torch
 
 DEVICES = ("auto", "cpu", "cuda")
+AMP_MODES = ("auto", "tf32", "fp32")  # train.amp (alter.models.config.TrainConfig.amp), see above
 
 
 def resolve_device(name: "str | torch.device") -> "torch.device":

@@ -3,6 +3,7 @@
 scale: default
 seed: 0
 threads: 2
+device: cpu
 
 sim:
   robot: Kinova3

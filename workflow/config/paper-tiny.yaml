@@ -7,6 +7,7 @@
 scale: paper-tiny
 seed: 0
 threads: 2  # paper 8: two cores
+device: auto  # as paper.yaml: on a CPU this is cpu
 
 sim:  # the paper's 128 x 128 shoulder cameras and 1,800-step caps (demos stop at success; rollouts use eval.max_steps)
   robot: Kinova3

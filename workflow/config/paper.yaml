@@ -3,6 +3,7 @@
 scale: paper
 seed: 0
 threads: 8
+device: auto  # training on a GPU where there is one (README, "Scaling out")
 
 sim:  # 128 x 128 shoulder cameras; the paper's 1,800-step cap
   robot: Kinova3

@@ -3,6 +3,7 @@
 scale: smoke
 seed: 0
 threads: 2
+device: cpu
 
 sim:  # 32 x 32 images so the RGB path runs in CI; short caps keep failing rollouts short
   robot: Kinova3

@@ -38,6 +38,8 @@ rule adapt:
     conda:
         "../envs/alter.yaml"
     threads: 1
+    resources:
+        gpu=TRAINING_GPUS,
     params:
         base=lambda wildcards, input: os.path.dirname(input.base),
         out=lambda wildcards, output: os.path.dirname(output[0]),
@@ -49,11 +51,13 @@ rule adapt:
         ),
         scale=SCALE,
         seed=config["seed"],
+        device=DEVICE,
         settings=adapt_settings,
     shell:
         "alter adapt --method {wildcards.method} --base {params.base} --collab {input.collab}"
         " --budget {wildcards.budget} {params.replay} {params.size} --scale {params.scale}"
-        " --seed {params.seed} --threads {threads} --restart-changed --out {params.out} > {log} 2>&1"
+        " --seed {params.seed} --threads {threads} --device {params.device} --restart-changed"
+        " --out {params.out} > {log} 2>&1"
 
 
 rule select_checkpoint:

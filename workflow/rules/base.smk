@@ -10,14 +10,18 @@ rule pretrain_base:
     conda:
         "../envs/alter.yaml"
     threads: config["threads"]
+    resources:
+        gpu=TRAINING_GPUS,
     params:
         scale=SCALE,
         seed=config["seed"],
+        device=DEVICE,
         out=lambda wildcards, output: os.path.dirname(output.model),
         settings=settings("model", "train", "eval"),
     shell:
         "alter pretrain --data {input} --scale {params.scale} --seed {params.seed}"
-        " --threads {threads} --restart-changed --out {params.out} > {log} 2>&1"
+        " --threads {threads} --device {params.device} --restart-changed --out {params.out}"
+        " > {log} 2>&1"
 
 
 rule eval_base:

@@ -55,6 +55,13 @@ def panel_param(panel, task=None):
     return options_param(lambda cfg, t: panel_options(cfg, panel, t), task)
 
 
+# The training jobs' device (config `device`, their --device) and the `gpu` resource units each asks
+# for: none on the CPU, so a CPU run schedules as before; one otherwise, so that
+# `--resources gpu=1` (profiles/gpu-workstation) runs them one at a time.
+DEVICE = config["device"]
+TRAINING_GPUS = 0 if DEVICE == "cpu" else 1
+
+
 # Every evaluation panel runs the same command: its policy, task and panel (and the ceiling's
 # partner) name it, and the scale's config gives the rest (alter.config.panel_options).
 EVALUATE = (

@@ -20,6 +20,15 @@ properties:
     type: integer
     minimum: 1
     default: 2
+  device:
+    description: >
+      Where the training jobs (pretrain_base, adapt) compute, passed as their --device
+      (alter.devices.resolve_device); auto = cuda where torch sees a GPU, else cpu. Any other value than
+      cpu makes each training job ask for one unit of the `gpu` resource, so
+      `--resources gpu=1` (profiles/gpu-workstation) runs them one at a time while evaluation jobs use
+      the CPU cores.
+    enum: [auto, cpu, cuda]
+    default: cpu
   model:
     $ref: policy.schema.yaml#/$defs/model
     default: {}

@@ -14,6 +14,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, Self
 
+from alter.devices import AMP_MODES  # TrainConfig.amp: the precision of a CUDA step
 from alter.errors import AlterError
 
 OBS_KEYS = ("rgb", "state", "proprio")
@@ -21,7 +22,6 @@ OBS_NORMS = ("zscore", "range")  # ModelConfig.obs_norm: how low-dimensional obs
 STATE_TOKENIZERS = ("mlp", "objects")  # ModelConfig.state_tokenizer: one MLP, or one per object group
 SAMPLER_NAMES = ("heun", "euler")
 LR_SCHEDULES = ("constant", "cosine")
-AMP_MODES = ("auto", "tf32", "fp32")  # TrainConfig.amp: the precision of a CUDA step (alter.devices)
 
 
 def _has_type(value: Any, annotation: Any) -> bool:
