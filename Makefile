@@ -12,7 +12,7 @@ export PYTHONHASHSEED := 0
 # Rules call `alter`, `snakemake` calls itself: the venv comes first on PATH.
 export PATH := $(abspath $(BIN)):$(PATH)
 
-.PHONY: setup reproduce test lint pytest smoke workflow-check notebooks report test-slow test-slurm lock dag dvc-yaml pull
+.PHONY: setup reproduce test lint pytest smoke workflow-check notebooks report test-slow test-slurm gpu-check lock dag dvc-yaml pull
 
 setup: $(STAMP)
 	@requirements/system-packages.sh
@@ -66,6 +66,12 @@ test-slow: $(STAMP)
 # The smoke DAG through profiles/slurm on a one-node SLURM cluster on loopback (root, apt; ~0.5-2 min).
 test-slurm: $(STAMP)
 	bash tests/slurm/run.sh
+
+# On a machine with a GPU: the one prepared GPU measurement (at most ~8 min on one GPU): paper-scale
+# training steps/s of the base, ALTER-L and FS-L, chunk latency, a short two-arm panel, peak memory.
+# `alter bench gpu-estimate` then reads its rates (README, "Scaling out"; alter.gpu_check).
+gpu-check: $(STAMP)
+	$(BIN)/alter bench gpu-check --scale paper --device cuda --out results/bench/gpu.json
 
 # Regenerate environment.lock and environment.cuda.lock from requirements/main.in.
 lock: $(STAMP)

@@ -37,7 +37,9 @@ def run(argv, out) -> dict:
 
 def test_gpu_estimate_counts_every_run_of_the_scale(tmp_path):
     adapt = load_config("smoke")["adapt"]
-    report = run(["bench", "gpu-estimate", "--scale", "smoke", "--tflops", "1"], tmp_path / "gpu.json")
+    report = run(
+        ["bench", "gpu-estimate", "--scale", "smoke", "--tflops", "1", "--rates", ""], tmp_path / "gpu.json"
+    )
     runs, flops, hours = report["runs"], report["train_flops_per_sample"], report["training_gpu_hours"]
     for name in adapt["methods"]:
         assert runs[name]["jobs"] == sum(run.startswith(f"{name}/") for run in scale_runs(adapt))

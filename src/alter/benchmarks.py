@@ -3,13 +3,16 @@
 - `benchmark_policy`: training samples/s of the base (the real loop) and inference latency, with
   ALTER's chunk latency for heads of the given sizes.
 - `benchmark_methods`: training samples/s of each adaptation method at a scale.
+- `benchmark_loader`: samples/s of the training data path (chunk sampling, tensors, the copy to the
+  device), with and without the loop's background prefetch thread and pinned memory.
 - `synthetic_streams` / `synthetic_data`: random in-memory streams with a model's observation shapes.
 """
 
 import dataclasses
 import tempfile
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -32,7 +35,7 @@ from alter.models.config import EvalConfig, ModelConfig, TrainConfig, get_scale
 from alter.policy import AdaptedPolicy, DiffusionPolicy
 from alter.pretrain import base_denoising_loss, build_policy, scale_model
 from alter.study import COLLAB_TASK, METHODS, PRIMARY_SIZE
-from alter.train import TrainResult, train
+from alter.train import TrainResult, device_batch, pinned_batch, to_tensors, train
 
 
 def synthetic_streams(model: ModelConfig, episodes: int = 8, length: int = 100, seed: int = 0):
@@ -281,3 +284,94 @@ def benchmark_methods(
                 "steps_timed": steps,
             }
     return report
+
+
+# --- the training data path ------------------------------------------------------------------
+
+
+def _batches_per_s(
+    produce: Callable[[int], Any], consume: Callable[[Any], Any], batches: int, prefetch: bool
+) -> float:
+    """Batches per second through `consume(produce(k))` in a loop doing nothing else: `produce` called
+    in the loop's thread, or (`prefetch`) one batch ahead in a background thread, as alter.train.train
+    draws them; `consume` always in the loop's thread (the copy to the device)."""
+    consume(produce(0))  # warm-up: first-touch allocations
+    start = time.perf_counter()
+    if not prefetch:
+        for k in range(1, batches + 1):
+            consume(produce(k))
+    else:
+        with ThreadPoolExecutor(max_workers=1) as pool:
+            upcoming = pool.submit(produce, 1)
+            for k in range(1, batches + 1):
+                ready = upcoming.result()
+                upcoming = pool.submit(produce, k + 1) if k < batches else None
+                consume(ready)
+    return batches / (time.perf_counter() - start)
+
+
+def benchmark_loader(
+    model: ModelConfig,
+    batch_size: int = 256,
+    batches: int = 100,
+    episodes: int = 8,
+    length: int = 100,
+    device: str | torch.device = "cpu",
+    threads: int | None = None,
+) -> dict[str, Any]:
+    """Samples/s of the training data path on synthetic episodes of `model`'s observation shapes (the
+    paper scale: 128 x 128 RGB and proprio): ChunkSampler.sample (hierarchical draw, action-chunk
+    gather) -> tensors -> the training device, as alter.train.train runs it, in four ways:
+
+        sync             sample + tensors + copy in the loop's own thread
+        prefetch         sample + tensors drawn one batch ahead in the background thread, the copy in
+                         the loop (what train does on the CPU)
+        sync_pinned      sample + pinned tensors + non-blocking copy to the GPU (CUDA only)
+        prefetch_pinned  the pinned path with the prefetch thread (what train does on CUDA)
+
+    A copy to a GPU is timed to its completion (torch.cuda.synchronize per batch). A CPU-only torch
+    cannot pin memory, and on the CPU there is nothing to copy: the pinned paths are then null, with
+    the reason. The rate it must feed: the GPU training rate that `alter bench gpu-check` measures
+    (results/bench/gpu.json, `train.base.samples_per_s`, ~steps/s x batch); `alter bench loader`
+    adds that comparison when the file exists."""
+    if threads:
+        torch.set_num_threads(threads)
+    device = torch.device(device)
+    sampler = ChunkSampler(synthetic_streams(model, episodes, length), model.horizon)
+
+    def draw(step: int) -> dict[str, np.ndarray]:
+        batch = sampler.sample(batch_size, seed=[0, step])
+        return {k: v for k, v in batch.items() if k not in ("stream", "t")}
+
+    def on_device(batch: dict[str, Any]) -> dict[str, torch.Tensor]:
+        moved = device_batch(batch, device)  # as the loop moves it (non-blocking from pinned memory)
+        if device.type == "cuda":
+            torch.cuda.synchronize(device)
+        return moved
+
+    host = lambda k: to_tensors(draw(k))  # noqa: E731
+    pinned = lambda k: pinned_batch(draw(k))  # noqa: E731
+    rates: dict[str, float | None] = {
+        "sync": _batches_per_s(host, on_device, batches, False) * batch_size,
+        "prefetch": _batches_per_s(host, on_device, batches, True) * batch_size,
+        "sync_pinned": None,
+        "prefetch_pinned": None,
+    }
+    reason = "pinned memory speeds copies to a GPU; this run's device is the CPU"
+    if device.type == "cuda":
+        rates["sync_pinned"] = _batches_per_s(pinned, on_device, batches, False) * batch_size
+        rates["prefetch_pinned"] = _batches_per_s(pinned, on_device, batches, True) * batch_size
+        reason = None
+    example = draw(0)
+    return {
+        "device": str(device),
+        "batch_size": batch_size,
+        "batches_timed": batches,
+        "synthetic_episodes": episodes,
+        "episode_length": length,
+        "bytes_per_batch": int(sum(v.nbytes for v in example.values())),
+        "shapes": {k: list(v.shape) for k, v in example.items()},
+        "samples_per_s": rates,
+        "pinned_unavailable": reason,
+        "threads": torch.get_num_threads(),
+    }

@@ -74,12 +74,19 @@ def train_flops_per_sample(policy, loss_fn, model, rows: int, mixed: bool) -> fl
     return count_flops(lambda: loss_fn(policy, data, generator).backward()) / rows
 
 
-def gpu_estimate(scale: str = "paper", tflops: float = 100.0, batch: int = 2) -> dict[str, Any]:
+def gpu_estimate(
+    scale: str = "paper", tflops: float = 100.0, batch: int = 2, rates: dict[str, Any] | None = None
+) -> dict[str, Any]:
     """GPU-hours of a scale's training at an assumed sustained `tflops` TFLOP/s: FLOPs per sample of one
     step of each method's network (`batch` samples counted) x steps x batch x runs, the runs those of
     alter.study.scale_runs(adapt); ALTER and FS are counted at the main head size (adapt.size) for
     every run, an overestimate for the smaller heads. Also the FLOPs of one action chunk at inference
-    and the episodes the evaluations run (on CPUs, not in the GPU figure)."""
+    and the episodes the evaluations run (on CPUs, not in the GPU figure).
+
+    With `rates` (alter.gpu_check.measured_rates: samples/s measured by `alter bench gpu-check`) the
+    hours are steps x batch / the measured samples/s instead: the base's rate for the base and the
+    fine-tunes (FT-*: the base's network), ALTER-L's for ALTER, FS-L's for FS; `throughput` says which
+    was used, and `achieved_tflops` what the measured rates come to in counted FLOPs."""
     import torch
 
     from alter.config import load_config
@@ -116,16 +123,37 @@ def gpu_estimate(scale: str = "paper", tflops: float = 100.0, batch: int = 2) ->
     }
     with torch.no_grad():
         chunk = count_flops(lambda: base.act([observation]))
-    hours = {
-        name: run["jobs"] * run["steps"] * run["batch"] * per_sample[flops_key[name]] / (tflops * 1e12) / 3600
-        for name, run in runs.items()
-    }
+    if rates is None:
+        hours = {
+            name: run["jobs"]
+            * run["steps"]
+            * run["batch"]
+            * per_sample[flops_key[name]]
+            / (tflops * 1e12)
+            / 3600
+            for name, run in runs.items()
+        }
+        throughput: dict[str, Any] = {"source": "assumed", "tflops": tflops}
+    else:
+        if size != "L":
+            raise AlterError(f"adapt.size = {size}: gpu-check measures head L only; use --tflops")
+        measured = rates["samples_per_s"]
+        rate_of = {BASE_RUN: "base", "ALTER": "ALTER_L", "FS": "FS_L"}
+        hours = {
+            name: run["jobs"] * run["steps"] * run["batch"] / measured[rate_of.get(name, "base")] / 3600
+            for name, run in runs.items()
+        }
+        achieved = {key: measured[key] * per_sample[flops] / 1e12
+                    for key, flops in (("base", BASE_RUN), ("ALTER_L", f"ALTER_{size}"), ("FS_L", f"FS_{size}"))
+                    if flops in per_sample}  # fmt: skip
+        throughput = {"source": "measured", **rates, "achieved_tflops": achieved}
     hours["total"] = sum(hours.values())
     adaptations = len(runs_of)
     checkpoints = adapt["steps"] // adapt["checkpoint_every"]
     return {
         "scale": scale,
-        "assumed_tflops": tflops,
+        "assumed_tflops": tflops if rates is None else None,
+        "throughput": throughput,
         "head_size": size,
         "train_flops_per_sample": per_sample,
         "inference_flops_per_chunk": chunk,

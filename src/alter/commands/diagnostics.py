@@ -100,13 +100,48 @@ def bench_panel_profile(args: argparse.Namespace) -> int:
 
 
 def bench_gpu(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
     from alter.cost import gpu_estimate
+    from alter.errors import AlterError
+    from alter.gpu_check import DEFAULT_RATES, measured_rates
 
     _threads(args.threads)
-    report = gpu_estimate(args.scale, args.tflops, args.batch)
+    # the measured rates where there are some: --rates FILE (its refusal an error), else the default
+    # file when it exists and fits (else, said in the report, the assumed --tflops)
+    path, rates, note = args.rates if args.rates is not None else DEFAULT_RATES, None, None
+    if path and Path(path).exists():
+        try:
+            rates = measured_rates(path, args.scale)
+        except AlterError as error:
+            if args.rates is not None:
+                raise
+            note = f"{error}: used --tflops"
+    elif args.rates:
+        raise AlterError(f"--rates {args.rates}: no such file; run `make gpu-check` on a GPU first")
+    report = gpu_estimate(args.scale, args.tflops, args.batch, rates)
+    if note:
+        report["throughput"]["note"] = note
     _write(args.out, report)
+    print(f"throughput: {report['throughput']}", file=sys.stderr)
     shown = ("train_flops_per_sample", "training_gpu_hours", "episodes")
     print(json.dumps({k: report[k] for k in shown}, indent=2))
+    return 0
+
+
+def bench_gpu_check(args: argparse.Namespace) -> int:
+    from alter.gpu_check import gpu_check
+
+    if args.threads:
+        _threads(args.threads)
+    report = gpu_check(
+        args.scale, args.device, args.quick, args.warmup, args.timed, args.latency_repeats,
+        args.panel_episodes, args.panel_cap, log=lambda line: print(line, file=sys.stderr),
+    )  # fmt: skip
+    _write(args.out, report)
+    peak = report["peak_memory_bytes"]
+    print(f"gpu-check on {report['gpu'] or report['device']} in {report['wall_s']:.0f} s"
+          + (f", peak GPU memory {peak / 2**30:.1f} GiB" if peak is not None else ""))  # fmt: skip
     return 0
 
 
@@ -265,13 +300,52 @@ def _add_gpu_estimate_parser(bench: argparse._SubParsersAction) -> None:
         "throughput. Simulation and rendering run on CPUs: their episodes are counted, not timed.",
     )
     parser.add_argument("--scale", default="paper", choices=list(SCALES), help="whose models and runs")
-    parser.add_argument("--tflops", type=float, default=100.0, help="assumed sustained TFLOP/s per GPU")
+    parser.add_argument(
+        "--tflops", type=float, default=100.0,
+        help="assumed sustained TFLOP/s per GPU, where no measured rates are given",
+    )  # fmt: skip
+    parser.add_argument(
+        "--rates", metavar="GPU.json",
+        help="`alter bench gpu-check` output: its measured training rates replace --tflops (default: "
+        "results/bench/gpu.json when it exists and is of this scale; '' uses --tflops anyway)",
+    )  # fmt: skip
     parser.add_argument(
         "--batch", type=int, default=2, help="samples in the counted step (FLOPs scale linearly)"
     )
     _add_threads(parser)
     parser.add_argument("--out", default="results/bench/gpu_estimate.json")
     parser.set_defaults(func=bench_gpu)
+
+
+def _add_gpu_check_parser(bench: argparse._SubParsersAction) -> None:
+    """`alter bench gpu-check`: the one prepared GPU measurement (`make gpu-check`)."""
+    from alter.commands import add_device_argument
+    from alter.config import SCALES
+
+    parser = bench.add_parser(
+        "gpu-check",
+        help="the prepared GPU check: training steps/s, chunk latency, a short panel, peak memory",
+        description="On synthetic data and a freshly initialised policy of the scale's model: training steps/s "
+        "of the base, ALTER-L and FS-L at the scale's batches (warm-up steps, then timed ones), action-chunk "
+        "latency of the base and ALTER-L with the scale's sampler, one short two-arm panel, and peak GPU "
+        "memory, as JSON (alter.gpu_check; `make gpu-check`, minutes on one GPU). `alter bench gpu-estimate` "
+        "reads its rates. --quick runs the same path in seconds on a CPU (small batches, not the scale's).",
+    )
+    parser.add_argument(
+        "--scale", default="paper", choices=list(SCALES), help="whose model, batches, sampler"
+    )
+    add_device_argument(parser, "auto", "the policy")
+    parser.add_argument(
+        "--quick", action="store_true", help="batches of 8, 1 + 2 steps, a 2-episode 20-step panel"
+    )
+    parser.add_argument("--warmup", type=int, default=5, help="untimed training steps first")
+    parser.add_argument("--timed", type=int, default=20, help="timed training steps")
+    parser.add_argument("--latency-repeats", type=int, default=10, help="timed act() calls per latency")
+    parser.add_argument("--panel-episodes", type=int, default=4, help="episodes of the panel, in lockstep")
+    parser.add_argument("--panel-cap", type=int, default=150, help="steps per panel episode")
+    parser.add_argument("--threads", type=int, help="torch threads (default: torch's)")
+    parser.add_argument("--out", default="results/bench/gpu.json")
+    parser.set_defaults(func=bench_gpu_check)
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -283,3 +357,4 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     _add_eval_scaling_parser(bench)
     _add_panel_profile_parser(bench)
     _add_gpu_estimate_parser(bench)
+    _add_gpu_check_parser(bench)

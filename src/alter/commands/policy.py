@@ -216,6 +216,41 @@ def bench_policy(args: argparse.Namespace) -> int:
     return 0
 
 
+def bench_loader(args: argparse.Namespace) -> int:
+    """Samples/s of the training data path (alter.benchmarks.benchmark_loader), beside the GPU training
+    rate it must feed when `alter bench gpu-check` has measured one (--gpu-rates)."""
+    from pathlib import Path
+
+    from alter.benchmarks import benchmark_loader
+    from alter.devices import resolve_device
+    from alter.io import read_json, write_json_atomic
+    from alter.pretrain import scale_model
+    from alter.provenance import package_versions
+
+    device = resolve_device(args.device)
+    model = scale_model(args.scale)
+    report = benchmark_loader(
+        model, args.batch, args.batches, args.episodes, args.length, device, args.threads
+    )
+    report |= {"scale": args.scale, "versions": package_versions(), "feeds": None}
+    best = max(v for v in report["samples_per_s"].values() if v is not None)
+    if args.gpu_rates and Path(args.gpu_rates).exists():
+        measured = read_json(args.gpu_rates)
+        need = measured["train"]["base"]["samples_per_s"]
+        report["feeds"] = {"gpu_rates": str(args.gpu_rates), "gpu": measured.get("gpu"),
+                           "device": measured["device"], "base_samples_per_s": need,
+                           "loader_over_training": best / need}  # fmt: skip
+    write_json_atomic(args.out, report)
+    rates = ", ".join(f"{k} {v:.0f}" for k, v in report["samples_per_s"].items() if v is not None)
+    print(f"loader ({args.scale}, batch {args.batch}, {report['bytes_per_batch'] / 2**20:.1f} MiB per batch, "
+          f"device {device}): {rates} samples/s")  # fmt: skip
+    if report["feeds"]:
+        print(f"the base trains at {need:.0f} samples/s on {report['feeds']['device']}: the loader delivers "
+              f"{report['feeds']['loader_over_training']:.2f}x that")  # fmt: skip
+    print(f"wrote {args.out}", file=sys.stderr)
+    return 0
+
+
 def bench_caps(args: argparse.Namespace) -> int:
     """Success against the episode cap, re-read from panels run at a long cap (alter.metrics.success_by_cap)."""
     from pathlib import Path
@@ -459,6 +494,35 @@ def _add_bench_policy_parser(bench: argparse._SubParsersAction, scales: list[str
     parser.set_defaults(func=bench_policy)
 
 
+def _add_bench_loader_parser(bench: argparse._SubParsersAction, scales: list[str]) -> None:
+    """`alter bench loader`: samples/s of the training data path."""
+    parser = bench.add_parser(
+        "loader",
+        help="samples/s of the training data path (chunk sampling, tensors, pinned memory, prefetch)",
+        description="Time the training data path on synthetic episodes of a scale's observation shapes "
+        "(the paper's 128 x 128 RGB chunks by default): chunk sampling, tensors and the copy to the device, "
+        "in the loop's thread and with its background prefetch thread, with pinned memory on a GPU, as "
+        "JSON. It must outpace the GPU training rate that `alter bench gpu-check` measures.",
+    )
+    parser.add_argument("--scale", default="paper", choices=scales, help="whose observation shapes")
+    parser.add_argument("--batch", type=int, default=256, help="samples per batch")
+    parser.add_argument("--batches", type=int, default=100, help="timed batches per path")
+    parser.add_argument(
+        "--episodes", type=int, default=8,
+        help="synthetic episodes held in memory (the paper's 400 demos of ~1,000 steps hold ~20 GB of RGB: "
+        "more episodes measure gathers that miss the caches)",
+    )  # fmt: skip
+    parser.add_argument("--length", type=int, default=100, help="steps per synthetic episode")
+    parser.add_argument("--threads", type=int, default=2, help="torch threads")
+    add_device_argument(parser, "cpu", "the batches are copied to")
+    parser.add_argument(
+        "--gpu-rates", default="results/bench/gpu.json", metavar="FILE.json",
+        help="`alter bench gpu-check` output: compare with its training rate, when the file exists",
+    )  # fmt: skip
+    parser.add_argument("--out", default="results/bench/loader.json")
+    parser.set_defaults(func=bench_loader)
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
     from alter.config import SCALES
 
@@ -470,3 +534,4 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     _add_bench_caps_parser(bench)
     _add_bench_loss_parser(bench)
     _add_bench_policy_parser(bench, scales)
+    _add_bench_loader_parser(bench, scales)
