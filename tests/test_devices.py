@@ -83,6 +83,8 @@ def test_cuda_without_a_gpu_is_one_line_with_the_fix(no_cuda, capsys, tmp_path):
         ["adapt", "--method", "ALTER", "--base", "b", "--collab", "c.hdf5", "--budget", "2", "--out", str(tmp_path / "a")],
         ["evaluate", "--policy", "p", "--task", "place_return", "--episodes", "1", "--seed", "0", "--out", str(tmp_path / "e.json")],
         ["bench", "gpu-check", "--out", str(tmp_path / "gpu.json")],
+        ["select", "--run", "r", "--episodes", "1", "--seed", "0", "--out", str(tmp_path / "s.json")],
+        ["distill", "--policy", "p", "--task", "place_return", "--episodes", "1", "--seed", "0", "--out", str(tmp_path / "d.hdf5")],
     ):  # fmt: skip
         assert main([*command, "--device", "cuda"]) == 2
         err = capsys.readouterr().err.strip()
@@ -187,7 +189,9 @@ def test_every_device_option_offers_the_same_choices():
     from test_cli import PAGES
 
     with_device = [name for name, parser in PAGES.items() if "--device" in parser.format_help()]
-    assert {"alter pretrain", "alter adapt", "alter evaluate", "alter bench gpu-check"} <= set(with_device)
+    expected = {"alter pretrain", "alter adapt", "alter evaluate", "alter select", "alter distill",
+                "alter bench gpu-check", "alter bench loader"}  # fmt: skip
+    assert expected <= set(with_device)
     for name in with_device:
         assert "auto|cpu|cuda" in PAGES[name].format_help(), name
     assert devices.DEVICES == ("auto", "cpu", "cuda")

@@ -6,8 +6,9 @@ process renders on. torch is imported on first use (the CLI builds its options f
     with training_autocast(device, "auto"):  # bf16 autocast on CUDA (if supported), nothing on CPU
         loss = loss_fn(...)
 
-- `DEVICES`: the choices of every `--device` option (`alter pretrain`, `alter adapt`, `alter evaluate`,
-  `alter bench gpu-check`); the scale configs' `device` key holds one of them (workflow/config/*.yaml).
+- `DEVICES`: the choices of every `--device` option (`alter pretrain`, `adapt`, `evaluate`, `select`,
+  `distill`, `bench gpu-check`, `bench loader`; default auto for training and gpu-check, cpu for the
+  simulation commands); the scale configs' `device` key holds one of them (workflow/config/*.yaml).
 - `AMP_MODES`: train.amp, the precision of a CUDA training step: `auto` (TF32 matmuls, and the
   forward and loss under bf16 autocast where the GPU supports bf16), `tf32` (TF32, no autocast),
   `fp32` (neither: float32 throughout, as on the CPU). (Not `off`: YAML reads an unquoted off as false.)

@@ -269,6 +269,18 @@ def default_policy_loader() -> PolicyLoader:
     return load_policy
 
 
+def device_policy_loader(device: torch.device) -> PolicyLoader | None:
+    """The loader of a panel's or a replay's policy on `device`, in this process and in every worker
+    (picklable); None on the CPU, where the default loader runs as it always has."""
+    if device.type == "cpu":
+        return None
+    from functools import partial
+
+    from alter.checkpoints import load_policy
+
+    return partial(load_policy, device=device)
+
+
 def _init_worker(
     make_env: EnvFactory | None,
     load_policy: PolicyLoader | None,

@@ -77,9 +77,12 @@ def resolve_distill(args: argparse.Namespace) -> None:
 
 
 def distill(args: argparse.Namespace) -> int:
+    from alter.devices import resolve_device
     from alter.logs import stage
     from alter.replay import distill_replay
+    from alter.rollout import device_policy_loader
 
+    device = resolve_device(args.device)
     resolve_distill(args)
 
     with stage(f"distill {args.task}: {args.episodes} rollouts of {args.policy} -> {args.out}"):
@@ -95,6 +98,7 @@ def distill(args: argparse.Namespace) -> int:
             fallback_failed=args.fallback_failed,
             robot=args.robot,
             max_steps=args.max_steps,
+            load_policy=device_policy_loader(device),
         )
     kind = "" if args.keep_failed or summary["kept_failed"] else "successful "
     print(f"wrote {args.episodes} {kind}{args.task} rollouts to {args.out} ({summary['kept_failed']} failed kept); "
@@ -115,8 +119,11 @@ def resolve_select(args: argparse.Namespace) -> None:
 
 def select(args: argparse.Namespace) -> int:
     from alter.checkpoints import export_policy, load_policy
+    from alter.devices import resolve_device
+    from alter.rollout import device_policy_loader
     from alter.selection import select_checkpoint
 
+    device = resolve_device(args.device)
     resolve_select(args)
 
     sampling = None
@@ -138,6 +145,7 @@ def select(args: argparse.Namespace) -> int:
         sampling=sampling,
         robot=args.robot,
         batch_episodes=args.batch_episodes,
+        load_policy=device_policy_loader(device),
     )
     chosen = selection["chosen"]
     if args.export:
@@ -233,6 +241,7 @@ def _add_distill_parser(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("--robot", choices=ROBOTS, help=f"the arm model (default: {ROBOT})")
     parser.add_argument("--max-steps", type=int, help="episode cap (default: the env's)")
+    add_device_argument(parser, "cpu", "the policy (in this process and in every worker)")
     parser.set_defaults(func=distill)
 
 
@@ -261,6 +270,7 @@ def _add_select_parser(subparsers: argparse._SubParsersAction) -> None:
         metavar="K",
         help="episodes run in lockstep per batched policy call (alter evaluate's option; default: 1)",
     )
+    add_device_argument(parser, "cpu", "the policy (in this process and in every worker)")
     parser.set_defaults(func=select)
 
 

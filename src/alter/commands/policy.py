@@ -106,11 +106,10 @@ def resolve_panel(args: argparse.Namespace) -> None:
 
 
 def evaluate(args: argparse.Namespace) -> int:
-    from functools import partial
-
     from alter.checkpoints import load_policy
     from alter.devices import resolve_device
     from alter.panels import evaluate_panel
+    from alter.rollout import device_policy_loader
 
     device = resolve_device(args.device)
     resolve_panel(args)
@@ -136,8 +135,7 @@ def evaluate(args: argparse.Namespace) -> int:
         batch_episodes=args.batch_episodes,
         expert_agents=args.expert_agents,
         hide_partner=args.hide_partner_objects,
-        # the policy on the device in this process and in every worker; on the CPU the default loader
-        load_policy=partial(load_policy, device=device) if device.type != "cpu" else None,
+        load_policy=device_policy_loader(device),
     )
     print(f"{args.task}: {report['successes']}/{report['episodes']} successes -> {args.out}")
     parts = report.get("subgoals") or {}
