@@ -3,13 +3,16 @@
 - `benchmark_policy`: training samples/s of the base (the real loop) and inference latency, with
   ALTER's chunk latency for heads of the given sizes.
 - `benchmark_methods`: training samples/s of each adaptation method at a scale.
+- `benchmark_loader`: samples/s of the training data path (chunk sampling, tensors, the copy to the
+  device), with and without the loop's background prefetch thread and pinned memory.
 - `synthetic_streams` / `synthetic_data`: random in-memory streams with a model's observation shapes.
 """
 
 import dataclasses
 import tempfile
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -29,10 +32,10 @@ from alter.methods import (
 )
 from alter.models import edm
 from alter.models.config import EvalConfig, ModelConfig, TrainConfig, get_scale
-from alter.policy import AdaptedPolicy
+from alter.policy import AdaptedPolicy, DiffusionPolicy
 from alter.pretrain import base_denoising_loss, build_policy, scale_model
 from alter.study import COLLAB_TASK, METHODS, PRIMARY_SIZE
-from alter.train import train
+from alter.train import TrainResult, device_batch, pinned_batch, to_tensors, train
 
 
 def synthetic_streams(model: ModelConfig, episodes: int = 8, length: int = 100, seed: int = 0):
@@ -56,25 +59,24 @@ def synthetic_streams(model: ModelConfig, episodes: int = 8, length: int = 100, 
 BATCHED_CHUNKS = 16  # observations per act() call in the batched latency figure
 
 
-def benchmark_policy(
-    model: ModelConfig,
+def _mean_ms(fn, repeats: int) -> float:
+    """Milliseconds per call of `fn`, the mean of `repeats` calls."""
+    start = time.perf_counter()
+    for _ in range(repeats):
+        fn()
+    return (time.perf_counter() - start) / repeats * 1e3
+
+
+def _time_training(
+    policy: DiffusionPolicy,
+    sampler: ChunkSampler,
     train_config: TrainConfig,
-    sampling: EvalConfig,
     train_steps: int,
     batch_size: int,
-    act_repeats: int = 20,
-    threads: int | None = None,
-    head_sizes: Sequence[str] = (),
-) -> dict[str, Any]:
-    """Training samples/s (the real loop: loss, AdamW, EMA, prefetch) and inference latency on this CPU;
-    with `head_sizes`, ALTER's chunk latency with a head of each size on the same base."""
-    from alter.models.dit import parameter_breakdown
-
-    if threads:
-        torch.set_num_threads(threads)
-    torch.manual_seed(0)
-    sampler = ChunkSampler(synthetic_streams(model), model.horizon)
-    policy = build_policy(model, sampling, sampler)
+    threads: int | None,
+) -> tuple[TrainResult, float]:
+    """Train `policy` with the real loop for train_steps + 3 steps: (its TrainResult, the seconds of
+    steps 1 .. train_steps, from when each step's batch was requested)."""
     config = train_config.replace(
         steps=train_steps + 3, batch_size=batch_size, checkpoint_every=10**9, log_every=1
     )
@@ -96,49 +98,107 @@ def benchmark_policy(
             threads=threads,
         )
     train_seconds = starts[train_steps + 1] - starts[1]  # steps 1 .. train_steps (step 0 warms up)
-    policy.eval()
-    obs = sampler.sample(2, seed=1)
-    single = [{k: obs[k][0] for k in model.obs_keys}]
-    pair = [single[0], {k: obs[k][1] for k in model.obs_keys}]
+    return result, train_seconds
+
+
+def _time_base_inference(
+    policy: DiffusionPolicy,
+    model: ModelConfig,
+    sampling: EvalConfig,
+    single: list[dict[str, Any]],
+    pair: list[dict[str, Any]],
+    crowd: list[dict[str, Any]],
+    act_repeats: int,
+) -> dict[str, Any]:
+    """The base policy's inference latency: encoder, one denoiser call, a chunk for one agent, for
+    two and for BATCHED_CHUNKS at once (milliseconds)."""
     policy.act(single, generator=0)  # warm-up
-
-    def timed(fn, repeats: int) -> float:
-        start = time.perf_counter()
-        for _ in range(repeats):
-            fn()
-        return (time.perf_counter() - start) / repeats * 1e3
-
     with torch.no_grad():
         tensors = policy.stack_observations(single)
         context = policy.network.cache_keys_values(policy.encode(tensors))  # as the sampler calls it
         x = torch.randn(1, model.horizon, model.action_dim)
         sigma = torch.ones(1)
-        encode_ms = timed(lambda: policy.encode(tensors), act_repeats)
-        call_ms = timed(lambda: policy.denoiser(x, sigma, context), act_repeats * 5)
-    chunk_ms = timed(lambda: policy.act(single, generator=0), act_repeats)
-    pair_ms = timed(lambda: policy.act(pair, generator=0), act_repeats)
+        encode_ms = _mean_ms(lambda: policy.encode(tensors), act_repeats)
+        call_ms = _mean_ms(lambda: policy.denoiser(x, sigma, context), act_repeats * 5)
+    chunk_ms = _mean_ms(lambda: policy.act(single, generator=0), act_repeats)
+    pair_ms = _mean_ms(lambda: policy.act(pair, generator=0), act_repeats)
+    crowd_ms = _mean_ms(lambda: policy.act(crowd, generator=0), max(3, act_repeats // 4))
+    return {
+        "sampler": sampling.sampler,
+        "sampler_steps": sampling.steps,
+        "denoiser_calls_per_chunk": edm.denoiser_calls(sampling.sampler, sampling.steps),
+        "encode_ms": encode_ms,
+        "denoiser_call_ms": call_ms,
+        "chunk_ms": chunk_ms,
+        "two_agent_chunks_ms": pair_ms,
+        f"chunks_x{BATCHED_CHUNKS}_ms": crowd_ms,
+    }
+
+
+def _time_alter_head(
+    policy: DiffusionPolicy,
+    model: ModelConfig,
+    sampling: EvalConfig,
+    size: str,
+    single: list[dict[str, Any]],
+    pair: list[dict[str, Any]],
+    crowd: list[dict[str, Any]],
+    base: dict[str, Any],
+    act_repeats: int,
+) -> dict[str, Any]:
+    """ALTER's chunk latency: the same base plus a coordination head of `size`, against the base's
+    latencies `base` (`_time_base_inference`)."""
+    from alter.models.sizing import head_config
+
+    alter_policy = AdaptedPolicy(model, head_config(model, size), sampling)
+    alter_policy.load_state_dict(policy.state_dict(), strict=False)
+    alter_policy.eval()
+    alter_policy.act(single, generator=0)  # warm-up
+    alter_ms = _mean_ms(lambda p=alter_policy: p.act(single, generator=0), act_repeats)
+    alter_pair_ms = _mean_ms(lambda p=alter_policy: p.act(pair, generator=0), act_repeats)
+    alter_crowd_ms = _mean_ms(lambda p=alter_policy: p.act(crowd, generator=0), max(3, act_repeats // 4))
+    return {
+        "trainable_parameters": sum(p.numel() for p in alter_policy.head.parameters()),
+        "chunk_ms": alter_ms,
+        "two_agent_chunks_ms": alter_pair_ms,
+        "chunk_ms_vs_base": alter_ms / base["chunk_ms"],
+        f"chunks_x{BATCHED_CHUNKS}_ms": alter_crowd_ms,
+        f"chunks_x{BATCHED_CHUNKS}_ms_vs_base": alter_crowd_ms / base[f"chunks_x{BATCHED_CHUNKS}_ms"],
+    }
+
+
+def benchmark_policy(
+    model: ModelConfig,
+    train_config: TrainConfig,
+    sampling: EvalConfig,
+    train_steps: int,
+    batch_size: int,
+    act_repeats: int = 20,
+    threads: int | None = None,
+    head_sizes: Sequence[str] = (),
+) -> dict[str, Any]:
+    """Training samples/s (the real loop: loss, AdamW, EMA, prefetch) and inference latency on this CPU;
+    with `head_sizes`, ALTER's chunk latency with a head of each size on the same base."""
+    from alter.models.dit import parameter_breakdown
+
+    if threads:
+        torch.set_num_threads(threads)
+    torch.manual_seed(0)
+    sampler = ChunkSampler(synthetic_streams(model), model.horizon)
+    policy = build_policy(model, sampling, sampler)
+    result, train_seconds = _time_training(policy, sampler, train_config, train_steps, batch_size, threads)
+    policy.eval()
+    obs = sampler.sample(2, seed=1)
+    single = [{k: obs[k][0] for k in model.obs_keys}]
+    pair = [single[0], {k: obs[k][1] for k in model.obs_keys}]
     # many episodes' agents in one call: per-call overheads amortise, FLOPs dominate
     crowd = [single[0]] * BATCHED_CHUNKS
-    crowd_ms = timed(lambda: policy.act(crowd, generator=0), max(3, act_repeats // 4))
+    inference = _time_base_inference(policy, model, sampling, single, pair, crowd, act_repeats)
     adapted = {}
     for size in head_sizes:  # ALTER: the same base plus a coordination head of each size
-        from alter.models.sizing import head_config
-
-        alter_policy = AdaptedPolicy(model, head_config(model, size), sampling)
-        alter_policy.load_state_dict(policy.state_dict(), strict=False)
-        alter_policy.eval()
-        alter_policy.act(single, generator=0)  # warm-up
-        alter_ms = timed(lambda p=alter_policy: p.act(single, generator=0), act_repeats)
-        alter_pair_ms = timed(lambda p=alter_policy: p.act(pair, generator=0), act_repeats)
-        alter_crowd_ms = timed(lambda p=alter_policy: p.act(crowd, generator=0), max(3, act_repeats // 4))
-        adapted[size] = {
-            "trainable_parameters": sum(p.numel() for p in alter_policy.head.parameters()),
-            "chunk_ms": alter_ms,
-            "two_agent_chunks_ms": alter_pair_ms,
-            "chunk_ms_vs_base": alter_ms / chunk_ms,
-            f"chunks_x{BATCHED_CHUNKS}_ms": alter_crowd_ms,
-            f"chunks_x{BATCHED_CHUNKS}_ms_vs_base": alter_crowd_ms / crowd_ms,
-        }
+        adapted[size] = _time_alter_head(
+            policy, model, sampling, size, single, pair, crowd, inference, act_repeats
+        )
     return {
         "parameters": parameter_breakdown(policy.network),
         "train": {
@@ -150,16 +210,7 @@ def benchmark_policy(
             "compute_fraction": 1.0 - result.data_wait_s / result.wall_time_s,
             "data_wait_ms_per_step": 1e3 * result.data_wait_s / (train_steps + 3),
         },
-        "inference": {
-            "sampler": sampling.sampler,
-            "sampler_steps": sampling.steps,
-            "denoiser_calls_per_chunk": edm.denoiser_calls(sampling.sampler, sampling.steps),
-            "encode_ms": encode_ms,
-            "denoiser_call_ms": call_ms,
-            "chunk_ms": chunk_ms,
-            "two_agent_chunks_ms": pair_ms,
-            f"chunks_x{BATCHED_CHUNKS}_ms": crowd_ms,
-        },
+        "inference": inference,
         "alter_inference": adapted,
         "threads": torch.get_num_threads(),
     }
@@ -233,3 +284,94 @@ def benchmark_methods(
                 "steps_timed": steps,
             }
     return report
+
+
+# --- the training data path ------------------------------------------------------------------
+
+
+def _batches_per_s(
+    produce: Callable[[int], Any], consume: Callable[[Any], Any], batches: int, prefetch: bool
+) -> float:
+    """Batches per second through `consume(produce(k))` in a loop doing nothing else: `produce` called
+    in the loop's thread, or (`prefetch`) one batch ahead in a background thread, as alter.train.train
+    draws them; `consume` always in the loop's thread (the copy to the device)."""
+    consume(produce(0))  # warm-up: first-touch allocations
+    start = time.perf_counter()
+    if not prefetch:
+        for k in range(1, batches + 1):
+            consume(produce(k))
+    else:
+        with ThreadPoolExecutor(max_workers=1) as pool:
+            upcoming = pool.submit(produce, 1)
+            for k in range(1, batches + 1):
+                ready = upcoming.result()
+                upcoming = pool.submit(produce, k + 1) if k < batches else None
+                consume(ready)
+    return batches / (time.perf_counter() - start)
+
+
+def benchmark_loader(
+    model: ModelConfig,
+    batch_size: int = 256,
+    batches: int = 100,
+    episodes: int = 8,
+    length: int = 100,
+    device: str | torch.device = "cpu",
+    threads: int | None = None,
+) -> dict[str, Any]:
+    """Samples/s of the training data path on synthetic episodes of `model`'s observation shapes (the
+    paper scale: 128 x 128 RGB and proprio): ChunkSampler.sample (hierarchical draw, action-chunk
+    gather) -> tensors -> the training device, as alter.train.train runs it, in four ways:
+
+        sync             sample + tensors + copy in the loop's own thread
+        prefetch         sample + tensors drawn one batch ahead in the background thread, the copy in
+                         the loop (what train does on the CPU)
+        sync_pinned      sample + pinned tensors + non-blocking copy to the GPU (CUDA only)
+        prefetch_pinned  the pinned path with the prefetch thread (what train does on CUDA)
+
+    A copy to a GPU is timed to its completion (torch.cuda.synchronize per batch). A CPU-only torch
+    cannot pin memory, and on the CPU there is nothing to copy: the pinned paths are then null, with
+    the reason. The rate it must feed: the GPU training rate that `alter bench gpu-check` measures
+    (results/bench/gpu.json, `train.base.samples_per_s`, ~steps/s x batch); `alter bench loader`
+    adds that comparison when the file exists."""
+    if threads:
+        torch.set_num_threads(threads)
+    device = torch.device(device)
+    sampler = ChunkSampler(synthetic_streams(model, episodes, length), model.horizon)
+
+    def draw(step: int) -> dict[str, np.ndarray]:
+        batch = sampler.sample(batch_size, seed=[0, step])
+        return {k: v for k, v in batch.items() if k not in ("stream", "t")}
+
+    def on_device(batch: dict[str, Any]) -> dict[str, torch.Tensor]:
+        moved = device_batch(batch, device)  # as the loop moves it (non-blocking from pinned memory)
+        if device.type == "cuda":
+            torch.cuda.synchronize(device)
+        return moved
+
+    host = lambda k: to_tensors(draw(k))  # noqa: E731
+    pinned = lambda k: pinned_batch(draw(k))  # noqa: E731
+    rates: dict[str, float | None] = {
+        "sync": _batches_per_s(host, on_device, batches, False) * batch_size,
+        "prefetch": _batches_per_s(host, on_device, batches, True) * batch_size,
+        "sync_pinned": None,
+        "prefetch_pinned": None,
+    }
+    reason = "pinned memory speeds copies to a GPU; this run's device is the CPU"
+    if device.type == "cuda":
+        rates["sync_pinned"] = _batches_per_s(pinned, on_device, batches, False) * batch_size
+        rates["prefetch_pinned"] = _batches_per_s(pinned, on_device, batches, True) * batch_size
+        reason = None
+    example = draw(0)
+    return {
+        "device": str(device),
+        "batch_size": batch_size,
+        "batches_timed": batches,
+        "synthetic_episodes": episodes,
+        "episode_length": length,
+        "bytes_per_batch": int(sum(v.nbytes for v in example.values())),
+        "shapes": {k: list(v.shape) for k, v in example.items()},
+        "samples_per_s": rates,
+        "pinned_unavailable": reason,
+        "threads": torch.get_num_threads(),
+    }

@@ -45,6 +45,7 @@ import torch
 from torch import Tensor, nn
 
 from alter.checkpoints import FINAL_WEIGHTS, save_weights
+from alter.devices import set_precision, training_autocast, uses_autocast
 from alter.errors import AlterError
 from alter.integrity import nested_sha256
 from alter.io import atomic_path, read_json, write_json_atomic, write_text_atomic
@@ -107,6 +108,22 @@ def step_generator(seed: int, step: int) -> torch.Generator:
 
 def to_tensors(batch: dict[str, Any], device: torch.device | str = "cpu") -> dict[str, Tensor]:
     return {k: (torch.from_numpy(v) if isinstance(v, np.ndarray) else v).to(device) for k, v in batch.items()}
+
+
+def pinned_batch(batch: dict[str, Any]) -> dict[str, Tensor]:
+    """A batch as tensors in page-locked host memory, so that its copy to a GPU can overlap compute
+    (`.to(device, non_blocking=True)`). CUDA only: a CPU-only torch cannot pin memory."""
+    return {
+        k: (torch.from_numpy(v) if isinstance(v, np.ndarray) else v).pin_memory() for k, v in batch.items()
+    }
+
+
+def device_batch(batch: dict[str, Any], device: torch.device) -> dict[str, Tensor]:
+    """The batch on the training device: on the CPU as `to_tensors` always made it; on a GPU from the
+    pinned copy that the prefetch thread made (`pinned_batch`), without blocking the host."""
+    if device.type != "cuda":
+        return to_tensors(batch, device)
+    return {k: v.to(device, non_blocking=True) for k, v in batch.items()}
 
 
 @dataclass
@@ -243,6 +260,114 @@ def clear_run(out: Path) -> None:
             file.unlink()
 
 
+def _run_hash(config: TrainConfig, checkpoint_config: dict[str, Any], seed: int) -> str:
+    """The hash of what changes a run's numbers: a resume state of another hash is another run's."""
+    # steps / log_every / checkpoint_every may change between a run and its resume
+    # (a cosine schedule depends on steps, so then steps stays in)
+    volatile = ("log_every", "checkpoint_every") + (("steps",) if config.lr_schedule == "constant" else ())
+    math_config = {k: v for k, v in config.to_dict().items() if k not in volatile}
+    return config_hash({"train": math_config, "checkpoint": checkpoint_config, "seed": seed})
+
+
+def _set_trainable(model: nn.Module, trainable: Iterable[nn.Parameter] | None) -> list[nn.Parameter]:
+    """The parameters AdamW updates (default: all with requires_grad); every other one is frozen."""
+    trainable = (
+        list(trainable) if trainable is not None else [p for p in model.parameters() if p.requires_grad]
+    )
+    trainable_ids = {id(p) for p in trainable}
+    for p in model.parameters():
+        p.requires_grad_(id(p) in trainable_ids)
+    return trainable
+
+
+def _finished_result(summary_path: Path, step: int, ema: nn.Module, resumed_from: int) -> TrainResult:
+    """The TrainResult of a run that had already finished, from its train.json."""
+    summary = read_json(summary_path)
+    return TrainResult(
+        step, ema, summary["final_loss"], summary["samples_per_s"], resumed_from,
+        summary.get("data_wait_s", 0.0), summary.get("wall_time_s", 0.0),
+    )  # fmt: skip
+
+
+def _training_step(
+    model: nn.Module,
+    ema: nn.Module,
+    optimizer: torch.optim.Optimizer,
+    trainable: list[nn.Parameter],
+    loss_fn: LossFn,
+    batch: dict[str, Tensor],
+    config: TrainConfig,
+    seed: int,
+    step: int,
+    device: torch.device,
+) -> tuple[Tensor, Tensor]:
+    """One optimiser step (0-based `step`) on `batch`, gradients clipped, then the EMA update:
+    (loss, gradient norm before clipping). On a CUDA device with train.amp = auto the forward pass and
+    the loss run under bf16 autocast (alter.devices.training_autocast); on the CPU never."""
+    with training_autocast(device, config.amp):
+        loss = loss_fn(model, batch, step_generator(seed, step))
+    optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    grad_norm = torch.nn.utils.clip_grad_norm_(trainable, config.grad_clip)
+    for group in optimizer.param_groups:
+        group["lr"] = lr_at(step, config)
+    optimizer.step()
+    update_ema(ema, model, ema_decay_at(step, config))
+    return loss, grad_norm
+
+
+def _append_loss_row(
+    rows: list[dict[str, float]],
+    window: "_LossWindow",
+    bar,
+    step: int,
+    batch_rows: int,
+    start: float,
+    description: str,
+) -> float:
+    """Close the loss window ending at `step` into a loss.csv row (an AlterError if its loss is not
+    finite), show it on the progress bar; its mean loss."""
+    row = window.row(step, batch_rows, start)
+    loss_value = row["loss"]
+    if not math.isfinite(loss_value):
+        raise AlterError(f"{description}: loss is {loss_value} before step {step}; lower train.lr")
+    rows.append(row)
+    bar.set_postfix(loss=f"{loss_value:.4f}", refresh=False)
+    return loss_value
+
+
+def _save_ema(
+    ema: nn.Module,
+    path: Path,
+    config_json: dict[str, Any],
+    step: int,
+    checkpoint_tensors: Callable[[nn.Module], dict[str, Tensor]] | None,
+) -> None:
+    """Write the EMA weights at `step` (all of them, or what `checkpoint_tensors` picks) to `path`."""
+    save_weights(
+        ema, path, {**config_json, "step": step}, checkpoint_tensors(ema) if checkpoint_tensors else None
+    )
+
+
+def _save_checkpoint(
+    out: Path,
+    step: int,
+    rows: list[dict[str, float]],
+    config_json: dict[str, Any],
+    model: nn.Module,
+    ema: nn.Module,
+    optimizer: torch.optim.Optimizer,
+    run_hash: str,
+    checkpoint_tensors: Callable[[nn.Module], dict[str, Tensor]] | None,
+) -> None:
+    """The checkpoint of `step`: its EMA weights, the loss log so far and the resume state."""
+    _save_ema(ema, out / "checkpoints" / checkpoint_name(step), config_json, step, checkpoint_tensors)
+    # the log before the state: a kill between them leaves rows past the state, which a
+    # resume drops and writes again (the other order would lose the rows of this window)
+    _write_loss_rows(out / "loss.csv", rows)
+    _save_state(out / STATE_FILE, step, model, ema, optimizer, run_hash)
+
+
 def train(
     model: nn.Module,
     loss_fn: LossFn,
@@ -267,36 +392,24 @@ def train(
     """
     if threads:
         torch.set_num_threads(threads)
+    device = torch.device(device)
+    set_precision(device, config.amp)  # TF32 on CUDA unless train.amp = fp32; nothing on the CPU
     out = Path(out_dir)
     (out / "checkpoints").mkdir(parents=True, exist_ok=True)
     checkpoint_config = dict(checkpoint_config or {})
-    # what changes the numbers; steps / log_every / checkpoint_every may change between a run and its resume
-    # (a cosine schedule depends on steps, so then steps stays in)
-    volatile = ("log_every", "checkpoint_every") + (("steps",) if config.lr_schedule == "constant" else ())
-    math_config = {k: v for k, v in config.to_dict().items() if k not in volatile}
-    run_hash = config_hash({"train": math_config, "checkpoint": checkpoint_config, "seed": seed})
+    run_hash = _run_hash(config, checkpoint_config, seed)
     model.to(device)
-    trainable = (
-        list(trainable) if trainable is not None else [p for p in model.parameters() if p.requires_grad]
-    )
-    trainable_ids = {id(p) for p in trainable}
-    for p in model.parameters():
-        p.requires_grad_(id(p) in trainable_ids)
+    trainable = _set_trainable(model, trainable)
     optimizer = torch.optim.AdamW(trainable, lr=config.lr, weight_decay=config.weight_decay)
     ema = copy.deepcopy(model).requires_grad_(False)
 
-    state_path = out / STATE_FILE
     step = resumed_from = _resume(out, model, ema, optimizer, device, run_hash, config.steps, restart_changed)
     if step:
         LOG.info("%s: resuming %s at step %d of %d", description, out, step, config.steps)
     rows = _read_loss_log(out / "loss.csv", step)
     summary_path = out / "train.json"
     if step >= config.steps and (out / FINAL_WEIGHTS).exists() and summary_path.exists():
-        summary = read_json(summary_path)
-        return TrainResult(
-            step, ema, summary["final_loss"], summary["samples_per_s"], resumed_from,
-            summary.get("data_wait_s", 0.0), summary.get("wall_time_s", 0.0),
-        )  # fmt: skip
+        return _finished_result(summary_path, step, ema, resumed_from)
 
     config_json = {**checkpoint_config, "train": config.to_dict(), "seed": seed}
     write_json_atomic(out / "config.json", config_json)
@@ -306,57 +419,35 @@ def train(
     data_wait = 0.0  # seconds blocked on the prefetched batch: the data-loading stall
     loss_value = float(rows[-1]["loss"]) if rows else math.nan
     bar = progress_bar(config.steps, description, "step", initial=step, disable=not progress)
+    # on a GPU the prefetch thread also pins the batch, so its copy overlaps the step before it
+    draw = (lambda k: pinned_batch(sample_batch(k))) if device.type == "cuda" else sample_batch
     with ThreadPoolExecutor(max_workers=1) as prefetch:
-        upcoming = prefetch.submit(sample_batch, step) if step < config.steps else None
+        upcoming = prefetch.submit(draw, step) if step < config.steps else None
         while step < config.steps:
             waited = time.perf_counter()
-            batch = to_tensors(upcoming.result(), device)
+            batch = device_batch(upcoming.result(), device)
             data_wait += time.perf_counter() - waited
-            upcoming = prefetch.submit(sample_batch, step + 1) if step + 1 < config.steps else None
-            loss = loss_fn(model, batch, step_generator(seed, step))
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            grad_norm = torch.nn.utils.clip_grad_norm_(trainable, config.grad_clip)
-            for group in optimizer.param_groups:
-                group["lr"] = lr_at(step, config)
-            optimizer.step()
-            update_ema(ema, model, ema_decay_at(step, config))
+            upcoming = prefetch.submit(draw, step + 1) if step + 1 < config.steps else None
+            loss, grad_norm = _training_step(
+                model, ema, optimizer, trainable, loss_fn, batch, config, seed, step, device
+            )
             step += 1
             batch_rows = len(next(iter(batch.values())))
             total_samples += batch_rows
             window.add(loss, grad_norm)
             bar.update(1)
             if step % config.log_every == 0 or step == config.steps:
-                row = window.row(step, batch_rows, start)
-                loss_value = row["loss"]
-                if not math.isfinite(loss_value):
-                    raise AlterError(
-                        f"{description}: loss is {loss_value} before step {step}; lower train.lr"
-                    )
-                rows.append(row)
-                bar.set_postfix(loss=f"{loss_value:.4f}", refresh=False)
+                loss_value = _append_loss_row(rows, window, bar, step, batch_rows, start, description)
             if step % config.checkpoint_every == 0 or step == config.steps:
-                save_weights(
-                    ema,
-                    out / "checkpoints" / checkpoint_name(step),
-                    {**config_json, "step": step},
-                    checkpoint_tensors(ema) if checkpoint_tensors else None,
+                _save_checkpoint(
+                    out, step, rows, config_json, model, ema, optimizer, run_hash, checkpoint_tensors
                 )
-                # the log before the state: a kill between them leaves rows past the state, which a
-                # resume drops and writes again (the other order would lose the rows of this window)
-                _write_loss_rows(out / "loss.csv", rows)
-                _save_state(state_path, step, model, ema, optimizer, run_hash)
     bar.close()
     elapsed = time.perf_counter() - start
     samples_per_s = total_samples / elapsed if elapsed > 0 and total_samples else 0.0
-    save_weights(
-        ema,
-        out / FINAL_WEIGHTS,
-        {**config_json, "step": step},
-        checkpoint_tensors(ema) if checkpoint_tensors else None,
-    )
+    _save_ema(ema, out / FINAL_WEIGHTS, config_json, step, checkpoint_tensors)
     result = TrainResult(step, ema, loss_value, samples_per_s, resumed_from, data_wait, elapsed)
-    _write_summary(summary_path, result, run_hash, model, trainable)
+    _write_summary(summary_path, result, run_hash, model, trainable, _compute_record(device, config.amp))
     LOG.info("%s: %d steps in %.1f s, %.1f %% of it waiting for data", description, step - resumed_from,
              elapsed, 100.0 * data_wait / elapsed if elapsed > 0 else 0.0)  # fmt: skip
     return result
@@ -417,8 +508,21 @@ def _resume(
     return int(state["step"])
 
 
-def _write_summary(path: Path, result: TrainResult, run_hash: str, model: nn.Module, trainable) -> None:
-    """train.json: what the finished run did and how fast (read back when a finished run is asked again)."""
+def _compute_record(device: torch.device, amp: str) -> dict[str, Any]:
+    """Where the run computed, for train.json: the device, the GPU's name, the precision of a step."""
+    record: dict[str, Any] = {"device": str(device)}
+    if device.type == "cuda":
+        record["gpu"] = torch.cuda.get_device_name(device)
+        record["autocast"] = "bf16" if uses_autocast(device, amp) else None
+        record["tf32"] = amp != "fp32"
+    return record
+
+
+def _write_summary(
+    path: Path, result: TrainResult, run_hash: str, model: nn.Module, trainable, compute: dict[str, Any]
+) -> None:
+    """train.json: what the finished run did and how fast (read back when a finished run is asked
+    again), and where it computed (`compute`: _compute_record)."""
     elapsed, data_wait = result.wall_time_s, result.data_wait_s
     write_json_atomic(
         path,
@@ -434,5 +538,6 @@ def _write_summary(path: Path, result: TrainResult, run_hash: str, model: nn.Mod
             "versions": package_versions(),
             "trainable_parameters": sum(p.numel() for p in trainable),
             "total_parameters": sum(p.numel() for p in model.parameters()),
+            **compute,
         },
     )

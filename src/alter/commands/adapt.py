@@ -12,14 +12,31 @@ import argparse
 import json
 import sys
 
-from alter.commands import ROBOT, fill_from_scale
+from alter.commands import (
+    COLLAB_TASK,
+    METHOD_NAMES,
+    PRIMARY_SIZE,
+    ROBOT,
+    ROBOTS,
+    SIZES,
+    SOURCE_TASKS,
+    TASKS,
+    add_device_argument,
+    add_protocol_scale,
+    add_restart_flag,
+    add_scale_arguments,
+    bench_group,
+    fill_from_scale,
+)
 
 
 def adapt(args: argparse.Namespace) -> int:
+    from alter.devices import resolve_device
     from alter.errors import AlterError
     from alter.methods import adapt as run_adapt
     from alter.methods import get_method
 
+    device = resolve_device(args.device)  # before any work: --device cuda without CUDA fails at once
     if args.steps is not None and args.steps < 1:
         raise AlterError(f"--steps {args.steps}: must be at least 1")
     method = get_method(args.method)
@@ -39,7 +56,7 @@ def adapt(args: argparse.Namespace) -> int:
         steps=args.steps,
         seed=args.seed,
         threads=args.threads,
-        device=args.device,
+        device=device,
         restart_changed=args.restart_changed,
         overrides=args.override,
     )
@@ -60,9 +77,12 @@ def resolve_distill(args: argparse.Namespace) -> None:
 
 
 def distill(args: argparse.Namespace) -> int:
+    from alter.devices import resolve_device
     from alter.logs import stage
     from alter.replay import distill_replay
+    from alter.rollout import device_policy_loader
 
+    device = resolve_device(args.device)
     resolve_distill(args)
 
     with stage(f"distill {args.task}: {args.episodes} rollouts of {args.policy} -> {args.out}"):
@@ -78,6 +98,7 @@ def distill(args: argparse.Namespace) -> int:
             fallback_failed=args.fallback_failed,
             robot=args.robot,
             max_steps=args.max_steps,
+            load_policy=device_policy_loader(device),
         )
     kind = "" if args.keep_failed or summary["kept_failed"] else "successful "
     print(f"wrote {args.episodes} {kind}{args.task} rollouts to {args.out} ({summary['kept_failed']} failed kept); "
@@ -98,8 +119,11 @@ def resolve_select(args: argparse.Namespace) -> None:
 
 def select(args: argparse.Namespace) -> int:
     from alter.checkpoints import export_policy, load_policy
+    from alter.devices import resolve_device
+    from alter.rollout import device_policy_loader
     from alter.selection import select_checkpoint
 
+    device = resolve_device(args.device)
     resolve_select(args)
 
     sampling = None
@@ -121,6 +145,7 @@ def select(args: argparse.Namespace) -> int:
         sampling=sampling,
         robot=args.robot,
         batch_episodes=args.batch_episodes,
+        load_policy=device_policy_loader(device),
     )
     chosen = selection["chosen"]
     if args.export:
@@ -150,23 +175,8 @@ def bench_adapt(args: argparse.Namespace) -> int:
     return 0
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:
-    from alter.commands import (
-        COLLAB_TASK,
-        METHOD_NAMES,
-        PRIMARY_SIZE,
-        ROBOT,
-        ROBOTS,
-        SIZES,
-        SOURCE_TASKS,
-        TASKS,
-        add_protocol_scale,
-        add_restart_flag,
-        add_scale_arguments,
-        bench_group,
-    )
-    from alter.config import SCALES
-
+def _add_adapt_parser(subparsers: argparse._SubParsersAction) -> None:
+    """`alter adapt`: train ALTER's coordination head or a baseline on a budget of two-arm demos."""
     parser = subparsers.add_parser(
         "adapt",
         help="train ALTER's coordination head or a baseline on a budget",
@@ -193,10 +203,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--steps", type=int, help="override adapt.steps")
     parser.add_argument("--threads", type=int, default=2, help="torch threads (Snakemake passes {threads})")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--device", default="cpu", help="cpu or cuda")
+    add_device_argument(parser, "auto", "training")
     add_restart_flag(parser)
     parser.set_defaults(func=adapt)
 
+
+def _add_distill_parser(subparsers: argparse._SubParsersAction) -> None:
+    """`alter distill`: policy-distilled replay, rollouts of the frozen base."""
     parser = subparsers.add_parser(
         "distill",
         help="policy-distilled replay: rollouts of the frozen base -> HDF5",
@@ -228,8 +241,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("--robot", choices=ROBOTS, help=f"the arm model (default: {ROBOT})")
     parser.add_argument("--max-steps", type=int, help="episode cap (default: the env's)")
+    add_device_argument(parser, "cpu", "the policy (in this process and in every worker)")
     parser.set_defaults(func=distill)
 
+
+def _add_select_parser(subparsers: argparse._SubParsersAction) -> None:
+    """`alter select`: evaluate every EMA checkpoint of a run and pick the best."""
     parser = subparsers.add_parser(
         "select",
         help="evaluate every EMA checkpoint of a run, pick the best (JSON)",
@@ -253,9 +270,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         metavar="K",
         help="episodes run in lockstep per batched policy call (alter evaluate's option; default: 1)",
     )
+    add_device_argument(parser, "cpu", "the policy (in this process and in every worker)")
     parser.set_defaults(func=select)
 
-    bench = bench_group(subparsers)
+
+def _add_bench_adapt_parser(bench: argparse._SubParsersAction) -> None:
+    """`alter bench adapt`: training samples/s of each adaptation method."""
+    from alter.config import SCALES
+
     parser = bench.add_parser(
         "adapt",
         help="training samples/s of each adaptation method (JSON)",
@@ -271,3 +293,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--threads", type=int, default=2, help="torch threads")
     parser.add_argument("--out", default="results/bench/adapt.json")
     parser.set_defaults(func=bench_adapt)
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    _add_adapt_parser(subparsers)
+    _add_distill_parser(subparsers)
+    _add_select_parser(subparsers)
+    bench = bench_group(subparsers)
+    _add_bench_adapt_parser(bench)

@@ -100,13 +100,48 @@ def bench_panel_profile(args: argparse.Namespace) -> int:
 
 
 def bench_gpu(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
     from alter.cost import gpu_estimate
+    from alter.errors import AlterError
+    from alter.gpu_check import DEFAULT_RATES, measured_rates
 
     _threads(args.threads)
-    report = gpu_estimate(args.scale, args.tflops, args.batch)
+    # the measured rates where there are some: --rates FILE (its refusal an error), else the default
+    # file when it exists and fits (else, said in the report, the assumed --tflops)
+    path, rates, note = args.rates if args.rates is not None else DEFAULT_RATES, None, None
+    if path and Path(path).exists():
+        try:
+            rates = measured_rates(path, args.scale)
+        except AlterError as error:
+            if args.rates is not None:
+                raise
+            note = f"{error}: used --tflops"
+    elif args.rates:
+        raise AlterError(f"--rates {args.rates}: no such file; run `make gpu-check` on a GPU first")
+    report = gpu_estimate(args.scale, args.tflops, args.batch, rates)
+    if note:
+        report["throughput"]["note"] = note
     _write(args.out, report)
+    print(f"throughput: {report['throughput']}", file=sys.stderr)
     shown = ("train_flops_per_sample", "training_gpu_hours", "episodes")
     print(json.dumps({k: report[k] for k in shown}, indent=2))
+    return 0
+
+
+def bench_gpu_check(args: argparse.Namespace) -> int:
+    from alter.gpu_check import gpu_check
+
+    if args.threads:
+        _threads(args.threads)
+    report = gpu_check(
+        args.scale, args.device, args.quick, args.warmup, args.timed, args.latency_repeats,
+        args.panel_episodes, args.panel_cap, log=lambda line: print(line, file=sys.stderr),
+    )  # fmt: skip
+    _write(args.out, report)
+    peak = report["peak_memory_bytes"]
+    print(f"gpu-check on {report['gpu'] or report['device']} in {report['wall_s']:.0f} s"
+          + (f", peak GPU memory {peak / 2**30:.1f} GiB" if peak is not None else ""))  # fmt: skip
     return 0
 
 
@@ -126,10 +161,8 @@ def _add_threads(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:
-    from alter.config import SCALES
-
-    bench = bench_group(subparsers)
+def _add_episode_ends_parser(bench: argparse._SubParsersAction) -> None:
+    """`alter bench episode-ends`: how a policy's (or the expert's) source-task episodes end."""
     parser = bench.add_parser(
         "episode-ends",
         help="how a policy's (or the expert's) source-task episodes end: final pose, sub-goal steps",
@@ -153,6 +186,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--out", help="the JSON to write (default: results/bench/episode_ends_TASK.json)")
     parser.set_defaults(func=bench_ends)
 
+
+def _add_plan_consistency_parser(bench: argparse._SubParsersAction) -> None:
+    """`alter bench plan-consistency`: executed actions in a policy's rollouts against its fresh plans."""
     parser = bench.add_parser(
         "plan-consistency",
         help="a policy's executed actions in its rollouts against its own fresh plans",
@@ -171,6 +207,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--out", default="results/bench/plan_consistency.json")
     parser.set_defaults(func=bench_plans)
 
+
+def _add_denoiser_fit_parser(bench: argparse._SubParsersAction) -> None:
+    """`alter bench denoiser-fit`: one-step denoising against sampled-chunk error."""
     parser = bench.add_parser(
         "denoiser-fit",
         help="does a policy use its observation? one-step denoising vs sampled-chunk error",
@@ -186,6 +225,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--out", default="results/bench/denoiser_fit.json")
     parser.set_defaults(func=bench_denoiser)
 
+
+def _add_action_noise_parser(bench: argparse._SubParsersAction) -> None:
+    """`alter bench action-noise`: expert episodes under Gaussian action noise."""
     parser = bench.add_parser(
         "action-noise",
         help="how precise must a policy be? expert episodes under Gaussian action noise",
@@ -207,6 +249,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--out", default="results/bench/action_noise.json")
     parser.set_defaults(func=bench_noise)
 
+
+def _add_eval_scaling_parser(bench: argparse._SubParsersAction) -> None:
+    """`alter bench eval-scaling`: a panel's wall time against workers, batched episodes and jobs."""
     parser = bench.add_parser(
         "eval-scaling",
         help="wall time of an evaluation panel against worker processes, batched episodes and jobs",
@@ -225,6 +270,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--out", default="results/bench/eval_scaling.json")
     parser.set_defaults(func=bench_eval_scaling)
 
+
+def _add_panel_profile_parser(bench: argparse._SubParsersAction) -> None:
+    """`alter bench panel-profile`: where an evaluation panel's wall time goes."""
     parser = bench.add_parser(
         "panel-profile",
         help="where an evaluation panel's wall time goes: the policy's act calls, the env's steps, the rest",
@@ -238,6 +286,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--out", default="results/bench/panel_profile.json")
     parser.set_defaults(func=bench_panel_profile)
 
+
+def _add_gpu_estimate_parser(bench: argparse._SubParsersAction) -> None:
+    """`alter bench gpu-estimate`: GPU-hours of a scale's training, from counted FLOPs."""
+    from alter.config import SCALES
+
     parser = bench.add_parser(
         "gpu-estimate",
         help="GPU-hours of a scale's training, estimated from counted FLOPs",
@@ -247,10 +300,61 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "throughput. Simulation and rendering run on CPUs: their episodes are counted, not timed.",
     )
     parser.add_argument("--scale", default="paper", choices=list(SCALES), help="whose models and runs")
-    parser.add_argument("--tflops", type=float, default=100.0, help="assumed sustained TFLOP/s per GPU")
+    parser.add_argument(
+        "--tflops", type=float, default=100.0,
+        help="assumed sustained TFLOP/s per GPU, where no measured rates are given",
+    )  # fmt: skip
+    parser.add_argument(
+        "--rates", metavar="GPU.json",
+        help="`alter bench gpu-check` output: its measured training rates replace --tflops (default: "
+        "results/bench/gpu.json when it exists and is of this scale; '' uses --tflops anyway)",
+    )  # fmt: skip
     parser.add_argument(
         "--batch", type=int, default=2, help="samples in the counted step (FLOPs scale linearly)"
     )
     _add_threads(parser)
     parser.add_argument("--out", default="results/bench/gpu_estimate.json")
     parser.set_defaults(func=bench_gpu)
+
+
+def _add_gpu_check_parser(bench: argparse._SubParsersAction) -> None:
+    """`alter bench gpu-check`: the one prepared GPU measurement (`make gpu-check`)."""
+    from alter.commands import add_device_argument
+    from alter.config import SCALES
+
+    parser = bench.add_parser(
+        "gpu-check",
+        help="the prepared GPU check: training steps/s, chunk latency, a short panel, peak memory",
+        description="On synthetic data and a freshly initialised policy of the scale's model: training steps/s "
+        "of the base, ALTER-L and FS-L at the scale's batches (warm-up steps, then timed ones), action-chunk "
+        "latency of the base and ALTER-L with the scale's sampler, one short two-arm panel, and peak GPU "
+        "memory, as JSON (alter.gpu_check; `make gpu-check`, minutes on one GPU). `alter bench gpu-estimate` "
+        "reads its rates. --quick runs the same path in seconds on a CPU (small batches, not the scale's).",
+    )
+    parser.add_argument(
+        "--scale", default="paper", choices=list(SCALES), help="whose model, batches, sampler"
+    )
+    add_device_argument(parser, "auto", "the policy")
+    parser.add_argument(
+        "--quick", action="store_true", help="batches of 8, 1 + 2 steps, a 2-episode 20-step panel"
+    )
+    parser.add_argument("--warmup", type=int, default=5, help="untimed training steps first")
+    parser.add_argument("--timed", type=int, default=20, help="timed training steps")
+    parser.add_argument("--latency-repeats", type=int, default=10, help="timed act() calls per latency")
+    parser.add_argument("--panel-episodes", type=int, default=4, help="episodes of the panel, in lockstep")
+    parser.add_argument("--panel-cap", type=int, default=150, help="steps per panel episode")
+    parser.add_argument("--threads", type=int, help="torch threads (default: torch's)")
+    parser.add_argument("--out", default="results/bench/gpu.json")
+    parser.set_defaults(func=bench_gpu_check)
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    bench = bench_group(subparsers)
+    _add_episode_ends_parser(bench)
+    _add_plan_consistency_parser(bench)
+    _add_denoiser_fit_parser(bench)
+    _add_action_noise_parser(bench)
+    _add_eval_scaling_parser(bench)
+    _add_panel_profile_parser(bench)
+    _add_gpu_estimate_parser(bench)
+    _add_gpu_check_parser(bench)

@@ -15,6 +15,7 @@ from alter.commands import (
     ROBOTS,
     SIZES,
     TASKS,
+    add_device_argument,
     add_protocol_scale,
     add_restart_flag,
     add_scale_arguments,
@@ -44,10 +45,12 @@ def params(args: argparse.Namespace) -> int:
 
 
 def pretrain(args: argparse.Namespace) -> int:
+    from alter.devices import resolve_device
     from alter.errors import AlterError
     from alter.models.config import get_scale
     from alter.pretrain import pretrain_base
 
+    device = resolve_device(args.device)  # before any work: --device cuda without CUDA fails at once
     scale = get_scale(args.scale, args.override)
     train_config = scale.train
     if args.steps is not None:
@@ -67,7 +70,7 @@ def pretrain(args: argparse.Namespace) -> int:
         scale.eval,
         seed=args.seed,
         threads=args.threads,
-        device=args.device,
+        device=device,
         scale=args.scale,
         restart_changed=args.restart_changed,
         overrides=args.override,
@@ -104,8 +107,11 @@ def resolve_panel(args: argparse.Namespace) -> None:
 
 def evaluate(args: argparse.Namespace) -> int:
     from alter.checkpoints import load_policy
+    from alter.devices import resolve_device
     from alter.panels import evaluate_panel
+    from alter.rollout import device_policy_loader
 
+    device = resolve_device(args.device)
     resolve_panel(args)
     sampling = load_policy(args.policy).eval_config  # any kind: base, ALTER, FS, FT-mixed, FT-multi
     changes = {
@@ -129,6 +135,7 @@ def evaluate(args: argparse.Namespace) -> int:
         batch_episodes=args.batch_episodes,
         expert_agents=args.expert_agents,
         hide_partner=args.hide_partner_objects,
+        load_policy=device_policy_loader(device),
     )
     print(f"{args.task}: {report['successes']}/{report['episodes']} successes -> {args.out}")
     parts = report.get("subgoals") or {}
@@ -204,6 +211,41 @@ def bench_policy(args: argparse.Namespace) -> int:
                   f"{alter['chunks_x16_ms_vs_base']:.2f}x")  # fmt: skip
     write_json_atomic(args.out, report)
     print(f"wrote {args.out}")
+    return 0
+
+
+def bench_loader(args: argparse.Namespace) -> int:
+    """Samples/s of the training data path (alter.benchmarks.benchmark_loader), beside the GPU training
+    rate it must feed when `alter bench gpu-check` has measured one (--gpu-rates)."""
+    from pathlib import Path
+
+    from alter.benchmarks import benchmark_loader
+    from alter.devices import resolve_device
+    from alter.io import read_json, write_json_atomic
+    from alter.pretrain import scale_model
+    from alter.provenance import package_versions
+
+    device = resolve_device(args.device)
+    model = scale_model(args.scale)
+    report = benchmark_loader(
+        model, args.batch, args.batches, args.episodes, args.length, device, args.threads
+    )
+    report |= {"scale": args.scale, "versions": package_versions(), "feeds": None}
+    best = max(v for v in report["samples_per_s"].values() if v is not None)
+    if args.gpu_rates and Path(args.gpu_rates).exists():
+        measured = read_json(args.gpu_rates)
+        need = measured["train"]["base"]["samples_per_s"]
+        report["feeds"] = {"gpu_rates": str(args.gpu_rates), "gpu": measured.get("gpu"),
+                           "device": measured["device"], "base_samples_per_s": need,
+                           "loader_over_training": best / need}  # fmt: skip
+    write_json_atomic(args.out, report)
+    rates = ", ".join(f"{k} {v:.0f}" for k, v in report["samples_per_s"].items() if v is not None)
+    print(f"loader ({args.scale}, batch {args.batch}, {report['bytes_per_batch'] / 2**20:.1f} MiB per batch, "
+          f"device {device}): {rates} samples/s")  # fmt: skip
+    if report["feeds"]:
+        print(f"the base trains at {need:.0f} samples/s on {report['feeds']['device']}: the loader delivers "
+              f"{report['feeds']['loader_over_training']:.2f}x that")  # fmt: skip
+    print(f"wrote {args.out}", file=sys.stderr)
     return 0
 
 
@@ -283,10 +325,8 @@ def bench_loss(args: argparse.Namespace) -> int:
     return 0
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:
-    from alter.config import SCALES
-
-    scales = list(SCALES)
+def _add_params_parser(subparsers: argparse._SubParsersAction, scales: list[str]) -> None:
+    """`alter params`: the parameter counts of a scale's base, its heads and the matched FS networks."""
     parser = subparsers.add_parser(
         "params",
         help="parameter counts: base, coordination heads, matched FS (JSON)",
@@ -302,6 +342,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.set_defaults(func=params)
 
+
+def _add_pretrain_parser(subparsers: argparse._SubParsersAction) -> None:
+    """`alter pretrain`: train the base diffusion policy on single-arm demos."""
     parser = subparsers.add_parser(
         "pretrain",
         help="train the base diffusion policy on single-arm demos",
@@ -315,10 +358,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--batch-size", type=int, help="override train.batch_size")
     parser.add_argument("--threads", type=int, default=2, help="torch threads (Snakemake passes {threads})")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--device", default="cpu", help="cpu or cuda")
+    add_device_argument(parser, "auto", "training")
     add_restart_flag(parser)
     parser.set_defaults(func=pretrain)
 
+
+def _add_evaluate_parser(subparsers: argparse._SubParsersAction) -> None:
+    """`alter evaluate`: run an evaluation panel of a policy."""
     parser = subparsers.add_parser(
         "evaluate",
         help="run an evaluation panel of a policy (JSON)",
@@ -356,6 +402,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--replan-every", type=int, help="override eval.replan_every")
     parser.add_argument("--noise-scale", type=float, help="override eval.noise_scale (sampler temperature)")
     parser.add_argument("--max-steps", type=int, help="override the episode cap")
+    add_device_argument(parser, "cpu", "the policy (in this process and in every worker)")
     parser.add_argument(
         "--expert-agents",
         type=int,
@@ -375,7 +422,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.set_defaults(func=evaluate)
 
-    bench = bench_group(subparsers)
+
+def _add_bench_caps_parser(bench: argparse._SubParsersAction) -> None:
+    """`alter bench caps`: success against the episode cap, from panels run at a long cap."""
     parser = bench.add_parser(
         "caps",
         help="success against the episode cap, from panels run at a long cap",
@@ -390,6 +439,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--out", default="results/bench/caps.json")
     parser.set_defaults(func=bench_caps)
 
+
+def _add_bench_loss_parser(bench: argparse._SubParsersAction) -> None:
+    """`alter bench loss`: the denoising loss of policies on an episode file's rows."""
     parser = bench.add_parser(
         "loss",
         help="the denoising objective of policies on an episode file's rows (training fit, held-out demos)",
@@ -417,6 +469,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--out", default="results/bench/loss.json")
     parser.set_defaults(func=bench_loss)
 
+
+def _add_bench_policy_parser(bench: argparse._SubParsersAction, scales: list[str]) -> None:
+    """`alter bench policy`: training samples/s and inference ms of the diffusion policy."""
     parser = bench.add_parser(
         "policy",
         help="training samples/s and inference ms of the diffusion policy",
@@ -435,3 +490,46 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="also time ALTER with a coordination head of these sizes (none: base only)",
     )  # fmt: skip
     parser.set_defaults(func=bench_policy)
+
+
+def _add_bench_loader_parser(bench: argparse._SubParsersAction, scales: list[str]) -> None:
+    """`alter bench loader`: samples/s of the training data path."""
+    parser = bench.add_parser(
+        "loader",
+        help="samples/s of the training data path (chunk sampling, tensors, pinned memory, prefetch)",
+        description="Time the training data path on synthetic episodes of a scale's observation shapes "
+        "(the paper's 128 x 128 RGB chunks by default): chunk sampling, tensors and the copy to the device, "
+        "in the loop's thread and with its background prefetch thread, with pinned memory on a GPU, as "
+        "JSON. It must outpace the GPU training rate that `alter bench gpu-check` measures.",
+    )
+    parser.add_argument("--scale", default="paper", choices=scales, help="whose observation shapes")
+    parser.add_argument("--batch", type=int, default=256, help="samples per batch")
+    parser.add_argument("--batches", type=int, default=100, help="timed batches per path")
+    parser.add_argument(
+        "--episodes", type=int, default=8,
+        help="synthetic episodes held in memory (the paper's 400 demos of ~1,000 steps hold ~20 GB of RGB: "
+        "more episodes measure gathers that miss the caches)",
+    )  # fmt: skip
+    parser.add_argument("--length", type=int, default=100, help="steps per synthetic episode")
+    parser.add_argument("--threads", type=int, default=2, help="torch threads")
+    add_device_argument(parser, "cpu", "the batches are copied to")
+    parser.add_argument(
+        "--gpu-rates", default="results/bench/gpu.json", metavar="FILE.json",
+        help="`alter bench gpu-check` output: compare with its training rate, when the file exists",
+    )  # fmt: skip
+    parser.add_argument("--out", default="results/bench/loader.json")
+    parser.set_defaults(func=bench_loader)
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    from alter.config import SCALES
+
+    scales = list(SCALES)
+    _add_params_parser(subparsers, scales)
+    _add_pretrain_parser(subparsers)
+    _add_evaluate_parser(subparsers)
+    bench = bench_group(subparsers)
+    _add_bench_caps_parser(bench)
+    _add_bench_loss_parser(bench)
+    _add_bench_policy_parser(bench, scales)
+    _add_bench_loader_parser(bench, scales)
