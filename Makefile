@@ -12,7 +12,7 @@ export PYTHONHASHSEED := 0
 # Rules call `alter`, `snakemake` calls itself: the venv comes first on PATH.
 export PATH := $(abspath $(BIN)):$(PATH)
 
-.PHONY: setup reproduce test lint pytest smoke workflow-check notebooks report test-slow test-slurm gpu-check lock dag dvc-yaml pull
+.PHONY: setup reproduce test lint pytest smoke workflow-check notebooks report test-slow test-slurm gpu-check bench lock dag dvc-yaml pull
 
 setup: $(STAMP)
 	@requirements/system-packages.sh
@@ -70,6 +70,29 @@ test-slurm: $(STAMP)
 # On a machine with a GPU: the one prepared GPU measurement (at most ~8 min on one GPU): paper-scale
 # training steps/s of the base, ALTER-L and FS-L, chunk latency, a short two-arm panel, peak memory.
 # `alter bench gpu-estimate` then reads its rates (README, "Scaling out"; alter.gpu_check).
+# The throughput targets at the default scale, each ratio measured in this one run (an idle machine):
+# the bare env, the policy's latency and adaptation step, two-arm panels of the base and of ALTER-L,
+# one evaluation process against two; then the table of targets. Needs a default run's base and
+# ALTER-L (make reproduce, or make pull).
+BENCH := results/bench
+BENCH_BASE := results/default/models/base
+BENCH_ALTER := results/default/models/ALTER/L/60/selected
+bench: $(STAMP)
+	@for p in $(BENCH_BASE) $(BENCH_ALTER); do test -e $$p/model.safetensors || \
+		{ echo "$$p: no policy; run make reproduce (or make pull) first" >&2; exit 2; }; done
+	$(BIN)/alter bench sim --tasks place_wipe --out $(BENCH)/sim.json
+	$(BIN)/alter bench policy --scales default --head-sizes L --out $(BENCH)/policy.json
+	$(BIN)/alter bench adapt --scale default --methods ALTER FT-mixed --size L --out $(BENCH)/adapt.json
+	$(BIN)/alter bench panel-profile --policy $(BENCH_BASE) --task place_wipe --scale default \
+		--episodes 16 --batch-episodes 16 --out $(BENCH)/panel_profile_base.json
+	$(BIN)/alter bench panel-profile --policy $(BENCH_ALTER) --task place_wipe --scale default \
+		--episodes 16 --batch-episodes 16 --out $(BENCH)/panel_profile_alter.json
+	$(BIN)/alter bench eval-scaling --policy $(BENCH_BASE) --task place_wipe --scale default --episodes 8 \
+		--workers 1 --batch-episodes 8 --repeats 1 --out $(BENCH)/eval_scaling_1.json
+	$(BIN)/alter bench eval-scaling --policy $(BENCH_BASE) --task place_wipe --scale default --episodes 8 \
+		--workers 1 --batch-episodes 8 --repeats 1 --jobs 2 --out $(BENCH)/eval_scaling_2.json
+	$(BIN)/alter bench summary --dir $(BENCH) --out $(BENCH)/summary.md
+
 gpu-check: $(STAMP)
 	$(BIN)/alter bench gpu-check --scale paper --device cuda --out results/bench/gpu.json
 

@@ -319,4 +319,4 @@ def test_frames_match_the_smoke_runs_tables():
     for _, row in retention.iterrows():
         _agrees(row, rows[str(row["budget"]), row["method"]], titles[row["task"]])
     assert len(frames.head_size_frame(results)) == 2 * len(tables["head_size"])
-    assert len(frames.ceiling_frame(results)) == 7 * len(tables["ceiling"])
+    assert len(frames.ceiling_frame(results)) == len(frames.SUBGOAL_KEYS) * len(tables["ceiling"])

@@ -348,6 +348,38 @@ def _add_gpu_check_parser(bench: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=bench_gpu_check)
 
 
+def bench_summary(args: argparse.Namespace) -> int:
+    """The throughput targets from the benchmark files in --dir (alter.report.bench), as Markdown."""
+    from alter.errors import AlterError
+    from alter.io import write_text_atomic
+    from alter.report.bench import bench_targets, targets_markdown
+
+    rows = bench_targets(args.dir)
+    if not rows:
+        raise AlterError(f"{args.dir}: holds none of the benchmark files; run `make bench` first")
+    table = targets_markdown(rows)
+    print(table, end="")
+    if args.out:
+        write_text_atomic(args.out, table)
+        print(f"wrote {args.out}", file=sys.stderr)
+    return 0
+
+
+def _add_summary_parser(bench: argparse._SubParsersAction) -> None:
+    """`alter bench summary`: the throughput targets, read from the files `make bench` writes."""
+    parser = bench.add_parser(
+        "summary",
+        help="the throughput targets (met or not) from the benchmark files of `make bench`",
+        description="Read the benchmark files in --dir (sim.json, panel_profile_base.json, "
+        "panel_profile_alter.json, policy.json, adapt.json, eval_scaling_1.json, eval_scaling_2.json) and "
+        "print each throughput target, its measured ratio and whether it is met, as a Markdown table; a "
+        "missing file leaves its rows out.",
+    )
+    parser.add_argument("--dir", default="results/bench", help="where the benchmark files are")
+    parser.add_argument("--out", help="also write the table here (Markdown)")
+    parser.set_defaults(func=bench_summary)
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
     bench = bench_group(subparsers)
     _add_episode_ends_parser(bench)
@@ -358,3 +390,4 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     _add_panel_profile_parser(bench)
     _add_gpu_estimate_parser(bench)
     _add_gpu_check_parser(bench)
+    _add_summary_parser(bench)
