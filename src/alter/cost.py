@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from alter.errors import AlterError
-from alter.study import PLACE_RETURN, SOURCE_TASKS, scale_runs
+from alter.study import ALTER, FS, PLACE_RETURN, PRIMARY_SIZE, SOURCE_TASKS, scale_runs
 
 # --- GPU-hours from counted FLOPs ---------------------------------------------------------------
 
@@ -135,10 +135,10 @@ def gpu_estimate(
         }
         throughput: dict[str, Any] = {"source": "assumed", "tflops": tflops}
     else:
-        if size != "L":
-            raise AlterError(f"adapt.size = {size}: gpu-check measures head L only; use --tflops")
+        if size != PRIMARY_SIZE:
+            raise AlterError(f"adapt.size = {size}: gpu-check measures head {PRIMARY_SIZE} only; use --tflops")
         measured = rates["samples_per_s"]
-        rate_of = {BASE_RUN: "base", "ALTER": "ALTER_L", "FS": "FS_L"}
+        rate_of = {BASE_RUN: "base", ALTER: "ALTER_L", FS: "FS_L"}
         hours = {
             name: run["jobs"] * run["steps"] * run["batch"] / measured[rate_of.get(name, "base")] / 3600
             for name, run in runs.items()

@@ -32,10 +32,10 @@ import torch
 
 from alter.devices import resolve_device, uses_autocast
 from alter.errors import AlterError
-from alter.study import COLLAB_TASK
+from alter.study import ALTER, COLLAB_TASK, FS, PRIMARY_SIZE
 
 DEFAULT_RATES = "results/bench/gpu.json"  # where `make gpu-check` writes, and gpu-estimate looks
-MEASURED_RUNS = {"base": ("base", None), "ALTER_L": ("ALTER", "L"), "FS_L": ("FS", "L")}
+MEASURED_RUNS = {"base": ("base", None), "ALTER_L": (ALTER, PRIMARY_SIZE), "FS_L": (FS, PRIMARY_SIZE)}
 QUICK_BATCH = 8  # rows per step with --quick (adaptation: 4 two-arm + 4 replay)
 
 

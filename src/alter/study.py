@@ -91,16 +91,17 @@ class Method:
 
 
 ALTER = "ALTER"  # the method of the paper; the others are its baselines
+FS, FT_MIXED, FT_MULTI = "FS", "FT-mixed", "FT-multi"
 METHODS = {
     ALTER: Method(ALTER, "base+head", "head", ("collab", "replay"), "alter"),
-    "FS": Method("FS", "fresh", "all", ("collab", "replay"), "denoising"),
-    "FT-mixed": Method("FT-mixed", "base", "all", ("collab", "replay"), "denoising"),
-    "FT-multi": Method("FT-multi", "base", "all", ("collab",), "denoising"),
+    FS: Method(FS, "fresh", "all", ("collab", "replay"), "denoising"),
+    FT_MIXED: Method(FT_MIXED, "base", "all", ("collab", "replay"), "denoising"),
+    FT_MULTI: Method(FT_MULTI, "base", "all", ("collab",), "denoising"),
 }
 METHOD_NAMES = tuple(METHODS)  # the tables' and figures' order
 SIZED_METHODS = tuple(name for name, method in METHODS.items() if method.has_head_size)  # ALTER, FS
 BASE = "Base"  # the frozen source policy, as tables and trial logs name it
-HARDWARE_METHODS = (BASE, "ALTER", "FS", "FT-mixed")  # the policies of the paper's xArm trials (Table IV)
+HARDWARE_METHODS = (BASE, ALTER, FS, FT_MIXED)  # the policies of the paper's xArm trials (Table IV)
 HARDWARE_DEMOS = 69  # two-arm demos behind each adapted policy of those trials (the paper's hardware section)
 
 SIZES = ("XS", "S", "M", "L")

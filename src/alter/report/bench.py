@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from alter.errors import AlterError
-from alter.study import COLLAB_TASK, PRIMARY_SIZE
+from alter.study import ALTER, COLLAB_TASK, FT_MIXED, PRIMARY_SIZE
 
 
 @dataclass(frozen=True)
@@ -73,7 +73,7 @@ def bench_targets(folder: str | Path = "results/bench") -> list[Target]:
         rows.append(Target("two-arm env steps/s / physics bound", value, 0.75, True, "sim.json"))
     for label, name in (
         ("base", "panel_profile_base.json"),
-        (f"ALTER-{PRIMARY_SIZE}", "panel_profile_alter.json"),
+        (f"{ALTER}-{PRIMARY_SIZE}", "panel_profile_alter.json"),
     ):
         profile = _read(folder, name)
         if profile is not None:
@@ -84,13 +84,13 @@ def bench_targets(folder: str | Path = "results/bench") -> list[Target]:
     policy = _read(folder, "policy.json")
     if policy is not None:
         keys = ("scales", "default", "alter_inference", PRIMARY_SIZE, "chunk_ms_vs_base")
-        rows.append(Target(f"ALTER-{PRIMARY_SIZE} chunk latency / base's", _get(policy, "policy.json", keys),
+        rows.append(Target(f"{ALTER}-{PRIMARY_SIZE} chunk latency / base's", _get(policy, "policy.json", keys),
                            1.5, False, "policy.json"))  # fmt: skip
     adapt = _read(folder, "adapt.json")
     if adapt is not None:
-        alter = _get(adapt, "adapt.json", ("methods", "ALTER", "s_per_step"))
-        full = _get(adapt, "adapt.json", ("methods", "FT-mixed", "s_per_step"))
-        rows.append(Target(f"ALTER-{PRIMARY_SIZE} adaptation step / FT-mixed's", alter / full, 1.5, False,
+        alter = _get(adapt, "adapt.json", ("methods", ALTER, "s_per_step"))
+        full = _get(adapt, "adapt.json", ("methods", FT_MIXED, "s_per_step"))
+        rows.append(Target(f"{ALTER}-{PRIMARY_SIZE} adaptation step / {FT_MIXED}'s", alter / full, 1.5, False,
                            "adapt.json"))  # fmt: skip
     one, two = _read(folder, "eval_scaling_1.json"), _read(folder, "eval_scaling_2.json")
     if one is not None and two is not None:
