@@ -136,7 +136,9 @@ def gpu_estimate(
         throughput: dict[str, Any] = {"source": "assumed", "tflops": tflops}
     else:
         if size != PRIMARY_SIZE:
-            raise AlterError(f"adapt.size = {size}: gpu-check measures head {PRIMARY_SIZE} only; use --tflops")
+            raise AlterError(
+                f"adapt.size = {size}: gpu-check measures head {PRIMARY_SIZE} only; use --tflops"
+            )
         measured = rates["samples_per_s"]
         rate_of = {BASE_RUN: "base", ALTER: "ALTER_L", FS: "FS_L"}
         hours = {
