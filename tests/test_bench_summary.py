@@ -1,15 +1,14 @@
 """The throughput targets read from benchmark files (alter.report.bench)."""
 
-import json
-
 import pytest
 
 from alter.errors import AlterError
+from alter.io import write_json_atomic
 from alter.report.bench import bench_targets, targets_markdown
 
 
 def _write(folder, name, report):
-    (folder / name).write_text(json.dumps(report))
+    write_json_atomic(folder / name, report)  # as the bench commands write them
 
 
 def test_targets_from_every_file(tmp_path):

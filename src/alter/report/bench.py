@@ -16,12 +16,12 @@ Each target is a ratio measured within one run, so the machine's speed cancels o
 A file that is missing leaves its rows out (its command has not run).
 """
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from alter.errors import AlterError
+from alter.io import read_json
 from alter.study import ALTER, COLLAB_TASK, FT_MIXED, PRIMARY_SIZE
 
 
@@ -41,15 +41,9 @@ class Target:
 
 
 def _read(folder: Path, name: str) -> dict[str, Any] | None:
+    """A benchmark file (checksum verified by alter.io.read_json), or None where it was not written."""
     path = folder / name
-    if not path.exists():
-        return None
-    try:
-        return json.loads(path.read_text())
-    except json.JSONDecodeError as err:
-        raise AlterError(
-            f"{path}: not valid JSON ({err}); rerun the benchmark that writes it (make bench)"
-        ) from err
+    return read_json(path, fix="rerun make bench") if path.exists() else None
 
 
 def _get(report: dict[str, Any], path: str, keys: tuple[str, ...]) -> Any:
