@@ -48,3 +48,21 @@ def test_scale_files_name_their_scale():
 
     for scale in SCALES:
         assert yaml.safe_load((CONFIG_DIR / f"{scale}.yaml").read_text())["scale"] == scale
+
+
+@pytest.mark.parametrize(
+    ("value", "expected"),
+    [("1e-9", 1e-9), ("2.5E3", 2500.0), ("0.001", 0.001), ("-1e-2", -0.01), ("1e", "1e"), ("e5", "e5")],
+)
+def test_overrides_read_exponent_numbers_as_numbers(value, expected):
+    """YAML 1.1 leaves 1e-9 (no dot) a string; an override means the number."""
+    from alter.config import _set_dotted
+
+    config: dict = {}
+    _set_dotted(config, f"adapt.retention_weight={value}")
+    assert config["adapt"]["retention_weight"] == expected
+    assert isinstance(config["adapt"]["retention_weight"], type(expected))
+    if isinstance(expected, float) and expected > 0:
+        assert (
+            load_config("smoke", [f"adapt.retention_weight={value}"])["adapt"]["retention_weight"] == expected
+        )

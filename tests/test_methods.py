@@ -11,6 +11,7 @@ from test_sampler import write_demo_file
 
 from alter.checkpoints import fresh_adapted_policy, load_diffusion_policy, load_policy, save_policy
 from alter.data.sampler import ChunkSampler
+from alter.diagnostics import COLLAB_PHASES, collab_phase, collab_phases
 from alter.errors import AlterError
 from alter.methods import (
     COLLAB,
@@ -268,6 +269,56 @@ def test_bench_loss_per_agent_and_with_the_partner_hidden(tmp_path, capsys):
     assert main([*args, "--data", str(one_arm), "--hide-partner-objects", "--out", str(bad)]) == 2
     err = [line for line in capsys.readouterr().err.strip().splitlines() if not line.startswith("[robosuite")]
     assert len(err) == 1 and "one.hdf5" in err[0] and "two-arm" in err[0] and not bad.exists()
+    assert main([*args, "--data", str(one_arm), "--by-phase", "--out", str(bad)]) == 2
+    err = [line for line in capsys.readouterr().err.strip().splitlines() if not line.startswith("[robosuite")]
+    assert len(err) == 1 and "one.hdf5" in err[0] and "two-arm" in err[0] and not bad.exists()
+
+    # --by-phase: every row in one phase of its agent, the phases' row-weighted mean the whole loss
+    phased = tmp_path / "phases.json"
+    assert main([*args, "--data", str(two_arm), "--by-phase", "--out", str(phased)]) == 0
+    by_phase = json.loads(phased.read_text())["policies"][str(tmp_path / "base")]
+    for agent in (0, 1):
+        result, plain = by_phase[f"full/agent{agent}"], entry[f"full/agent{agent}"]
+        assert result["loss"] == plain["loss"]  # the same draws as without the split
+        phases = result["phases"]
+        assert set(phases) <= set(COLLAB_PHASES[agent])
+        assert sum(p["rows"] for p in phases.values()) == 2 * 4
+        mean = sum(p["loss"] * p["rows"] for p in phases.values()) / 8
+        assert mean == pytest.approx(result["loss"], rel=1e-5)
+
+
+def _two_arm_state(agent: int, wiped: int, target_return: bool = False, tray_off_pad: float = 0.3):
+    from alter.envs import scene
+    from alter.envs.observations import STATE_DIM, STATE_SLICES
+
+    state = np.zeros(STATE_DIM)
+    mask = np.ones(scene.N_TILES)
+    mask[:wiped] = 0.0
+    state[STATE_SLICES["dirt_mask"]] = mask
+    state[STATE_SLICES["return_pad_target"]] = float(target_return)
+    state[STATE_SLICES["tray_from_dest_pad0"]] = (tray_off_pad, 0.0, 0.0)
+    state[STATE_SLICES["tray_from_dest_pad1"]] = (0.5, 0.2, 0.0)
+    return state
+
+
+def test_collab_phase_reads_the_hold_and_the_wipe_from_the_rows_own_state():
+    from alter.envs import scene
+
+    needed = int(np.ceil(scene.COVERAGE_SUCCESS * scene.N_TILES))  # tiles for the task's coverage
+    assert collab_phase(0, _two_arm_state(0, 0)) == "to_pad"
+    assert collab_phase(0, _two_arm_state(0, needed, target_return=False)) == "to_pad"
+    parked = dict(target_return=True, tray_off_pad=0.005)
+    assert collab_phase(0, _two_arm_state(0, needed - 1, **parked)) == "parked_dirty"
+    assert collab_phase(0, _two_arm_state(0, needed, **parked)) == "parked_wiped"
+    assert collab_phase(0, _two_arm_state(0, needed, target_return=True, tray_off_pad=0.05)) == "returning"
+    assert collab_phase(1, _two_arm_state(1, 0)) == "before_wipe"
+    assert collab_phase(1, _two_arm_state(1, 1)) == "wiping"
+    assert collab_phase(1, _two_arm_state(1, needed - 1)) == "wiping"
+    assert collab_phase(1, _two_arm_state(1, needed)) == "wiped"
+    rows = np.stack([_two_arm_state(1, 0), _two_arm_state(1, needed)])
+    assert collab_phases(1)(rows) == ["before_wipe", "wiped"]
+    with pytest.raises(AlterError, match="agent 2"):
+        collab_phase(2, _two_arm_state(0, 0))
 
 
 def _rows(context, rows):

@@ -6,6 +6,7 @@ Defaults are filled from the schema.
 """
 
 import copy
+import re
 from pathlib import Path
 from typing import Any
 
@@ -116,6 +117,9 @@ def _cross_field_problem(config: dict) -> str | None:
     return None
 
 
+_EXPONENT_NUMBER = re.compile(r"[+-]?(\d+\.?\d*|\.\d+)[eE][+-]?\d+")
+
+
 def _set_dotted(config: dict, assignment: str) -> None:
     where = f"--override {assignment}"
     key, sep, value = assignment.partition("=")
@@ -128,7 +132,11 @@ def _set_dotted(config: dict, assignment: str) -> None:
         if not isinstance(node, dict):
             raise AlterError(f"{where}: {'.'.join(parents[: depth + 1])} is not a section of keys")
     try:
-        node[leaf] = yaml.safe_load(value)
+        parsed = yaml.safe_load(value)
+        # YAML 1.1 reads 1e-9 (no dot) as a string; on the command line it is meant as a number
+        node[leaf] = (
+            float(parsed) if isinstance(parsed, str) and _EXPONENT_NUMBER.fullmatch(parsed) else parsed
+        )
     except yaml.YAMLError as error:
         raise AlterError(
             f"{where}: the value is not valid YAML ({' '.join(str(error).split())[:120]})"

@@ -6,6 +6,7 @@ and `action-noise` (JSON under results/bench).
     denoiser_fit(policy, data)                        one-step denoising error vs sampled-chunk error
     action_noise_open_loop(demos, episodes, sigmas)   stored demos replayed under Gaussian action noise
     action_noise_closed_loop(task, episodes, sigmas)  the scripted expert under the demos' noise
+    collab_phases(agent)                              the two-arm phase of each `state` row (`bench loss --by-phase`)
 
 Each returns the report its command writes (without the package versions, which the command adds).
 """
@@ -21,6 +22,43 @@ import numpy as np
 from alter.errors import AlterError
 from alter.logs import progress as progress_bar
 from alter.study import PLACE_RETURN, ROBOT, WIPE_RETURN
+
+# --- the phase a two-arm row's own state shows ---------------------------------------------------
+
+# robot 0 (the tray arm): before its tray rests on the waiting pad / parked while the dirt is not yet
+# wiped (the hold) / parked and wiped (the expert's release is due) / carrying it home;
+# robot 1 (the sponge arm): before any tile is wiped / wiping / the task's coverage reached
+COLLAB_PHASES = {
+    0: ("to_pad", "parked_dirty", "parked_wiped", "returning"),
+    1: ("before_wipe", "wiping", "wiped"),
+}
+PARKED_TOL = 0.015  # m: the tray's base centre this close to a waiting pad's centre (set down, not carried)
+
+
+def collab_phase(agent: int, state: np.ndarray) -> str:
+    """The phase of COLLAB_PHASES[agent] that one raw two-arm `state` row (alter.envs.observations)
+    shows; the coverage is the task's (scene.COVERAGE_SUCCESS, the expert's release)."""
+    from alter.envs import scene
+    from alter.envs.observations import STATE_SLICES
+
+    coverage = 1.0 - float(np.mean(state[STATE_SLICES["dirt_mask"]]))
+    wiped = coverage >= scene.COVERAGE_SUCCESS
+    if agent == 1:
+        return "before_wipe" if coverage == 0.0 else "wiped" if wiped else "wiping"
+    if agent != 0:
+        raise AlterError(f"agent {agent}: the two-arm task has agents 0 and 1")
+    if state[STATE_SLICES["return_pad_target"]][0] < 0.5:
+        return "to_pad"
+    offsets = [state[STATE_SLICES[f"tray_from_dest_pad{i}"]] for i in (0, 1)]
+    if min(float(np.linalg.norm(o)) for o in offsets) < PARKED_TOL:
+        return "parked_wiped" if wiped else "parked_dirty"
+    return "returning"
+
+
+def collab_phases(agent: int):
+    """rows (N, state_dim) -> the phase name of each (held_out_loss's `row_groups`)."""
+    return lambda rows: [collab_phase(agent, row) for row in np.asarray(rows)]
+
 
 # --- how episodes end ---------------------------------------------------------------------------
 

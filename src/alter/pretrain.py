@@ -10,7 +10,8 @@
 """
 
 import os
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from typing import Any
 
 import numpy as np
 import torch
@@ -62,12 +63,15 @@ def held_out_loss(
     batches: int = 24,
     rows: int = 64,
     seed: int = 0,
-) -> dict[str, float]:
+    row_groups: Callable[[np.ndarray], list[str]] | None = None,
+) -> dict[str, Any]:
     """The training objective E[lambda(sigma) ||D(x + sigma n, sigma, o) - x||^2] of any policy (base,
     FS, FT-*, or ALTER's D_base + Delta) on the rows of `sampler` (a ChunkSampler), without gradients
     or augmentation: `batches` fixed batches of `rows`, the same rows, sigmas and noise for every
-    policy given the same seed. Returns the mean over batches and their standard deviation."""
-    values = []
+    policy given the same seed. Returns the mean over batches and their standard deviation; with
+    `row_groups` (a batch's raw `state` rows -> one group name per row) also each group's mean loss
+    and its row count under "groups"."""
+    values, groups = [], {}
     was_training = policy.training
     policy.eval()
     try:
@@ -84,16 +88,23 @@ def held_out_loss(
                 x = policy.normalisers["actions"].normalise(batch["actions"].float())
                 sigma = edm.sample_training_sigma(rows, generator, config.p_mean, config.p_std)
                 noise = torch.randn(x.shape, generator=generator)
-                denoise = policy.denoise_fn(policy.encode(obs))
-                values.append(float(edm.denoising_loss(denoise, x, sigma, noise)))
+                errors = edm.denoising_errors(policy.denoise_fn(policy.encode(obs)), x, sigma, noise)
+                values.append(float(errors.mean()))
+                if row_groups is not None:
+                    per_row = errors.mean(dim=tuple(range(1, errors.dim()))).tolist()
+                    for name, value in zip(row_groups(drawn["state"]), per_row, strict=True):
+                        groups.setdefault(name, []).append(value)
     finally:
         policy.train(was_training)
-    return {
+    result: dict[str, Any] = {
         "loss": float(np.mean(values)),
         "batch_std": float(np.std(values)),
         "batches": batches,
         "rows": rows,
     }
+    if row_groups is not None:
+        result["groups"] = {name: {"loss": float(np.mean(v)), "rows": len(v)} for name, v in groups.items()}
+    return result
 
 
 def scale_model(scale: str, state_dim: int | None = None, proprio_dim: int | None = None):

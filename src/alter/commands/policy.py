@@ -285,6 +285,7 @@ def bench_loss(args: argparse.Namespace) -> int:
 
     from alter.checkpoints import load_policy
     from alter.data.sampler import ChunkSampler
+    from alter.diagnostics import COLLAB_PHASES, collab_phases
     from alter.errors import AlterError
     from alter.io import write_json_atomic
     from alter.methods import first_episodes
@@ -294,11 +295,14 @@ def bench_loss(args: argparse.Namespace) -> int:
 
     train = get_scale(args.scale).train
     policies = [(path, load_policy(path)) for path in args.policies]
-    keys = sorted({key for _, policy in policies for key in policy.model_config.obs_keys})
+    keys = {key for _, policy in policies for key in policy.model_config.obs_keys}
+    keys = sorted(keys | {"state"} if args.by_phase else keys)  # the phases read each row's state
     streams = first_episodes(args.data, keys, args.episodes)
     agents = sorted({s.agent for s in streams})
     if args.hide_partner_objects and agents != [0, 1]:
         raise AlterError(f"{args.data}: --hide-partner-objects needs two-arm episodes (place_wipe demos)")
+    if args.by_phase and agents != [0, 1]:
+        raise AlterError(f"{args.data}: --by-phase needs two-arm episodes (place_wipe demos)")
     views = [("full", streams)]
     if args.hide_partner_objects:
         from alter.envs.observations import hide_partner_objects
@@ -315,10 +319,19 @@ def bench_loss(args: argparse.Namespace) -> int:
         for view, rows in views:
             for agent in agents:
                 sampler = ChunkSampler([s for s in rows if s.agent == agent], policy.model_config.horizon)
-                result = held_out_loss(policy, sampler, train, args.batches, args.rows, args.seed)
+                groups = collab_phases(agent) if args.by_phase else None
+                result = held_out_loss(policy, sampler, train, args.batches, args.rows, args.seed, groups)
+                if groups is not None:  # the phases in their order, each row's own
+                    found = result["groups"]
+                    result["phases"] = {p: found[p] for p in COLLAB_PHASES[agent] if p in found}
+                    del result["groups"]
                 entry[f"{view}/agent{agent}"] = result
+                phases = "".join(
+                    f", {p} {v['loss']:.4f} ({v['rows']})" for p, v in result.get("phases", {}).items()
+                )
                 print(
-                    f"{path}: {view}, agent {agent}: loss {result['loss']:.4f} (batch std {result['batch_std']:.4f})"
+                    f"{path}: {view}, agent {agent}: loss {result['loss']:.4f} "
+                    f"(batch std {result['batch_std']:.4f}){phases}"
                 )
     write_json_atomic(args.out, report)
     print(f"wrote {args.out}", file=sys.stderr)
@@ -458,6 +471,9 @@ def _add_bench_loss_parser(bench: argparse._SubParsersAction) -> None:
     parser.add_argument("--scale", default="default", help="whose train.p_mean / p_std draw the noise levels")
     parser.add_argument("--hide-partner-objects", action="store_true",
                         help="also with each two-arm agent's partner objects hidden (as its source scene)")  # fmt: skip
+    parser.add_argument("--by-phase", action="store_true",
+                        help="also split each two-arm agent's loss by the phase its row's state shows "
+                        "(alter.diagnostics.COLLAB_PHASES: the tray's hold, the wipe)")  # fmt: skip
     parser.add_argument(
         "--batches",
         type=int,

@@ -87,11 +87,16 @@ class Denoiser(nn.Module):
         return c_skip(s, self.sigma_data) * x + c_out(s, self.sigma_data) * raw
 
 
-def denoising_loss(denoise: DenoiseFn, x: Tensor, sigma: Tensor, noise: Tensor) -> Tensor:
-    """L = E[ lambda(sigma) || D(x + sigma n, sigma) - x ||^2 ]  (mean over batch and elements)."""
+def denoising_errors(denoise: DenoiseFn, x: Tensor, sigma: Tensor, noise: Tensor) -> Tensor:
+    """lambda(sigma) (D(x + sigma n, sigma) - x)^2 per element, shaped like x."""
     s = _per_sample(sigma, x)
     error = (denoise(x + s * noise, sigma) - x) ** 2
-    return (loss_weight(s) * error).mean()
+    return loss_weight(s) * error
+
+
+def denoising_loss(denoise: DenoiseFn, x: Tensor, sigma: Tensor, noise: Tensor) -> Tensor:
+    """L = E[ lambda(sigma) || D(x + sigma n, sigma) - x ||^2 ]  (mean over batch and elements)."""
+    return denoising_errors(denoise, x, sigma, noise).mean()
 
 
 def guided(d_cond: Tensor, d_uncond: Tensor, weight: float) -> Tensor:
