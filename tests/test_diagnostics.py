@@ -6,7 +6,7 @@ import json
 import pytest
 import torch
 
-from alter.checkpoints import save_policy
+from alter.checkpoints import load_policy, save_policy
 from alter.cli import main
 from alter.config import load_config
 from alter.diagnostics import ENDS, failure_class
@@ -175,3 +175,45 @@ def test_eval_scaling_times_every_setting_and_caps_at_the_scales_max_steps(tmp_p
     default = run(["bench", "eval-scaling", "--policy", policy, "--episodes", "1", "--workers", "1",
                    "--repeats", "1", "--scale", "smoke"], tmp_path / "default.json")  # fmt: skip
     assert default["max_steps"] == smoke and default["task"] == PLACE_RETURN
+
+
+def test_probe_replays_the_panel_episode_and_asks_each_policy_with_and_without_the_partner(tmp_path, capsys):
+    from alter.study import COLLAB_TASK
+
+    policy = env_policy(tmp_path)
+    panel = run(["evaluate", "--policy", policy, "--task", COLLAB_TASK, "--episodes", "2", "--seed", "3",
+                 "--max-steps", "20"], tmp_path / "panel.json")  # fmt: skip
+    probe = ["bench", "probe", "--panel", str(tmp_path / "panel.json"), "--samples", "4"]
+    reads = load_policy(policy)  # off its zero-initialised output, so that the observation matters
+    with torch.no_grad():
+        for p in reads.network.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+    save_policy(reads, tmp_path / "reads")
+    named = [f"a={policy}", f"b={policy}", f"reads={tmp_path / 'reads'}"]
+    report = run(
+        [*probe, "--episode", "1", "--times", "0", "7", "--policies", *named], tmp_path / "probe.json"
+    )
+    episode = panel["per_episode"][1]
+    assert (report["seed"], report["mode"], report["length"]) == (episode["seed"], episode["mode"], 20)
+    assert report["success"] == episode["success"] and report["eval"]["steps"] == panel["eval"]["steps"]
+    assert [row["t"] for row in report["rows"]] == [0, 7] and report["rollout"] == policy
+    for row in report["rows"]:
+        assert row["grasp_distance_cm"] > 0 and set(row["policies"]) == {"a", "b", "reads"}
+        cells = row["policies"]["a"]
+        # an untrained policy ignores its observation (F == 0): the same chunks with the partner hidden
+        assert cells["full"] == cells["partner_hidden"] == row["policies"]["b"]["full"]
+        assert -1 <= cells["full"]["gripper_mean"] <= 1 and cells["full"]["toward_std"] > 0
+        reading = row["policies"]["reads"]  # one that reads it sees the partner's objects go
+        assert reading["full"]["toward_mean"] != reading["partner_hidden"]["toward_mean"]
+    capsys.readouterr()
+    for bad, words in [
+        (["--episode", "2", "--times", "0", "--policies", f"a={policy}"], ["episode 2", "0 ... 1"]),
+        (["--episode", "0", "--times", "20", "--policies", f"a={policy}"], ["times [20]", "0 ... 19"]),
+        (["--episode", "0", "--times", "0", "--policies", policy], ["NAME=DIR"]),
+    ]:
+        assert main([*probe, *bad, "--out", str(tmp_path / "bad.json")]) == 2
+        err = [
+            line for line in capsys.readouterr().err.strip().splitlines() if not line.startswith("[robosuite")
+        ]
+        assert len(err) == 1 and all(w in err[0] for w in words), err
+    assert not (tmp_path / "bad.json").exists()

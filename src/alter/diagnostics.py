@@ -7,6 +7,7 @@ and `action-noise` (JSON under results/bench).
     action_noise_open_loop(demos, episodes, sigmas)   stored demos replayed under Gaussian action noise
     action_noise_closed_loop(task, episodes, sigmas)  the scripted expert under the demos' noise
     collab_phases(agent)                              the two-arm phase of each `state` row (`bench loss --by-phase`)
+    state_probe(panel, index, times, policies)        at one panel episode's states, what each policy's chunks do
 
 Each returns the report its command writes (without the package versions, which the command adds).
 """
@@ -58,6 +59,96 @@ def collab_phase(agent: int, state: np.ndarray) -> str:
 def collab_phases(agent: int):
     """rows (N, state_dim) -> the phase name of each (held_out_loss's `row_groups`)."""
     return lambda rows: [collab_phase(agent, row) for row in np.asarray(rows)]
+
+
+# --- what policies do at the states of one recorded two-arm episode ------------------------------
+
+# the offset from an agent's finger pads to the grasp point of the object its own task picks up
+GRASP_OFFSET = {0: "bar_from_pads", 1: "sponge_from_pads"}
+
+
+def _probe_cell(policy, observation: dict[str, Any], unit: np.ndarray, samples: int, seed: int, steps: int):
+    chunks = policy.act([observation] * samples, generator=seed)[:, :steps]  # (samples, steps, 7)
+    toward = (chunks[:, :, :3] @ unit).mean(axis=1)  # per chunk, over its executed steps
+    return {
+        "toward_mean": float(toward.mean()),
+        "toward_std": float(toward.std()),
+        "gripper_mean": float(chunks[:, :, 6].mean()),
+    }
+
+
+def state_probe(
+    panel: dict[str, Any],
+    index: int,
+    times: Sequence[int],
+    policies: dict[str, Any],
+    rollout: Any,
+    agent: int = 0,
+    samples: int = 32,
+    seed: int = 7,
+) -> dict[str, Any]:
+    """Replay episode `index` of a two-arm panel (an `alter evaluate` report) with `rollout`, the panel's
+    own policy (its seeds and sampler noise: the panel's episode again), and at each step of `times` ask
+    every policy of `policies` {name: policy} for `samples` chunks on `agent`'s observation then, with
+    and without the partner's objects in its state: the mean speed of the executed actions toward the
+    agent's own grasp point (GRASP_OFFSET; action units, positive = closing in) and the gripper command
+    (+1 closes). Every policy samples with the panel's sampler settings."""
+    import torch
+
+    from alter.envs import make
+    from alter.envs.observations import STATE_SLICES, hide_partner_objects
+    from alter.models.config import EvalConfig
+    from alter.rollout import noise_seed, policy_env_kwargs, run_episode
+    from alter.study import COLLAB_TASK
+
+    if panel.get("task") != COLLAB_TASK:
+        raise AlterError(
+            f"the panel is of task {panel.get('task')!r}; the probe replays {COLLAB_TASK} episodes"
+        )
+    episodes = panel["per_episode"]
+    if not 0 <= index < len(episodes):
+        raise AlterError(f"episode {index}: the panel has episodes 0 ... {len(episodes) - 1}")
+    sampling = EvalConfig.from_dict(panel["eval"], "the panel's eval")
+    for policy in (rollout, *policies.values()):
+        policy.eval_config = sampling
+    episode = episodes[index]
+    cap = int(panel["eval"]["max_steps"])
+    env = make(COLLAB_TASK, **policy_env_kwargs(rollout.model_config, panel["env"]["robot"], cap))
+    try:
+        generator = torch.Generator().manual_seed(noise_seed(panel["panel_seed"], episode["seed"]))
+        result = run_episode(env, rollout, episode["seed"], episode["mode"], sampling.replan_every, cap,
+                             generator, record=True)  # fmt: skip
+    finally:
+        env.close()
+    observations = result["episode"].obs
+    late = [t for t in times if not 0 <= t < len(observations)]
+    if late:
+        raise AlterError(f"times {late}: the episode has steps 0 ... {len(observations) - 1}")
+    rows = []
+    for t in times:
+        own = observations[t][agent]
+        offset = own["state"][STATE_SLICES[GRASP_OFFSET[agent]]]
+        unit = offset / max(float(np.linalg.norm(offset)), 1e-9)
+        hidden = {**own, "state": hide_partner_objects(own["state"], agent)}
+        row = {"t": t, "grasp_distance_cm": 100 * float(np.linalg.norm(offset)), "policies": {}}
+        for name, policy in policies.items():
+            row["policies"][name] = {
+                view: _probe_cell(policy, obs, unit, samples, seed, sampling.replan_every)
+                for view, obs in (("full", own), ("partner_hidden", hidden))
+            }
+        rows.append(row)
+    return {
+        "episode": index,
+        "seed": episode["seed"],
+        "mode": episode["mode"],
+        "agent": agent,
+        "success": bool(result["success"]),
+        "length": int(result["length"]),
+        "samples": samples,
+        "sample_seed": seed,
+        "eval": sampling.to_dict(),
+        "rows": rows,
+    }
 
 
 # --- how episodes end ---------------------------------------------------------------------------

@@ -1,5 +1,5 @@
-"""`alter bench episode-ends`, `plan-consistency`, `denoiser-fit`, `action-noise` (diagnostics of policies and
-demos, alter.diagnostics) and `eval-scaling`, `panel-profile`, `gpu-estimate` (what the study costs to
+"""`alter bench episode-ends`, `plan-consistency`, `denoiser-fit`, `action-noise`, `probe` (diagnostics of
+policies and demos, alter.diagnostics) and `eval-scaling`, `panel-profile`, `gpu-estimate` (what the study costs to
 compute, alter.cost), each writing JSON under results/bench."""
 
 import argparse
@@ -56,6 +56,40 @@ def bench_denoiser(args: argparse.Namespace) -> int:
     print(f"one-step mse {report['one_step_mse']}; sampled chunk mse {report['sampled_chunk_mse']:.3f} "
           f"(first action {report['sampled_first_action_mse']:.3f}; "
           f"action variance {report['action_variance']:.3f})")  # fmt: skip
+    return 0
+
+
+def bench_probe(args: argparse.Namespace) -> int:
+    from alter.checkpoints import load_policy
+    from alter.diagnostics import state_probe
+    from alter.errors import AlterError
+    from alter.io import read_json
+
+    named = {}
+    for item in args.policies:
+        name, sep, path = item.partition("=")
+        if not sep or not name or not path:
+            raise AlterError(
+                f"--policies {item}: expected NAME=DIR, e.g. ALTER=results/default/models/ALTER/L/60"
+            )
+        named[name] = path
+    _threads(args.threads)
+    panel = read_json(args.panel, "give a report of `alter evaluate --task place_wipe`")
+    rollout = args.rollout or panel.get("policy_path")
+    policies = {name: load_policy(path) for name, path in named.items()}
+    report = state_probe(panel, args.episode, args.times, policies, load_policy(rollout), args.agent,
+                         args.samples, args.seed)  # fmt: skip
+    _write(args.out, report | {"panel": str(args.panel), "rollout": str(rollout), "policy_paths": named})
+    print(
+        f"episode {args.episode} replayed with {rollout}: success {report['success']}, {report['length']} steps"
+    )
+    for row in report["rows"]:
+        cells = " | ".join(
+            f"{name}{'' if view == 'full' else ' hidden'} {c['toward_mean']:+.2f} g {c['gripper_mean']:+.2f}"
+            for name, views in row["policies"].items()
+            for view, c in views.items()
+        )
+        print(f"t {row['t']:4d}, {row['grasp_distance_cm']:4.1f} cm from the grasp point: {cells}")
     return 0
 
 
@@ -226,6 +260,35 @@ def _add_denoiser_fit_parser(bench: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=bench_denoiser)
 
 
+def _add_probe_parser(bench: argparse._SubParsersAction) -> None:
+    """`alter bench probe`: what policies do at the states of one two-arm panel episode."""
+    parser = bench.add_parser(
+        "probe",
+        help="at the states of one two-arm panel episode, what each policy's chunks do",
+        description="Replay one episode of a two-arm coordination panel (its seeds and sampler noise, with "
+        "the panel's own policy or --rollout) and, at the given steps, sample chunks of each named policy "
+        "on one agent's observation, with and without its partner's objects in view: the speed toward "
+        "its own grasp point and the gripper command, as JSON.",
+    )
+    parser.add_argument(
+        "--panel", required=True, metavar="PANEL.json", help="an `alter evaluate` report of place_wipe"
+    )
+    parser.add_argument("--episode", type=int, required=True, help="index of the episode in the panel")
+    parser.add_argument("--times", type=int, nargs="+", required=True, help="steps of the episode to probe")
+    parser.add_argument("--policies", nargs="+", required=True, metavar="NAME=DIR", help="the policies asked")
+    parser.add_argument(
+        "--rollout", metavar="DIR", help="the policy that replays the episode (default: the panel's)"
+    )
+    parser.add_argument(
+        "--agent", type=int, choices=(0, 1), default=0, help="0: the tray arm, 1: the sponge arm"
+    )
+    parser.add_argument("--samples", type=int, default=32, help="chunks per policy and state")
+    parser.add_argument("--seed", type=int, default=7, help="their sampler noise")
+    _add_threads(parser)
+    parser.add_argument("--out", default="results/bench/probe.json")
+    parser.set_defaults(func=bench_probe)
+
+
 def _add_action_noise_parser(bench: argparse._SubParsersAction) -> None:
     """`alter bench action-noise`: expert episodes under Gaussian action noise."""
     parser = bench.add_parser(
@@ -386,6 +449,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     _add_plan_consistency_parser(bench)
     _add_denoiser_fit_parser(bench)
     _add_action_noise_parser(bench)
+    _add_probe_parser(bench)
     _add_eval_scaling_parser(bench)
     _add_panel_profile_parser(bench)
     _add_gpu_estimate_parser(bench)
