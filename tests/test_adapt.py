@@ -419,3 +419,39 @@ def test_adapt_starts_alters_head_as_configured(files, tmp_path, zero_inputs):  
     assert head.config.zero_inputs is zero_inputs
     # one AdamW step at lr 1e-3 moves a weight by at most ~1e-3: a zero start stays near zero
     assert (head.chunk_proj.weight.abs().max() < 0.01) == zero_inputs
+
+
+def test_tune_base_encoder_trains_the_bases_encoding_beside_the_head_and_no_more(files, tmp_path, capsys):  # noqa: F811
+    """--tune-base-encoder (ALTER only): the base's tokeniser and encoder blocks move, its decoder and
+    the base file do not; the checkpoint holds the head and the tuned tensors, and loading lays them
+    over the base."""
+    from alter.policy import TUNABLE_BASE
+
+    before = base_tensors(files)
+    out = tmp_path / "tuned"
+    argv = ["adapt", "--method", "ALTER", "--base", str(files["base"]), "--collab", str(files["collab"]),
+            "--budget", "4", "--replay", *map(str, files["replay"]), "--size", "XS", "--scale", "smoke",
+            "--steps", "3", "--threads", "1", "--tune-base-encoder"]  # fmt: skip
+    assert main([*argv, "--out", str(out)]) == 0
+    config = json.loads((out / "config.json").read_text())
+    assert config["tuned_base_encoder"] is True
+    stored = load_weights(out / "model.safetensors")[0]
+    tuned = {k for k in before if k.startswith(TUNABLE_BASE)}
+    assert tuned and set(stored) == tuned | {k for k in stored if k.startswith("head.")}
+    moved = {k for k in tuned if not torch.equal(stored[k], before[k])}
+    assert moved and all(k.startswith(TUNABLE_BASE) for k in moved)
+    policy = load_adapted_policy(out)
+    state = policy.state_dict()
+    for k, v in before.items():  # the tuned tensors from the checkpoint, the rest the base's
+        assert torch.equal(state[k], stored[k] if k in tuned else v), k
+    assert all(torch.equal(v, base_tensors(files)[k]) for k, v in before.items())  # the base file untouched
+    plain = tmp_path / "plain"  # without the flag: the head only, as before
+    assert main([*argv[:-1], "--out", str(plain)]) == 0
+    assert "tuned_base_encoder" not in json.loads((plain / "config.json").read_text())
+    assert all(k.startswith("head.") for k in load_weights(plain / "model.safetensors")[0])
+    capsys.readouterr()
+    ft = ["adapt", "--method", "FT-mixed", *argv[3:], "--out", str(tmp_path / "ft")]
+    assert main(ft) == 2
+    err = [line for line in capsys.readouterr().err.strip().splitlines() if not line.startswith("[robosuite")]
+    assert len(err) == 1 and "--tune-base-encoder" in err[0] and "ALTER only" in err[0]
+    assert not (tmp_path / "ft" / "model.safetensors").exists()

@@ -254,6 +254,8 @@ def load_adapted_policy(
     else:
         reference = {}
     policy = AdaptedPolicy(model, head, sampling, reference)
+    if config.get("tuned_base_encoder"):  # its checkpoint's base tensors lie over the base's
+        policy.tune_base_encoder()
     _load_tensors(policy, state, file)
     return policy.to(device).eval()
 

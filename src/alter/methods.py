@@ -298,8 +298,10 @@ def build_model(
     data: AdaptationData,
     seed: int,
     zero_head_inputs: bool = False,
+    tune_base_encoder: bool = False,
 ) -> MethodModel:
-    """The starting weights and the trainable set of a method (`zero_head_inputs`: AdaptConfig's)."""
+    """The starting weights and the trainable set of a method (`zero_head_inputs`: AdaptConfig's;
+    `tune_base_encoder`: ALTER's head and the base's observation encoding, a diagnostic variant)."""
     from alter.checkpoints import fresh_adapted_policy, load_diffusion_policy
     from alter.data.sampler import observation_dims
     from alter.models.sizing import base_parameters, head_config, head_parameters, match_from_scratch
@@ -311,9 +313,13 @@ def build_model(
         raise AlterError(f"{base_dir}: a {base.kind} policy; --base takes the pretrained base policy")
     model = base.model_config
     head = head_config(model, size)
+    if tune_base_encoder and method.start != "base+head":
+        raise AlterError(f"--tune-base-encoder: {method.name} has no frozen base (ALTER only)")
     if method.start == "base+head":
         policy = fresh_adapted_policy(base_dir, head.replace(zero_inputs=zero_head_inputs))
         trainable = list(policy.head.parameters())
+        if tune_base_encoder:
+            trainable += policy.tune_base_encoder()
         info = {"head_size": size, "trainable_parameters": sum(p.numel() for p in trainable)}
         return MethodModel(policy, trainable, lambda ema: ema.checkpoint_tensors(), info)
     if method.start == "base":
@@ -358,11 +364,14 @@ def adapt(
     config: AdaptConfig | None = None,
     restart_changed: bool = False,
     overrides: Sequence[str] = (),
+    tune_base_encoder: bool = False,
 ):
     """Train one method on one budget; EMA checkpoints every adapt.checkpoint_every steps (for
     `alter select`). Returns alter.train's TrainResult. `restart_changed`: a run of another config,
     seed, base or data in out_dir is deleted, not refused. `overrides`: dotted KEY=VALUE changes of
-    the scale's config (e.g. train.lr=0.003, adapt.collab_batch=32), recorded in the checkpoint."""
+    the scale's config (e.g. train.lr=0.003, adapt.collab_batch=32), recorded in the checkpoint.
+    `tune_base_encoder` (ALTER only): the base's observation tokeniser and encoder train beside the
+    head (AdaptedPolicy.tune_base_encoder), a diagnostic variant, not the paper's method."""
     from alter.logs import stage
     from alter.models.config import get_scale
     from alter.train import check_resume_state, train
@@ -383,7 +392,7 @@ def adapt(
         f"adapt {method.name} on {budget} two-arm demos{replay_note}, {train_config.steps} steps -> {out_dir}"
     ):
         data = adaptation_data(method, collab, budget, replay, base_model.obs_keys)
-        built = build_model(method, base_dir, size, data, seed, config.zero_head_inputs)
+        built = build_model(method, base_dir, size, data, seed, config.zero_head_inputs, tune_base_encoder)
         sample_batch = batch_sampler(method, data, base_model.horizon, config, seed)
         extra = {
             "kind": method.name,

@@ -18,6 +18,7 @@ through one network call per sampler step.
 alter.pretrain trains the base.
 """
 
+import contextlib
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
@@ -38,6 +39,9 @@ if TYPE_CHECKING:
 
 CHECKPOINT_FORMAT = "alter.diffusion_policy/1"
 ADAPTED_FORMAT = "alter.adapted_policy/1"
+# the base parts that AdaptedPolicy.tune_base_encoder trains: how the observation is read (tokeniser,
+# encoder blocks); the decoder over the action chunk stays frozen
+TUNABLE_BASE = ("denoiser.network.observation.", "denoiser.network.encoder.")
 POLICY_KINDS = ("base", *METHOD_NAMES)
 
 
@@ -234,6 +238,18 @@ class AdaptedPolicy(DiffusionPolicy):
         self.head = CoordinationHead(model, head)
         self.base_reference = dict(base_reference or {})
         self.denoiser.requires_grad_(False)
+        self.tuned_base_encoder = False  # tune_base_encoder(): a diagnostic variant, not the paper's ALTER
+
+    def tune_base_encoder(self) -> list[nn.Parameter]:
+        """Make the base's observation tokeniser and encoder blocks (TUNABLE_BASE) trainable beside the
+        head, D_base's decoder staying frozen: a diagnostic variant, not the paper's ALTER (its base no
+        longer equals pi_base on source inputs). The checkpoints then hold those tensors too, and
+        loading lays them over the base's. Returns the parameters it made trainable."""
+        self.tuned_base_encoder = True
+        tuned = [p for name, p in self.named_parameters() if name.startswith(TUNABLE_BASE)]
+        for p in tuned:
+            p.requires_grad_(True)
+        return tuned
 
     # --- the frozen base and the adapted denoiser -------------------------------------------------
 
@@ -248,7 +264,7 @@ class AdaptedPolicy(DiffusionPolicy):
             raise AlterError(
                 "classifier-free guidance is not supported by adapted policies; set eval.guidance: 1"
             )
-        with torch.no_grad():
+        with contextlib.nullcontext() if self.tuned_base_encoder else torch.no_grad():
             base = self.network.encode(obs)
         return AdaptedContext(base, self.head.encode(base, obs))
 
@@ -286,10 +302,13 @@ class AdaptedPolicy(DiffusionPolicy):
             "head": self.head_config.to_dict(),
             "eval": self.eval_config.to_dict(),
             "base": base,
+            **({"tuned_base_encoder": True} if self.tuned_base_encoder else {}),
             **(extra or {}),
         }
 
     def checkpoint_tensors(self, embed_base: bool = False) -> dict[str, Tensor]:
-        """The head's tensors (and, with embed_base, the frozen base's as well)."""
+        """The head's tensors (with tune_base_encoder also the tuned base tensors; with embed_base all of
+        the base's as well)."""
         state = self.state_dict()
-        return state if embed_base else {k: v for k, v in state.items() if k.startswith("head.")}
+        own = ("head.", *TUNABLE_BASE) if self.tuned_base_encoder else ("head.",)
+        return state if embed_base else {k: v for k, v in state.items() if k.startswith(own)}

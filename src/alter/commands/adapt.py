@@ -58,6 +58,7 @@ def adapt(args: argparse.Namespace) -> int:
         threads=args.threads,
         device=device,
         restart_changed=args.restart_changed,
+        tune_base_encoder=args.tune_base_encoder,
         overrides=args.override,
     )
     print(f"adapted {method.name} -> {args.out}: {result.step} steps, final loss {result.final_loss:.4f}, "
@@ -205,6 +206,12 @@ def _add_adapt_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--seed", type=int, default=0)
     add_device_argument(parser, "auto", "training")
     add_restart_flag(parser)
+    parser.add_argument(
+        "--tune-base-encoder",
+        action="store_true",
+        help="ALTER only, a diagnostic variant (not the paper's method): the base's observation tokeniser "
+        "and encoder blocks train beside the head (docs/method.md)",
+    )
     parser.set_defaults(func=adapt)
 
 
