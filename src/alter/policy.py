@@ -269,8 +269,9 @@ class AdaptedPolicy(DiffusionPolicy):
         return AdaptedContext(base, self.head.encode(base, obs))
 
     def base_prediction(self, x: Tensor, sigma: Tensor, context: AdaptedContext) -> Tensor:
-        """D_base(x, sigma, o) of the frozen base, under no_grad."""
-        with torch.no_grad():
+        """D_base(x, sigma, o) of the frozen base, under no_grad (with tune_base_encoder, gradients reach
+        the tuned encoding through the frozen decoder)."""
+        with contextlib.nullcontext() if self.tuned_base_encoder else torch.no_grad():
             return self.denoiser(x, sigma, context.base)
 
     def adapted_denoise(self, x: Tensor, sigma: Tensor, context: AdaptedContext) -> Tensor:
