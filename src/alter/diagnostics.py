@@ -112,7 +112,7 @@ def state_probe(
     for policy in (rollout, *policies.values()):
         policy.eval_config = sampling
     episode = episodes[index]
-    cap = int(panel["eval"]["max_steps"])
+    cap = sampling.max_steps
     env = make(COLLAB_TASK, **policy_env_kwargs(rollout.model_config, panel["env"]["robot"], cap))
     try:
         generator = torch.Generator().manual_seed(noise_seed(panel["panel_seed"], episode["seed"]))

@@ -253,6 +253,10 @@ class AdaptedPolicy(DiffusionPolicy):
 
     # --- the frozen base and the adapted denoiser -------------------------------------------------
 
+    def _base_grad(self):
+        """no_grad around the base's forward pass, unless its encoding is tuned (tune_base_encoder)."""
+        return contextlib.nullcontext() if self.tuned_base_encoder else torch.no_grad()
+
     def train(self, mode: bool = True) -> "AdaptedPolicy":
         """Train mode for the head only: the frozen base always runs in eval mode."""
         super().train(mode)
@@ -264,14 +268,14 @@ class AdaptedPolicy(DiffusionPolicy):
             raise AlterError(
                 "classifier-free guidance is not supported by adapted policies; set eval.guidance: 1"
             )
-        with contextlib.nullcontext() if self.tuned_base_encoder else torch.no_grad():
+        with self._base_grad():
             base = self.network.encode(obs)
         return AdaptedContext(base, self.head.encode(base, obs))
 
     def base_prediction(self, x: Tensor, sigma: Tensor, context: AdaptedContext) -> Tensor:
         """D_base(x, sigma, o) of the frozen base, under no_grad (with tune_base_encoder, gradients reach
         the tuned encoding through the frozen decoder)."""
-        with contextlib.nullcontext() if self.tuned_base_encoder else torch.no_grad():
+        with self._base_grad():
             return self.denoiser(x, sigma, context.base)
 
     def adapted_denoise(self, x: Tensor, sigma: Tensor, context: AdaptedContext) -> Tensor:

@@ -321,13 +321,14 @@ def bench_loss(args: argparse.Namespace) -> int:
                 sampler = ChunkSampler([s for s in rows if s.agent == agent], policy.model_config.horizon)
                 groups = collab_phases(agent) if args.by_phase else None
                 result = held_out_loss(policy, sampler, train, args.batches, args.rows, args.seed, groups)
-                if groups is not None:  # the phases in their order, each row's own
-                    found = result["groups"]
-                    result["phases"] = {p: found[p] for p in COLLAB_PHASES[agent] if p in found}
-                    del result["groups"]
+                if groups is not None:
+                    result["phases"] = result.pop("groups")
                 entry[f"{view}/agent{agent}"] = result
-                phases = "".join(
-                    f", {p} {v['loss']:.4f} ({v['rows']})" for p, v in result.get("phases", {}).items()
+                found = result.get("phases", {})
+                phases = "".join(  # in the phases' order
+                    f", {p} {found[p]['loss']:.4f} ({found[p]['rows']})"
+                    for p in COLLAB_PHASES[agent]
+                    if p in found
                 )
                 print(
                     f"{path}: {view}, agent {agent}: loss {result['loss']:.4f} "
