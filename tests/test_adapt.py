@@ -24,6 +24,7 @@ from alter.data.sampler import read_streams
 from alter.data.store import list_demos, read_demo, validate
 from alter.errors import AlterError
 from alter.methods import AdaptConfig, adapt
+from alter.models import edm
 from alter.policy import AdaptedPolicy, DiffusionPolicy
 
 
@@ -455,3 +456,75 @@ def test_tune_base_encoder_trains_the_bases_encoding_beside_the_head_and_no_more
     err = [line for line in capsys.readouterr().err.strip().splitlines() if not line.startswith("[robosuite")]
     assert len(err) == 1 and "--tune-base-encoder" in err[0] and "ALTER only" in err[0]
     assert not (tmp_path / "ft" / "model.safetensors").exists()
+
+
+def test_hold_base_on_replay_penalises_the_tuned_encodings_drift_on_replay_rows(files, tmp_path, capsys):  # noqa: F811
+    """--hold-base-on-replay (with --tune-base-encoder): the replay term is lambda ||D_phi - D_base||^2
+    with D_base the pretrained base's, so it is ||F||^2 while the tuned encoding equals the base's
+    and grows when the encoding drifts; the frozen copy stays out of the checkpoints."""
+    from alter.checkpoints import fresh_adapted_policy
+    from alter.methods import REPLAY, alter_loss_terms, replay_loss
+    from alter.models.config import TrainConfig
+    from alter.models.sizing import head_config
+
+    base = load_diffusion_policy(files["base"])
+    policy = fresh_adapted_policy(files["base"], head_config(base.model_config, "XS"))
+    policy.tune_base_encoder()
+    policy.hold_base_on_replay()
+    assert not any(p.requires_grad for p in policy.frozen_network.parameters())
+    rng = np.random.default_rng(0)
+    streams = read_streams(files["replay"], policy.model_config.obs_keys)
+    rows = 8
+    batch = {key: torch.from_numpy(np.stack([s.obs[key][0] for s in streams[:1]] * rows)).float()
+             for key in policy.model_config.obs_keys}  # fmt: skip
+    batch["state"] = batch["state"] + torch.from_numpy(rng.normal(0, 0.01, batch["state"].shape)).float()
+    batch["actions"] = torch.rand(rows, policy.model_config.horizon, 7) * 2 - 1
+    batch["source"] = torch.tensor([REPLAY] * rows)
+    config = TrainConfig(random_crop=False)
+    with torch.no_grad():
+        for p in policy.head.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+    held = alter_loss_terms(policy, batch, config, 1.0, torch.Generator().manual_seed(1))["replay"]
+    del policy.frozen_network  # the plain variant's replay term: ||F||^2
+    plain = alter_loss_terms(policy, batch, config, 1.0, torch.Generator().manual_seed(1))["replay"]
+    torch.testing.assert_close(held, plain, rtol=1e-5, atol=1e-7)  # the encoding has not moved yet
+    policy.hold_base_on_replay()
+    with torch.no_grad():  # the tuned encoding drifts: the held term sees it, the plain one does not
+        for name, p in policy.named_parameters():
+            if name.startswith("denoiser.network.observation."):
+                p.add_(0.05 * torch.randn_like(p))
+    drifted = alter_loss_terms(policy, batch, config, 1.0, torch.Generator().manual_seed(1))["replay"]
+    frozen = policy.frozen_network
+    del policy.frozen_network
+    blind = alter_loss_terms(policy, batch, config, 1.0, torch.Generator().manual_seed(1))["replay"]
+    policy.frozen_network = frozen
+    assert abs(float(drifted.detach() - blind.detach())) > 1e-3 * float(blind.detach())
+    # the same number straight from its definition: lambda(sigma) ||D_phi - D_base||^2
+    from alter.pretrain import training_inputs
+
+    g = torch.Generator().manual_seed(1)
+    obs, x = training_inputs(policy, batch, config, g)
+    sigma = edm.sample_training_sigma(rows, g, config.p_mean, config.p_std)
+    noised = x + edm._per_sample(sigma, x) * torch.randn(x.shape, generator=g)
+    with torch.no_grad():
+        adapted = policy.adapted_denoise(noised, sigma, policy.encode(obs))
+        reference = policy.frozen_base_prediction(noised, sigma, obs)
+    direct = (edm.loss_weight(sigma).reshape(-1, 1, 1) * (adapted - reference) ** 2).mean()
+    torch.testing.assert_close(drifted.detach(), direct, rtol=1e-4, atol=1e-7)
+    assert replay_loss(torch.zeros(2, 3)) == 0
+
+    out = tmp_path / "held"
+    argv = ["adapt", "--method", "ALTER", "--base", str(files["base"]), "--collab", str(files["collab"]),
+            "--budget", "4", "--replay", *map(str, files["replay"]), "--size", "XS", "--scale", "smoke",
+            "--steps", "2", "--threads", "1", "--tune-base-encoder", "--hold-base-on-replay", "--out", str(out)]  # fmt: skip
+    assert main(argv) == 0
+    assert json.loads((out / "config.json").read_text())["adapt"]["hold_base_on_replay"] is True
+    assert not any(k.startswith("frozen_network.") for k in load_weights(out / "model.safetensors")[0])
+    assert isinstance(load_adapted_policy(out), AdaptedPolicy)
+    capsys.readouterr()
+    lone = [a for a in argv if a != "--tune-base-encoder"]
+    lone[-1] = str(tmp_path / "lone")
+    assert main(lone) == 2
+    err = [line for line in capsys.readouterr().err.strip().splitlines() if not line.startswith("[robosuite")]
+    assert len(err) == 1 and "--hold-base-on-replay" in err[0] and "--tune-base-encoder" in err[0]
+    assert not (tmp_path / "lone").exists()

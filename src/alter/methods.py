@@ -260,7 +260,15 @@ def alter_loss_terms(
     coordination = (
         coordination_loss(denoised[collab], x[collab], sigma[collab]) if collab.any() else x.new_zeros(())
     )
-    replay = replay_loss(raw[is_replay]) if is_replay.any() else x.new_zeros(())
+    if is_replay.any() and hasattr(policy, "frozen_network"):
+        # hold_base_on_replay: lambda ||D_phi - D_frozen||^2 = ||F + (D_base - D_frozen) / c_out||^2, the
+        # replay penalty on the whole adapted denoiser (with the base's encoding frozen it is ||F||^2)
+        rows_obs = {key: value[is_replay] for key, value in obs.items()}
+        reference = policy.frozen_base_prediction(noised[is_replay], sigma[is_replay], rows_obs)
+        c_out = edm.c_out(edm._per_sample(sigma[is_replay], x), policy.model_config.sigma_data)
+        replay = replay_loss(raw[is_replay] + (d_base[is_replay] - reference) / c_out)
+    else:
+        replay = replay_loss(raw[is_replay]) if is_replay.any() else x.new_zeros(())
     return {"coordination": coordination, "replay": replay, "total": coordination + retention_weight * replay}
 
 
@@ -299,9 +307,11 @@ def build_model(
     seed: int,
     zero_head_inputs: bool = False,
     tune_base_encoder: bool = False,
+    hold_base_on_replay: bool = False,
 ) -> MethodModel:
     """The starting weights and the trainable set of a method (`zero_head_inputs`: AdaptConfig's;
-    `tune_base_encoder`: ALTER's head and the base's observation encoding, a diagnostic variant)."""
+    `tune_base_encoder`: ALTER's head and the base's observation encoding, a diagnostic variant;
+    `hold_base_on_replay`: its replay term on D_phi - D_base as pretrained, not Delta only)."""
     from alter.checkpoints import fresh_adapted_policy, load_diffusion_policy
     from alter.data.sampler import observation_dims
     from alter.models.sizing import base_parameters, head_config, head_parameters, match_from_scratch
@@ -320,7 +330,11 @@ def build_model(
         trainable = list(policy.head.parameters())
         if tune_base_encoder:
             trainable += policy.tune_base_encoder()
+        if hold_base_on_replay:
+            policy.hold_base_on_replay()
         info = {"head_size": size, "trainable_parameters": sum(p.numel() for p in trainable)}
+        if hold_base_on_replay:
+            info["hold_base_on_replay"] = True
         return MethodModel(policy, trainable, lambda ema: ema.checkpoint_tensors(), info)
     if method.start == "base":
         base.kind = method.name
@@ -365,13 +379,16 @@ def adapt(
     restart_changed: bool = False,
     overrides: Sequence[str] = (),
     tune_base_encoder: bool = False,
+    hold_base_on_replay: bool = False,
 ):
     """Train one method on one budget; EMA checkpoints every adapt.checkpoint_every steps (for
     `alter select`). Returns alter.train's TrainResult. `restart_changed`: a run of another config,
     seed, base or data in out_dir is deleted, not refused. `overrides`: dotted KEY=VALUE changes of
     the scale's config (e.g. train.lr=0.003, adapt.collab_batch=32), recorded in the checkpoint.
     `tune_base_encoder` (ALTER only): the base's observation tokeniser and encoder train beside the
-    head (AdaptedPolicy.tune_base_encoder), a diagnostic variant, not the paper's method."""
+    head (AdaptedPolicy.tune_base_encoder), a diagnostic variant, not the paper's method;
+    `hold_base_on_replay` (with it): the replay term holds D_phi at the pretrained base's D_base, so
+    the tuned encoding is held on source inputs too (AdaptedPolicy.hold_base_on_replay)."""
     from alter.logs import stage
     from alter.models.config import get_scale
     from alter.train import check_resume_state, train
@@ -392,7 +409,16 @@ def adapt(
         f"adapt {method.name} on {budget} two-arm demos{replay_note}, {train_config.steps} steps -> {out_dir}"
     ):
         data = adaptation_data(method, collab, budget, replay, base_model.obs_keys)
-        built = build_model(method, base_dir, size, data, seed, config.zero_head_inputs, tune_base_encoder)
+        built = build_model(
+            method,
+            base_dir,
+            size,
+            data,
+            seed,
+            config.zero_head_inputs,
+            tune_base_encoder,
+            hold_base_on_replay,
+        )
         sample_batch = batch_sampler(method, data, base_model.horizon, config, seed)
         extra = {
             "kind": method.name,

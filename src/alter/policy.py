@@ -19,6 +19,7 @@ alter.pretrain trains the base.
 """
 
 import contextlib
+import copy
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
@@ -251,6 +252,21 @@ class AdaptedPolicy(DiffusionPolicy):
             p.requires_grad_(True)
         return tuned
 
+    def hold_base_on_replay(self) -> None:
+        """With tune_base_encoder: keep a frozen copy of the base's network (`frozen_network`), so that
+        the replay term can hold the whole adapted denoiser D_phi, not only Delta, at the frozen base's
+        D_base on source inputs (alter.methods.alter_loss_terms). Training only: checkpoints do not
+        hold the copy (checkpoint_tensors), and a loaded policy has none."""
+        if not self.tuned_base_encoder:
+            raise AlterError("hold_base_on_replay: call tune_base_encoder first (the encoding is frozen)")
+        self.frozen_network = copy.deepcopy(self.network).requires_grad_(False).eval()
+
+    def frozen_base_prediction(self, x: Tensor, sigma: Tensor, obs: dict[str, Tensor]) -> Tensor:
+        """D_base(x, sigma, o) of the base as pretrained (frozen_network's encoding, the shared frozen
+        decoder), under no_grad."""
+        with torch.no_grad():
+            return self.denoiser(x, sigma, self.frozen_network.encode(obs))
+
     # --- the frozen base and the adapted denoiser -------------------------------------------------
 
     def _base_grad(self):
@@ -261,6 +277,8 @@ class AdaptedPolicy(DiffusionPolicy):
         """Train mode for the head only: the frozen base always runs in eval mode."""
         super().train(mode)
         self.denoiser.eval()
+        if hasattr(self, "frozen_network"):
+            self.frozen_network.eval()
         return self
 
     def encode(self, obs: dict[str, Tensor], drop: Tensor | None = None) -> AdaptedContext:

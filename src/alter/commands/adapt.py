@@ -39,6 +39,10 @@ def adapt(args: argparse.Namespace) -> int:
     device = resolve_device(args.device)  # before any work: --device cuda without CUDA fails at once
     if args.steps is not None and args.steps < 1:
         raise AlterError(f"--steps {args.steps}: must be at least 1")
+    if args.hold_base_on_replay and not args.tune_base_encoder:
+        raise AlterError(
+            "--hold-base-on-replay: add --tune-base-encoder (without it the base's encoding is frozen)"
+        )
     method = get_method(args.method)
     replay, ignored = args.replay or [], ""
     if replay and not method.uses_replay:  # said with the result: an error would be the only line
@@ -59,6 +63,7 @@ def adapt(args: argparse.Namespace) -> int:
         device=device,
         restart_changed=args.restart_changed,
         tune_base_encoder=args.tune_base_encoder,
+        hold_base_on_replay=args.hold_base_on_replay,
         overrides=args.override,
     )
     print(f"adapted {method.name} -> {args.out}: {result.step} steps, final loss {result.final_loss:.4f}, "
@@ -211,6 +216,12 @@ def _add_adapt_parser(subparsers: argparse._SubParsersAction) -> None:
         action="store_true",
         help="ALTER only, a diagnostic variant (not the paper's method): the base's observation tokeniser "
         "and encoder blocks train beside the head (docs/method.md)",
+    )
+    parser.add_argument(
+        "--hold-base-on-replay",
+        action="store_true",
+        help="with --tune-base-encoder: the replay term penalises D_phi - D_base of the pretrained base "
+        "(the tuned encoding's drift too), not Delta only (docs/method.md)",
     )
     parser.set_defaults(func=adapt)
 
