@@ -485,7 +485,7 @@ def test_hold_base_on_replay_penalises_the_tuned_encodings_drift_on_replay_rows(
         for p in policy.head.parameters():
             p.add_(0.05 * torch.randn_like(p))
     held = alter_loss_terms(policy, batch, config, 1.0, torch.Generator().manual_seed(1))["replay"]
-    del policy.frozen_network  # the plain variant's replay term: ||F||^2
+    policy.frozen_network = None  # the plain variant's replay term: ||F||^2
     plain = alter_loss_terms(policy, batch, config, 1.0, torch.Generator().manual_seed(1))["replay"]
     torch.testing.assert_close(held, plain, rtol=1e-5, atol=1e-7)  # the encoding has not moved yet
     policy.hold_base_on_replay()
@@ -494,8 +494,7 @@ def test_hold_base_on_replay_penalises_the_tuned_encodings_drift_on_replay_rows(
             if name.startswith("denoiser.network.observation."):
                 p.add_(0.05 * torch.randn_like(p))
     drifted = alter_loss_terms(policy, batch, config, 1.0, torch.Generator().manual_seed(1))["replay"]
-    frozen = policy.frozen_network
-    del policy.frozen_network
+    frozen, policy.frozen_network = policy.frozen_network, None
     blind = alter_loss_terms(policy, batch, config, 1.0, torch.Generator().manual_seed(1))["replay"]
     policy.frozen_network = frozen
     assert abs(float(drifted.detach() - blind.detach())) > 1e-3 * float(blind.detach())

@@ -240,6 +240,7 @@ class AdaptedPolicy(DiffusionPolicy):
         self.base_reference = dict(base_reference or {})
         self.denoiser.requires_grad_(False)
         self.tuned_base_encoder = False  # tune_base_encoder(): a diagnostic variant, not the paper's ALTER
+        self.frozen_network: DiT | None = None  # hold_base_on_replay(): the pretrained base's network
 
     def tune_base_encoder(self) -> list[nn.Parameter]:
         """Make the base's observation tokeniser and encoder blocks (TUNABLE_BASE) trainable beside the
@@ -277,7 +278,7 @@ class AdaptedPolicy(DiffusionPolicy):
         """Train mode for the head only: the frozen base always runs in eval mode."""
         super().train(mode)
         self.denoiser.eval()
-        if hasattr(self, "frozen_network"):
+        if self.frozen_network is not None:
             self.frozen_network.eval()
         return self
 
