@@ -474,6 +474,10 @@ stages:
       - adapt.budgets
       - adapt.methods
     outs:
+    - results/default/models/ALTER-enc/L/20/train.json:
+        persist: true
+    - results/default/models/ALTER-enc/L/60/train.json:
+        persist: true
     - results/default/models/ALTER/L/20/train.json:
         persist: true
     - results/default/models/ALTER/L/60/train.json:
@@ -493,6 +497,8 @@ stages:
   select_checkpoint:
     cmd: snakemake --cores 2 --config scale=default --until select_checkpoint
     deps:
+    - results/default/models/ALTER-enc/L/20/train.json
+    - results/default/models/ALTER-enc/L/60/train.json
     - results/default/models/ALTER/L/20/train.json
     - results/default/models/ALTER/L/60/train.json
     - results/default/models/FS/L/20/train.json
@@ -569,6 +575,10 @@ stages:
       - panels.workers
       - panels.selection_batch_episodes
     outs:
+    - results/default/eval/ALTER-enc/L/20/selection.json:
+        persist: true
+    - results/default/eval/ALTER-enc/L/60/selection.json:
+        persist: true
     - results/default/eval/ALTER/L/20/selection.json:
         persist: true
     - results/default/eval/ALTER/L/60/selection.json:
@@ -584,6 +594,10 @@ stages:
     - results/default/eval/FT-multi/full/20/selection.json:
         persist: true
     - results/default/eval/FT-multi/full/60/selection.json:
+        persist: true
+    - results/default/models/ALTER-enc/L/20/selected/model.safetensors:
+        persist: true
+    - results/default/models/ALTER-enc/L/60/selected/model.safetensors:
         persist: true
     - results/default/models/ALTER/L/20/selected/model.safetensors:
         persist: true
@@ -604,6 +618,8 @@ stages:
   eval_coord:
     cmd: snakemake --cores 2 --config scale=default --until eval_coord
     deps:
+    - results/default/models/ALTER-enc/L/20/selected/model.safetensors
+    - results/default/models/ALTER-enc/L/60/selected/model.safetensors
     - results/default/models/ALTER/L/20/selected/model.safetensors
     - results/default/models/ALTER/L/60/selected/model.safetensors
     - results/default/models/FS/L/20/selected/model.safetensors
@@ -679,6 +695,10 @@ stages:
       - panels.workers
       - panels.batch_episodes
     outs:
+    - results/default/eval/ALTER-enc/L/20/coordination.json:
+        persist: true
+    - results/default/eval/ALTER-enc/L/60/coordination.json:
+        persist: true
     - results/default/eval/ALTER/L/20/coordination.json:
         persist: true
     - results/default/eval/ALTER/L/60/coordination.json:
@@ -698,6 +718,8 @@ stages:
   eval_source:
     cmd: snakemake --cores 2 --config scale=default --until eval_source
     deps:
+    - results/default/models/ALTER-enc/L/20/selected/model.safetensors
+    - results/default/models/ALTER-enc/L/60/selected/model.safetensors
     - results/default/models/ALTER/L/20/selected/model.safetensors
     - results/default/models/ALTER/L/60/selected/model.safetensors
     - results/default/models/FS/L/20/selected/model.safetensors
@@ -774,6 +796,14 @@ stages:
       - panels.workers
       - panels.batch_episodes
     outs:
+    - results/default/eval/ALTER-enc/L/20/source_place_return.json:
+        persist: true
+    - results/default/eval/ALTER-enc/L/20/source_wipe_return.json:
+        persist: true
+    - results/default/eval/ALTER-enc/L/60/source_place_return.json:
+        persist: true
+    - results/default/eval/ALTER-enc/L/60/source_wipe_return.json:
+        persist: true
     - results/default/eval/ALTER/L/20/source_place_return.json:
         persist: true
     - results/default/eval/ALTER/L/20/source_wipe_return.json:
@@ -848,6 +878,14 @@ stages:
     cmd: snakemake --cores 2 --config scale=default --until tables
     deps:
     - data/reference/paper.csv
+    - results/default/eval/ALTER-enc/L/20/coordination.json
+    - results/default/eval/ALTER-enc/L/20/selection.json
+    - results/default/eval/ALTER-enc/L/20/source_place_return.json
+    - results/default/eval/ALTER-enc/L/20/source_wipe_return.json
+    - results/default/eval/ALTER-enc/L/60/coordination.json
+    - results/default/eval/ALTER-enc/L/60/selection.json
+    - results/default/eval/ALTER-enc/L/60/source_place_return.json
+    - results/default/eval/ALTER-enc/L/60/source_wipe_return.json
     - results/default/eval/ALTER/L/20/coordination.json
     - results/default/eval/ALTER/L/20/selection.json
     - results/default/eval/ALTER/L/20/source_place_return.json
@@ -957,6 +995,14 @@ stages:
     cmd: snakemake --cores 2 --config scale=default --until figures
     deps:
     - data/reference/paper.csv
+    - results/default/eval/ALTER-enc/L/20/coordination.json
+    - results/default/eval/ALTER-enc/L/20/selection.json
+    - results/default/eval/ALTER-enc/L/20/source_place_return.json
+    - results/default/eval/ALTER-enc/L/20/source_wipe_return.json
+    - results/default/eval/ALTER-enc/L/60/coordination.json
+    - results/default/eval/ALTER-enc/L/60/selection.json
+    - results/default/eval/ALTER-enc/L/60/source_place_return.json
+    - results/default/eval/ALTER-enc/L/60/source_wipe_return.json
     - results/default/eval/ALTER/L/20/coordination.json
     - results/default/eval/ALTER/L/20/selection.json
     - results/default/eval/ALTER/L/20/source_place_return.json
@@ -1115,6 +1161,14 @@ stages:
   metrics:
     cmd: snakemake --cores 2 --config scale=default --until metrics
     deps:
+    - results/default/eval/ALTER-enc/L/20/coordination.json
+    - results/default/eval/ALTER-enc/L/20/selection.json
+    - results/default/eval/ALTER-enc/L/20/source_place_return.json
+    - results/default/eval/ALTER-enc/L/20/source_wipe_return.json
+    - results/default/eval/ALTER-enc/L/60/coordination.json
+    - results/default/eval/ALTER-enc/L/60/selection.json
+    - results/default/eval/ALTER-enc/L/60/source_place_return.json
+    - results/default/eval/ALTER-enc/L/60/source_wipe_return.json
     - results/default/eval/ALTER/L/20/coordination.json
     - results/default/eval/ALTER/L/20/selection.json
     - results/default/eval/ALTER/L/20/source_place_return.json

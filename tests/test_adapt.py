@@ -143,7 +143,7 @@ def test_adapt_runs_every_method_and_leaves_the_base_bit_identical(files, tmp_pa
     replay_batch = load_config("smoke")["adapt"]["replay_batch"]
     before = base_tensors(files)
     replay = [str(f) for f in files["replay"]]
-    for method in ("ALTER", "FS", "FT-mixed", "FT-multi"):
+    for method in ("ALTER", "FS", "FT-mixed", "FT-multi", "ALTER-enc"):
         argv = ["adapt", "--method", method, "--base", str(files["base"]), "--collab", str(files["collab"]),
                 "--budget", "4", "--replay", *replay, "--size", "XS", "--scale", "smoke",
                 "--out", str(tmp_path / method), "--steps", "3", "--threads", "1"]  # fmt: skip
@@ -175,6 +175,13 @@ def test_adapt_runs_every_method_and_leaves_the_base_bit_identical(files, tmp_pa
     assert any(not torch.equal(ft[k], v) for k, v in before.items() if k.startswith("denoiser"))
     fs = json.loads((tmp_path / "FS" / "config.json").read_text())
     assert fs["adapt"]["fs_match"]["head_size"] == "XS" and fs["model"]["d_model"] >= TINY.d_model
+    enc = json.loads((tmp_path / "ALTER-enc" / "config.json").read_text())  # ALTER, encoding tuned and held
+    assert enc["tuned_base_encoder"] and enc["adapt"]["hold_base_on_replay"]
+    tuned = load_weights(tmp_path / "ALTER-enc" / "model.safetensors")[0]
+    assert any(not k.startswith("head.") for k in tuned) and not any(
+        k.startswith("frozen_network") for k in tuned
+    )
+    assert any(not torch.equal(v, before[k]) for k, v in tuned.items() if k in before)  # the encoding moved
 
 
 def test_adapt_cli_takes_config_overrides_and_records_them(files, tmp_path, capsys):  # noqa: F811

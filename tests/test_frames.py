@@ -120,23 +120,24 @@ def _episodes(panel_successes: int, panel_episodes: int, row: dict) -> None:
 
 def test_run_ids_are_the_pipelines():
     assert frames.run_ids(load_config("smoke")) == [
-        "ALTER/L/2", "FS/L/2", "FT-mixed/full/2", "FT-multi/full/2", "ALTER/XS/2", "FS/XS/2",
+        "ALTER/L/2", "FS/L/2", "FT-mixed/full/2", "FT-multi/full/2", "ALTER-enc/L/2",
+        "ALTER/XS/2", "FS/XS/2",  # the head-size ablation is the paper's: ALTER and FS only
     ]  # fmt: skip
 
 
 def test_load_results_reads_every_file(written):
     results, _ = written
     assert results.notes == []
-    assert len(results.runs) == len(results.run_ids) == 10
+    assert len(results.runs) == len(results.run_ids) == 12
     assert set(results.ceiling) == {name for name, _, _ in CEILING_PANELS}
-    assert "read 10 of 10 runs" in frames.summary(results)
+    assert "read 12 of 12 runs" in frames.summary(results)
 
 
 def test_coordination_frame_matches_its_csv(written):
     results, tables = written
     frame = frames.coordination_frame(results)
     rows = tables["coordination"]
-    assert len(frame) == len(rows) == 8
+    assert len(frame) == len(rows) == 10
     for (_, row), csv_row in zip(frame.iterrows(), rows, strict=True):
         assert [str(row["budget"]), str(row["single_demos"]), row["method"], str(row["checkpoint"])] == [
             csv_row["Multi-agent demos"], csv_row["Single-arm demos"], csv_row["Method"], csv_row["Checkpoint"],
@@ -237,7 +238,7 @@ def test_learning_curve_frame_is_learning_curve_data(written):
             assert list(rows["rate"]) == [s["rate"] for s in curve["success"]]
             assert list(rows["tray_cleared_rate"]) == [s["rate"] for s in curve["subgoals"]["tray_cleared"]]
             assert rows.loc[rows.chosen, "step"].tolist() == [curve["chosen"]]
-    assert set(frame["method"]) == {"ALTER", "FS", "FT-mixed", "FT-multi"}  # no head-size runs
+    assert set(frame["method"]) == {"ALTER", "FS", "FT-mixed", "FT-multi", "ALTER-enc"}  # no head-size runs
 
 
 def test_compare_frames_differences_and_rows_in_one_only(written, tmp_path):

@@ -62,7 +62,14 @@ def test_gpu_estimate_uses_measured_rates_and_says_so(quick_check, tmp_path, cap
     assert estimate["throughput"]["source"] == "measured" and estimate["assumed_tflops"] is None
     assert estimate["throughput"]["file"] == str(measured)
     rate = {key: value["samples_per_s"] for key, value in report["train"].items()}
-    rate_of = {"base": "base", "ALTER": "ALTER_L", "FS": "FS_L", "FT-mixed": "base", "FT-multi": "base"}
+    rate_of = {
+        "base": "base",
+        "ALTER": "ALTER_L",
+        "FS": "FS_L",
+        "FT-mixed": "base",
+        "FT-multi": "base",
+        "ALTER-enc": "ALTER_L",
+    }
     adapt = load_config("smoke")["adapt"]
     assert set(estimate["runs"]) == {"base", *adapt["methods"]}
     for name, entry in estimate["runs"].items():

@@ -109,7 +109,7 @@ def test_adapt_lr_sets_each_named_methods_peak_rate_and_the_rest_keep_train_lr()
     base = TrainConfig(lr=0.001)
     config = AdaptConfig.from_dict({"lr": {"ALTER": 0.01, "FS": 0.003}}, "adapt")
     rates = {name: config.train_config(base, method).lr for name, method in METHODS.items()}
-    assert rates == {"ALTER": 0.01, "FS": 0.003, "FT-mixed": 0.001, "FT-multi": 0.001}
+    assert rates == {"ALTER": 0.01, "FS": 0.003, "FT-mixed": 0.001, "FT-multi": 0.001, "ALTER-enc": 0.001}
     assert AdaptConfig().train_config(base, METHODS["ALTER"]).lr == 0.001
     with pytest.raises(AlterError, match=r"adapt\.lr names method 'BC'"):
         AdaptConfig.from_dict({"lr": {"BC": 0.01}}, "adapt")
@@ -133,7 +133,9 @@ def test_methods_differ_only_in_trainable_set_data_and_loss(files):
         "FS": ("fresh", "all", ("collab", "replay"), "denoising"),
         "FT-mixed": ("base", "all", ("collab", "replay"), "denoising"),
         "FT-multi": ("base", "all", ("collab",), "denoising"),
+        "ALTER-enc": ("base+head", "head+encoding", ("collab", "replay"), "alter"),
     }
+    assert [n for n, m in METHODS.items() if not m.in_paper] == ["ALTER-enc"]
     base = load_diffusion_policy(files["base"])
     base_state = base.state_dict()
     for name, method in METHODS.items():
@@ -144,6 +146,13 @@ def test_methods_differ_only_in_trainable_set_data_and_loss(files):
             assert isinstance(built.policy, AdaptedPolicy)
             assert trainable == {id(p) for p in built.policy.head.parameters()}
             assert not any(p.requires_grad for p in built.policy.denoiser.parameters())
+            assert built.policy.frozen_network is None
+        elif name == "ALTER-enc":  # ALTER with --tune-base-encoder --hold-base-on-replay
+            assert isinstance(built.policy, AdaptedPolicy) and built.policy.tuned_base_encoder
+            encoding = {id(p) for p in built.policy.denoiser.parameters() if p.requires_grad}
+            assert encoding and trainable == {id(p) for p in built.policy.head.parameters()} | encoding
+            assert len(encoding) < len(list(built.policy.denoiser.parameters()))  # the decoder stays frozen
+            assert built.policy.frozen_network is not None and built.info["hold_base_on_replay"]
         else:
             assert trainable == {id(p) for p in built.policy.parameters()} and built.policy.kind == name
         if method.start in ("base", "base+head"):  # starts from the base's EMA weights

@@ -96,6 +96,16 @@ def test_simulation_tables_from_runs(reference):
     assert retention.splitlines()[3].split(",")[-4] == "95.0"  # ALTER combined: 19/20
     head = head_size_table(runs, 20, reference).to_tex("default")
     assert "Trainable (\\%)" in head and "10.0" in head
+    assert "not in the paper" not in coordination_table(runs, "L", reference).caption
+    runs["ALTER-enc", "L", 20] = run(
+        (9, 20), (10, 10), (8, 10)
+    )  # the variant: its row, marked in the caption
+    coordination = coordination_table(runs, "L", reference)
+    assert [row[2] for row in coordination.rows] == ["ALTER", "FS", "FT-multi", "ALTER-enc"]
+    assert coordination.rows[-1][-1][1] is None  # no paper value beside it
+    assert "ALTER-enc is not in the paper" in coordination.caption
+    assert "ALTER-enc is not in the paper" in retention_table(runs, base, "L", reference).caption
+    assert "ALTER-enc" not in head_size_table(runs, 20, reference).to_tex("default")  # the paper's ablation
 
 
 def test_subgoal_table_shows_each_part_and_refuses_old_panels():

@@ -35,7 +35,9 @@ def test_methods_sizes_and_policy_kinds_come_from_the_study():
 
     assert METHODS is study.METHODS and get_method("FT-multi") is study.METHODS["FT-multi"]
     assert ("base", *study.METHOD_NAMES) == POLICY_KINDS
-    assert (study.BASE, *study.METHOD_NAMES) == LOGGED_METHODS
+    assert (study.BASE, *study.PAPER_METHODS) == LOGGED_METHODS  # trial logs name the paper's methods
+    assert study.PAPER_METHODS == ("ALTER", "FS", "FT-mixed", "FT-multi")
+    assert (*study.PAPER_METHODS, "ALTER-enc") == study.METHOD_NAMES  # the variant after the paper's
     assert set(study.HARDWARE_METHODS) <= set(LOGGED_METHODS)
     assert SIZES == study.SIZES == tuple(PAPER_HEAD_SHAPES) == tuple(PAPER_HEAD_PARAMETERS)
     assert study.PRIMARY_SIZE in study.SIZES
@@ -77,4 +79,7 @@ def test_runs_are_named_method_size_budget_and_the_ablation_holds_only_sized_met
     assert [m for m in study.METHODS.values() if m.has_head_size] == [
         study.METHODS["ALTER"],
         study.METHODS["FS"],
+        study.METHODS["ALTER-enc"],  # a head, but not in the paper's ablation
     ]
+    assert study.SIZED_METHODS == ("ALTER", "FS")
+    assert study.METHODS["ALTER-enc"].tunes_base_encoding and not study.METHODS["ALTER"].tunes_base_encoding

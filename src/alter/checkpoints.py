@@ -30,7 +30,7 @@ from alter.errors import AlterError
 from alter.integrity import tensors_sha256
 from alter.io import atomic_path, write_json_atomic
 from alter.models.config import EvalConfig, ModelConfig
-from alter.policy import ADAPTED_FORMAT, CHECKPOINT_FORMAT, AdaptedPolicy, DiffusionPolicy
+from alter.policy import ADAPTED_FORMAT, ADAPTED_KINDS, CHECKPOINT_FORMAT, AdaptedPolicy, DiffusionPolicy
 
 if TYPE_CHECKING:
     from alter.models.residual import HeadConfig
@@ -254,6 +254,10 @@ def load_adapted_policy(
     else:
         reference = {}
     policy = AdaptedPolicy(model, head, sampling, reference)
+    kind = config.get("kind", policy.kind)
+    if kind not in ADAPTED_KINDS:
+        raise AlterError(f"{file}: kind {kind!r} is not an adapted policy's ({', '.join(ADAPTED_KINDS)})")
+    policy.kind = kind
     if config.get("tuned_base_encoder"):  # its checkpoint's base tensors lie over the base's
         policy.tune_base_encoder()
     _load_tensors(policy, state, file)

@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from alter.errors import AlterError
-from alter.study import ALTER, FS, PLACE_RETURN, PRIMARY_SIZE, SOURCE_TASKS, scale_runs
+from alter.study import ALTER, ALTER_ENC, FS, PLACE_RETURN, PRIMARY_SIZE, SOURCE_TASKS, scale_runs
 
 # --- GPU-hours from counted FLOPs ---------------------------------------------------------------
 
@@ -56,7 +56,11 @@ def _method_policy(method, model, size: str, sampling):
     from alter.policy import AdaptedPolicy, DiffusionPolicy
 
     if method.start == "base+head":
-        return AdaptedPolicy(model, head_config(model, size), sampling)
+        policy = AdaptedPolicy(model, head_config(model, size), sampling)
+        if method.tunes_base_encoding:  # ALTER-enc: the backward pass reaches the base's encoding too
+            policy.tune_base_encoder()
+            policy.hold_base_on_replay()
+        return policy
     if method.start == "fresh":
         target = base_parameters(model) + head_parameters(model, head_config(model, size))
         return DiffusionPolicy(match_from_scratch(model, target).model, sampling)
@@ -140,7 +144,8 @@ def gpu_estimate(
                 f"adapt.size = {size}: gpu-check measures head {PRIMARY_SIZE} only; use --tflops"
             )
         measured = rates["samples_per_s"]
-        rate_of = {BASE_RUN: "base", ALTER: "ALTER_L", FS: "FS_L"}
+        # ALTER-enc at ALTER-L's rate: gpu-check does not time its extra backward through the encoding
+        rate_of = {BASE_RUN: "base", ALTER: "ALTER_L", ALTER_ENC: "ALTER_L", FS: "FS_L"}
         hours = {
             name: run["jobs"] * run["steps"] * run["batch"] / measured[rate_of.get(name, "base")] / 3600
             for name, run in runs.items()

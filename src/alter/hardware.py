@@ -27,11 +27,11 @@ from pathlib import Path
 
 from alter.errors import AlterError
 from alter.metrics import success_summary
-from alter.study import BASE, METHOD_NAMES
+from alter.study import BASE, PAPER_METHODS
 
 COLUMNS = ("method", "task", "trial", "success", "duration_s", "timestamp", "operator", "note", "video")
 REQUIRED = ("method", "task", "trial", "success")
-METHODS = (BASE, *METHOD_NAMES)  # what a trial log may name
+METHODS = (BASE, *PAPER_METHODS)  # what a trial log may name: the policies of the paper's methods
 TASKS = ("coordination", "lid_removal", "lid_replacement", "bird_pick_place")
 BOOLEAN = {"yes": True, "no": False}
 

@@ -311,7 +311,8 @@ def build_model(
 ) -> MethodModel:
     """The starting weights and the trainable set of a method (`zero_head_inputs`: AdaptConfig's;
     `tune_base_encoder`: ALTER's head and the base's observation encoding, a diagnostic variant;
-    `hold_base_on_replay`: its replay term on D_phi - D_base as pretrained, not Delta only)."""
+    `hold_base_on_replay`: its replay term on D_phi - D_base as pretrained, not Delta only). ALTER-enc
+    (Method.tunes_base_encoding) is ALTER with both."""
     from alter.checkpoints import fresh_adapted_policy, load_diffusion_policy
     from alter.data.sampler import observation_dims
     from alter.models.sizing import base_parameters, head_config, head_parameters, match_from_scratch
@@ -325,6 +326,8 @@ def build_model(
     head = head_config(model, size)
     if tune_base_encoder and method.start != "base+head":
         raise AlterError(f"--tune-base-encoder: {method.name} has no frozen base (ALTER only)")
+    tune_base_encoder = tune_base_encoder or method.tunes_base_encoding
+    hold_base_on_replay = hold_base_on_replay or method.tunes_base_encoding
     if method.start == "base+head":
         policy = fresh_adapted_policy(base_dir, head.replace(zero_inputs=zero_head_inputs))
         trainable = list(policy.head.parameters())
@@ -332,6 +335,7 @@ def build_model(
             trainable += policy.tune_base_encoder()
         if hold_base_on_replay:
             policy.hold_base_on_replay()
+        policy.kind = method.name  # ALTER or ALTER-enc
         info = {"head_size": size, "trainable_parameters": sum(p.numel() for p in trainable)}
         if hold_base_on_replay:
             info["hold_base_on_replay"] = True

@@ -14,7 +14,7 @@ through one network call per sampler step.
 `AdaptedPolicy` is the same policy with ALTER's coordination head on top of a frozen base
 (D = D_base + Delta_phi, alter.models.residual). `checkpoint_config` (and the adapted policy's
 `checkpoint_tensors`) say what a checkpoint of each holds; alter.checkpoints writes and loads them
-(`load_policy`: any kind, base, ALTER, FS, FT-mixed, FT-multi, by the format in its config), and
+(`load_policy`: any kind, base, ALTER, FS, FT-mixed, FT-multi, ALTER-enc, by the format in its config), and
 alter.pretrain trains the base.
 """
 
@@ -33,7 +33,7 @@ from alter.errors import AlterError
 from alter.models import edm
 from alter.models.config import EvalConfig, ModelConfig
 from alter.models.dit import DiT, ObservationContext
-from alter.study import ALTER, METHOD_NAMES
+from alter.study import ALTER, METHOD_NAMES, METHODS
 
 if TYPE_CHECKING:
     from alter.models.residual import HeadConfig, HeadContext
@@ -44,6 +44,9 @@ ADAPTED_FORMAT = "alter.adapted_policy/1"
 # encoder blocks); the decoder over the action chunk stays frozen
 TUNABLE_BASE = ("denoiser.network.observation.", "denoiser.network.encoder.")
 POLICY_KINDS = ("base", *METHOD_NAMES)
+ADAPTED_KINDS = tuple(
+    name for name, method in METHODS.items() if method.start == "base+head"
+)  # ALTER, ALTER-enc
 
 
 class DiffusionPolicy(nn.Module):

@@ -6,7 +6,8 @@ Snakefile read it without loading robosuite or torch.
 
     tasks     place_return, wipe_return (single-arm sources), place_wipe (the two-arm coordination task)
     robots    Kinova3 (default), XArm7 (docs/simulation.md says why)
-    methods   ALTER, FS, FT-mixed, FT-multi (paper Sec. VI-B; alter.methods trains them)
+    methods   ALTER, FS, FT-mixed, FT-multi (paper Sec. VI-B; alter.methods trains them), and ALTER-enc,
+              a variant that is not the paper's (docs/departures.md, "ALTER-enc")
     sizes     XS, S, M, L coordination heads (paper Table 3; alter.models.sizing builds them)
     runs      "{method}/{size}/{budget}": ALTER and FS carry a head size (FS is matched to base + head),
               the fine-tuning baselines "full"
@@ -65,9 +66,16 @@ class Method:
 
     name: str
     start: str  # "base+head": frozen base + fresh head; "base": the base's weights; "fresh": a new DiT
-    trains: str  # "head" or "all"
+    trains: str  # "head"; "head+encoding": the head and the base's observation encoding; "all"
     streams: tuple[str, ...]  # ("collab", "replay") or ("collab",)
     loss: str  # "alter": L_coord + lambda_ret L_replay; "denoising": the plain EDM loss on every row
+    in_paper: bool = True  # False: a variant this project adds; the tables mark it, the ablation skips it
+
+    @property
+    def tunes_base_encoding(self) -> bool:
+        """The base's observation tokeniser and encoder train beside the head, and the replay term holds
+        the adapted denoiser at the pretrained base's (AdaptedPolicy.tune_base_encoder, hold_base_on_replay)."""
+        return self.trains == "head+encoding"
 
     @property
     def uses_replay(self) -> bool:
@@ -92,14 +100,20 @@ class Method:
 
 ALTER = "ALTER"  # the method of the paper; the others are its baselines
 FS, FT_MIXED, FT_MULTI = "FS", "FT-mixed", "FT-multi"
+# Not the paper's: ALTER whose base observation encoding trains too, held at the pretrained base on
+# the replay rows (lambda ||D_phi - D_base||^2 with D_base as pretrained, which for ALTER is ||F||^2)
+ALTER_ENC = "ALTER-enc"
 METHODS = {
     ALTER: Method(ALTER, "base+head", "head", ("collab", "replay"), "alter"),
     FS: Method(FS, "fresh", "all", ("collab", "replay"), "denoising"),
     FT_MIXED: Method(FT_MIXED, "base", "all", ("collab", "replay"), "denoising"),
     FT_MULTI: Method(FT_MULTI, "base", "all", ("collab",), "denoising"),
+    ALTER_ENC: Method(ALTER_ENC, "base+head", "head+encoding", ("collab", "replay"), "alter", in_paper=False),
 }
-METHOD_NAMES = tuple(METHODS)  # the tables' and figures' order
-SIZED_METHODS = tuple(name for name, method in METHODS.items() if method.has_head_size)  # ALTER, FS
+METHOD_NAMES = tuple(METHODS)  # the tables' and figures' order: the paper's four, then the variant
+PAPER_METHODS = tuple(name for name, method in METHODS.items() if method.in_paper)
+# the head-size ablation's methods (paper Table III): ALTER and FS, which is matched to base + head
+SIZED_METHODS = tuple(name for name in PAPER_METHODS if METHODS[name].has_head_size)
 BASE = "Base"  # the frozen source policy, as tables and trial logs name it
 HARDWARE_METHODS = (BASE, ALTER, FS, FT_MIXED)  # the policies of the paper's xArm trials (Table IV)
 HARDWARE_DEMOS = 69  # two-arm demos behind each adapted policy of those trials (the paper's hardware section)
@@ -138,7 +152,7 @@ def ablation_runs(methods, sizes, budget: int, primary_size: str) -> list[str]:
     return [
         run_id(method, size, budget)
         for method in methods
-        if METHODS[method].has_head_size
+        if method in SIZED_METHODS
         for size in sizes
         if size != primary_size
     ]

@@ -158,7 +158,7 @@ def test_after_the_pull_a_changed_setting_reruns_what_reads_it(trip):
     finally:
         config.write_text(original)
     trained = re.findall(r"^\s+wildcards: (method=\S+), size", done.stdout, re.M)
-    assert trained and set(trained) == {"method=ALTER"}, done.stdout[-2000:]
+    assert set(trained) == {"method=ALTER", "method=ALTER-enc"}, done.stdout[-2000:]  # lambda_ret's readers
 
 
 def readme_walkthrough() -> list[str]:

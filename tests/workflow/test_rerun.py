@@ -60,7 +60,8 @@ def test_changing_one_methods_setting_reruns_only_that_method(copy):
     finally:
         config.write_text(original)
     trained = {wildcards for rule, wildcards in jobs if rule == "adapt"}
-    assert trained and all(w.startswith("method=ALTER,") for w in trained)  # lambda_ret is ALTER's only
+    # lambda_ret is ALTER's only (and its variant's, ALTER-enc)
+    assert {w.split(",")[0] for w in trained} == {"method=ALTER", "method=ALTER-enc"}
     rules = {rule for rule, _ in jobs}
     assert not rules & {"expert_demos", "collab_demos", "pretrain_base", "eval_base", "distill_replay"}
     # downstream of the ALTER runs: their selection and evaluations, then the report

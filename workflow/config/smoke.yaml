@@ -53,7 +53,7 @@ adapt:  # 4 steps per run; the smoke base never succeeds, so its failed rollouts
   sizes: [XS, L]  # one ablation size keeps CI short; the paper scale runs all four (default: L only)
   ablation_budget: 2
   budgets: [2]
-  methods: [ALTER, FS, FT-mixed, FT-multi]
+  methods: [ALTER, FS, FT-mixed, FT-multi, ALTER-enc]  # ALTER-enc: not the paper's (docs/departures.md)
   replay: {episodes_per_task: 2, seed: 401, max_attempts: 1, keep_failed: true}
 
 panels:

@@ -51,7 +51,7 @@ $defs:
           Peak learning rate of each named method's adaptation (same warm-up and schedule as `train`);
           a method not named trains at train.lr. docs/method.md, "Learning rate per method".
         type: object
-        propertyNames: {enum: [ALTER, FS, FT-mixed, FT-multi]}
+        propertyNames: {enum: [ALTER, FS, FT-mixed, FT-multi, ALTER-enc]}
         additionalProperties: {type: number, exclusiveMinimum: 0}
         default: {}
       zero_head_inputs:
@@ -80,9 +80,11 @@ $defs:
         uniqueItems: true
         default: [20, 40, 60]
       methods:
-        description: Methods of the main comparison.
+        description: >
+          Methods of the main comparison: the paper's four, and ALTER-enc, a variant that is not in the
+          paper (ALTER whose base observation encoding trains too; docs/departures.md).
         type: array
-        items: {enum: [ALTER, FS, FT-mixed, FT-multi]}
+        items: {enum: [ALTER, FS, FT-mixed, FT-multi, ALTER-enc]}
         uniqueItems: true
         default: [ALTER, FS, FT-mixed, FT-multi]
       replay:

@@ -39,11 +39,11 @@ def adapt(args: argparse.Namespace) -> int:
     device = resolve_device(args.device)  # before any work: --device cuda without CUDA fails at once
     if args.steps is not None and args.steps < 1:
         raise AlterError(f"--steps {args.steps}: must be at least 1")
-    if args.hold_base_on_replay and not args.tune_base_encoder:
+    method = get_method(args.method)
+    if args.hold_base_on_replay and not (args.tune_base_encoder or method.tunes_base_encoding):
         raise AlterError(
             "--hold-base-on-replay: add --tune-base-encoder (without it the base's encoding is frozen)"
         )
-    method = get_method(args.method)
     replay, ignored = args.replay or [], ""
     if replay and not method.uses_replay:  # said with the result: an error would be the only line
         ignored = f" ({method.name} trains on the two-arm demos only: ignored --replay {' '.join(replay)})"
@@ -221,7 +221,8 @@ def _add_adapt_parser(subparsers: argparse._SubParsersAction) -> None:
         "--hold-base-on-replay",
         action="store_true",
         help="with --tune-base-encoder: the replay term penalises D_phi - D_base of the pretrained base "
-        "(the tuned encoding's drift too), not Delta only (docs/method.md)",
+        "(the tuned encoding's drift too), not Delta only (docs/method.md); --method ALTER-enc is ALTER "
+        "with both flags",
     )
     parser.set_defaults(func=adapt)
 

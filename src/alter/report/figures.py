@@ -23,8 +23,11 @@ from alter.study import BASE, HARDWARE_METHODS, SIZED_METHODS
 from alter.study import METHOD_NAMES as METHOD_ORDER
 from alter.study import SIZES as SIZE_ORDER
 
-METHOD_COLOURS = dict(  # the base grey; ALTER, FS, FT-mixed, FT-multi green, red, blue, purple
-    zip((BASE, *METHOD_ORDER), ("#7f7f7f", "#2ca02c", "#d62728", "#1f77b4", "#9467bd"), strict=True)
+# the base grey; ALTER, FS, FT-mixed, FT-multi green, red, blue, purple; ALTER-enc orange
+METHOD_COLOURS = dict(
+    zip(
+        (BASE, *METHOD_ORDER), ("#7f7f7f", "#2ca02c", "#d62728", "#1f77b4", "#9467bd", "#ff7f0e"), strict=True
+    )
 )
 STYLE = {
     "pdf.fonttype": 42,

@@ -176,6 +176,17 @@ def _summary(result: dict) -> Measured:
     return Measured.from_summary(success_summary(result["successes"], result["episodes"]))
 
 
+def _variants_note(rows: list[list], column: int) -> str:
+    """A caption's sentence on the rows whose method (rows[i][column]) is not the paper's, or ""."""
+    names = sorted(
+        {row[column] for row in rows if row[column] in METHODS and not METHODS[row[column]].in_paper}
+    )
+    if not names:
+        return ""
+    return (f" {', '.join(names)} is not in the paper: ALTER whose base observation encoding trains too, held at "
+            "the pretrained base on the replay rows (docs/departures.md).")  # fmt: skip
+
+
 def coordination_table(runs: dict, primary_size: str, reference: dict) -> Table:
     """Table I: two-arm coordination success per budget and method (selected checkpoint)."""
     rows, groups = [], []
@@ -188,7 +199,7 @@ def coordination_table(runs: dict, primary_size: str, reference: dict) -> Table:
         groups.append(len(rows) - 1)
     return Table(
         name="coordination",
-        caption="TwoArmPlaceWipe coordination success (%) by demonstration budget.",
+        caption="TwoArmPlaceWipe coordination success (%) by demonstration budget." + _variants_note(rows, 2),
         columns=["Multi-agent demos", "Single-arm demos", "Method", "Checkpoint", "Coordination success"],
         rows=rows,
         groups=groups[:-1],
@@ -235,7 +246,7 @@ def subgoal_table(runs: dict, primary_size: str) -> Table:
         "at its partner's object (its fingers within 3 cm of the other arm's grasp point) at any "
         "time, wiped / on pad / on marker at the end; and the tray's median distance from the return "
         "marker. A return counts only after its object moved (the tray off the dirt, the sponge lifted): "
-        "the tray starts on its marker.",
+        "the tray starts on its marker." + _variants_note(rows, 1),
         columns=[
             "Multi-agent demos",
             "Method",
@@ -268,7 +279,8 @@ def retention_table(runs: dict, base: dict, primary_size: str, reference: dict) 
         groups.append(len(rows) - 1)
     return Table(
         name="retention",
-        caption="Source-task success (%) after two-arm adaptation, coordination head active.",
+        caption="Source-task success (%) after two-arm adaptation, coordination head active."
+        + _variants_note(rows, 1),
         columns=["Multi-arm demos", "Method", "Place-return", "Wipe", "Combined"],
         rows=rows,
         groups=groups[:-1],
