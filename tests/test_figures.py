@@ -192,3 +192,22 @@ def test_budget_and_head_size_figures_are_byte_identical_on_rerun(tmp_path, refe
         paths += f.head_size_figure(runs, 20, tmp_path / out / "head_size", "smoke", reference)
         written.append([p.read_bytes() for p in paths])
     assert written[0] == written[1]
+
+
+def test_learning_curves_tick_the_saved_checkpoints(tmp_path, monkeypatch):
+    """Three checkpoints get three step ticks (not a tick every 150 steps, whose labels overlap)."""
+    captured = []
+    monkeypatch.setattr(f, "save", lambda figure, stem: captured.append(figure) or [])
+    parts = {"episodes": 8, "tray_cleared": 4, "wiped": 3}
+    selection = {
+        "episodes": 8,
+        "chosen": {"step": 1200},
+        "checkpoints": [
+            {"step": s, "successes": k, "subgoals": parts} for s, k in ((600, 1), (1200, 3), (1800, 2))
+        ],
+    }
+    runs = {(method, run_size(method, "L"), 20): {"selection": selection} for method in ("ALTER", "FT-mixed")}
+    f.learning_curves_figure(runs, "L", tmp_path / "curves", "default")
+    (figure,) = captured
+    bottom = figure.axes[1]
+    assert list(bottom.get_xticks()) == [600, 1200, 1800]

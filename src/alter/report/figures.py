@@ -408,7 +408,11 @@ def learning_curves_figure(runs: dict, primary_size: str, out_stem: Path, scale:
                             transform=bottom.transAxes, ha="center", va="center", fontsize=6)  # fmt: skip
             top.set_title(f"{budget} two-arm demonstrations", fontsize=7)
             bottom.set_xlabel("adaptation step")
-            bottom.xaxis.set_major_locator(MaxNLocator(integer=True))  # steps are whole numbers
+            checkpoints = sorted({step for _, curve in curves for step in curve["steps"]})
+            if 0 < len(checkpoints) <= 6:  # the saved steps themselves, not a tick every 150 steps
+                bottom.set_xticks(checkpoints)
+            else:
+                bottom.xaxis.set_major_locator(MaxNLocator(nbins=5, integer=True))  # whole steps
         for axis in axes.flat:
             axis.set_ylim(-2, 102)
         axes[0][0].set_ylabel("coordination success (%)")
