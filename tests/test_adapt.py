@@ -178,9 +178,7 @@ def test_adapt_runs_every_method_and_leaves_the_base_bit_identical(files, tmp_pa
     enc = json.loads((tmp_path / "ALTER-enc" / "config.json").read_text())  # ALTER, encoding tuned and held
     assert enc["tuned_base_encoder"] and enc["adapt"]["hold_base_on_replay"]
     tuned = load_weights(tmp_path / "ALTER-enc" / "model.safetensors")[0]
-    assert any(not k.startswith("head.") for k in tuned) and not any(
-        k.startswith("frozen_network") for k in tuned
-    )
+    assert any(not k.startswith("head.") for k in tuned) and not any("frozen" in k for k in tuned)
     assert any(not torch.equal(v, before[k]) for k, v in tuned.items() if k in before)  # the encoding moved
 
 
@@ -478,7 +476,15 @@ def test_hold_base_on_replay_penalises_the_tuned_encodings_drift_on_replay_rows(
     policy = fresh_adapted_policy(files["base"], head_config(base.model_config, "XS"))
     policy.tune_base_encoder()
     policy.hold_base_on_replay()
-    assert not any(p.requires_grad for p in policy.frozen_network.parameters())
+    frozen = policy.frozen_encoding
+    assert not any(p.requires_grad for p in frozen.parameters())
+    # the copy is the encoding only and outside the registry: not counted, averaged or saved
+    assert not hasattr(frozen, "decoder") and not any("frozen" in name for name in policy.state_dict())
+    assert sum(p.numel() for p in policy.parameters()) == sum(p.numel() for p in base.parameters()) + sum(
+        p.numel() for p in policy.head.parameters()
+    )
+    assert policy.double().frozen_encoding.encoder[0].parameters().__next__().dtype == torch.float64
+    policy.float()
     rng = np.random.default_rng(0)
     streams = read_streams(files["replay"], policy.model_config.obs_keys)
     rows = 8
@@ -492,7 +498,7 @@ def test_hold_base_on_replay_penalises_the_tuned_encodings_drift_on_replay_rows(
         for p in policy.head.parameters():
             p.add_(0.05 * torch.randn_like(p))
     held = alter_loss_terms(policy, batch, config, 1.0, torch.Generator().manual_seed(1))["replay"]
-    policy.frozen_network = None  # the plain variant's replay term: ||F||^2
+    policy.release_base_hold()  # the plain variant's replay term: ||F||^2
     plain = alter_loss_terms(policy, batch, config, 1.0, torch.Generator().manual_seed(1))["replay"]
     torch.testing.assert_close(held, plain, rtol=1e-5, atol=1e-7)  # the encoding has not moved yet
     policy.hold_base_on_replay()
@@ -501,9 +507,10 @@ def test_hold_base_on_replay_penalises_the_tuned_encodings_drift_on_replay_rows(
             if name.startswith("denoiser.network.observation."):
                 p.add_(0.05 * torch.randn_like(p))
     drifted = alter_loss_terms(policy, batch, config, 1.0, torch.Generator().manual_seed(1))["replay"]
-    frozen, policy.frozen_network = policy.frozen_network, None
+    frozen = policy.frozen_encoding
+    policy.release_base_hold()
     blind = alter_loss_terms(policy, batch, config, 1.0, torch.Generator().manual_seed(1))["replay"]
-    policy.frozen_network = frozen
+    policy.__dict__["frozen_encoding"] = frozen
     assert abs(float(drifted.detach() - blind.detach())) > 1e-3 * float(blind.detach())
     # the same number straight from its definition: lambda(sigma) ||D_phi - D_base||^2
     from alter.pretrain import training_inputs
@@ -525,7 +532,7 @@ def test_hold_base_on_replay_penalises_the_tuned_encodings_drift_on_replay_rows(
             "--steps", "2", "--threads", "1", "--tune-base-encoder", "--hold-base-on-replay", "--out", str(out)]  # fmt: skip
     assert main(argv) == 0
     assert json.loads((out / "config.json").read_text())["adapt"]["hold_base_on_replay"] is True
-    assert not any(k.startswith("frozen_network.") for k in load_weights(out / "model.safetensors")[0])
+    assert not any("frozen" in k for k in load_weights(out / "model.safetensors")[0])
     assert isinstance(load_adapted_policy(out), AdaptedPolicy)
     capsys.readouterr()
     lone = [a for a in argv if a != "--tune-base-encoder"]

@@ -146,13 +146,13 @@ def test_methods_differ_only_in_trainable_set_data_and_loss(files):
             assert isinstance(built.policy, AdaptedPolicy)
             assert trainable == {id(p) for p in built.policy.head.parameters()}
             assert not any(p.requires_grad for p in built.policy.denoiser.parameters())
-            assert built.policy.frozen_network is None
+            assert built.policy.frozen_encoding is None
         elif name == "ALTER-enc":  # ALTER with --tune-base-encoder --hold-base-on-replay
             assert isinstance(built.policy, AdaptedPolicy) and built.policy.tuned_base_encoder
             encoding = {id(p) for p in built.policy.denoiser.parameters() if p.requires_grad}
             assert encoding and trainable == {id(p) for p in built.policy.head.parameters()} | encoding
             assert len(encoding) < len(list(built.policy.denoiser.parameters()))  # the decoder stays frozen
-            assert built.policy.frozen_network is not None and built.info["hold_base_on_replay"]
+            assert built.policy.frozen_encoding is not None and built.info["hold_base_on_replay"]
         else:
             assert trainable == {id(p) for p in built.policy.parameters()} and built.policy.kind == name
         if method.start in ("base", "base+head"):  # starts from the base's EMA weights

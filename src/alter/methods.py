@@ -260,7 +260,7 @@ def alter_loss_terms(
     coordination = (
         coordination_loss(denoised[collab], x[collab], sigma[collab]) if collab.any() else x.new_zeros(())
     )
-    if is_replay.any() and policy.frozen_network is not None:
+    if is_replay.any() and policy.frozen_encoding is not None:
         # hold_base_on_replay: lambda ||D_phi - D_frozen||^2 = ||F + (D_base - D_frozen) / c_out||^2, the
         # replay penalty on the whole adapted denoiser (with the base's encoding frozen it is ||F||^2)
         rows_obs = {key: value[is_replay] for key, value in obs.items()}

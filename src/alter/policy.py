@@ -19,7 +19,6 @@ alter.pretrain trains the base.
 """
 
 import contextlib
-import copy
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
@@ -32,7 +31,7 @@ from alter.data.sampler import ACTION_DIM, LOW_DIM_KEYS, Normaliser
 from alter.errors import AlterError
 from alter.models import edm
 from alter.models.config import EvalConfig, ModelConfig
-from alter.models.dit import DiT, ObservationContext
+from alter.models.dit import DiT, FrozenEncoding, ObservationContext
 from alter.study import ALTER, METHOD_NAMES, METHODS
 
 if TYPE_CHECKING:
@@ -243,7 +242,8 @@ class AdaptedPolicy(DiffusionPolicy):
         self.base_reference = dict(base_reference or {})
         self.denoiser.requires_grad_(False)
         self.tuned_base_encoder = False  # tune_base_encoder(): a diagnostic variant, not the paper's ALTER
-        self.frozen_network: DiT | None = None  # hold_base_on_replay(): the pretrained base's network
+        # hold_base_on_replay(): the pretrained base's encoding, outside the module registry (see there)
+        self.__dict__["frozen_encoding"] = None
 
     def tune_base_encoder(self) -> list[nn.Parameter]:
         """Make the base's observation tokeniser and encoder blocks (TUNABLE_BASE) trainable beside the
@@ -257,19 +257,34 @@ class AdaptedPolicy(DiffusionPolicy):
         return tuned
 
     def hold_base_on_replay(self) -> None:
-        """With tune_base_encoder: keep a frozen copy of the base's network (`frozen_network`), so that
-        the replay term can hold the whole adapted denoiser D_phi, not only Delta, at the frozen base's
-        D_base on source inputs (alter.methods.alter_loss_terms). Training only: checkpoints do not
-        hold the copy (checkpoint_tensors), and a loaded policy has none."""
+        """With tune_base_encoder: keep a frozen copy of the base's observation encoding (tokeniser and
+        encoder blocks, `frozen_encoding`), so that the replay term can hold the whole adapted denoiser
+        D_phi, not only Delta, at the pretrained base's D_base on source inputs
+        (alter.methods.alter_loss_terms); the decoder is the base's frozen one, shared. Training only:
+        the copy is not a registered submodule, so it is not among the policy's parameters (not
+        counted, not averaged by the EMA, not in a state dict or checkpoint) but moves with `.to()`;
+        a loaded policy has none."""
         if not self.tuned_base_encoder:
             raise AlterError("hold_base_on_replay: call tune_base_encoder first (the encoding is frozen)")
-        self.frozen_network = copy.deepcopy(self.network).requires_grad_(False).eval()
+        self.__dict__["frozen_encoding"] = FrozenEncoding(self.network)
+
+    def release_base_hold(self) -> None:
+        """Drop the frozen copy: the replay term is Delta's ||F||^2 again."""
+        self.__dict__["frozen_encoding"] = None
+
+    def _apply(self, fn, recurse: bool = True):
+        """Module._apply (what .to(), .double() ... use), the unregistered frozen copy included."""
+        super()._apply(fn, recurse)
+        frozen = self.__dict__.get("frozen_encoding")
+        if frozen is not None:
+            frozen._apply(fn, recurse)
+        return self
 
     def frozen_base_prediction(self, x: Tensor, sigma: Tensor, obs: dict[str, Tensor]) -> Tensor:
-        """D_base(x, sigma, o) of the base as pretrained (frozen_network's encoding, the shared frozen
-        decoder), under no_grad."""
+        """D_base(x, sigma, o) of the base as pretrained (frozen_encoding, the shared frozen decoder),
+        under no_grad."""
         with torch.no_grad():
-            return self.denoiser(x, sigma, self.frozen_network.encode(obs))
+            return self.denoiser(x, sigma, self.frozen_encoding.encode(obs))
 
     # --- the frozen base and the adapted denoiser -------------------------------------------------
 
@@ -281,8 +296,6 @@ class AdaptedPolicy(DiffusionPolicy):
         """Train mode for the head only: the frozen base always runs in eval mode."""
         super().train(mode)
         self.denoiser.eval()
-        if self.frozen_network is not None:
-            self.frozen_network.eval()
         return self
 
     def encode(self, obs: dict[str, Tensor], drop: Tensor | None = None) -> AdaptedContext:

@@ -18,6 +18,7 @@ At the paper configuration (one 128 x 128 camera + a 13-D proprio token, d_model
 ResNet-18-GN 11,176,512 + tokenisers/embeddings/trunk 6,269,703 (tests/test_dit.py).
 """
 
+import copy
 from dataclasses import dataclass
 
 import torch
@@ -260,6 +261,33 @@ class ObservationTokenizer(nn.Module):
         return tokens + self.pos
 
 
+def encode_observation(
+    tokenizer: nn.Module, blocks: nn.ModuleList, obs: dict[str, Tensor], drop: Tensor | None = None
+) -> ObservationContext:
+    """DiT.encode's computation on a tokeniser and encoder blocks (a DiT's own, or a copy of them)."""
+    x = tokenizer(obs, drop)
+    tokens, pooled = [], []
+    for block in blocks:
+        x = block(x)
+        tokens.append(x)
+        pooled.append(x.mean(dim=1))
+    return ObservationContext(tokens, pooled)
+
+
+class FrozenEncoding(nn.Module):
+    """A frozen copy of a DiT's observation tokeniser and encoder blocks (not its decoder): the
+    encoding as it was when copied, for a loss that compares a tuned encoding against it."""
+
+    def __init__(self, network: "DiT"):
+        super().__init__()
+        self.observation = copy.deepcopy(network.observation)
+        self.encoder = copy.deepcopy(network.encoder)
+        self.requires_grad_(False).eval()
+
+    def encode(self, obs: dict[str, Tensor]) -> ObservationContext:
+        return encode_observation(self.observation, self.encoder, obs)
+
+
 class DiT(nn.Module):
     """F(x_in, c_noise, context): the raw network inside the EDM Denoiser."""
 
@@ -295,13 +323,7 @@ class DiT(nn.Module):
 
     def encode(self, obs: dict[str, Tensor], drop: Tensor | None = None) -> ObservationContext:
         """Observation -> per-block encoder tokens and their mean-pooled vectors (no sigma dependence)."""
-        x = self.observation(obs, drop)
-        tokens, pooled = [], []
-        for block in self.encoder:
-            x = block(x)
-            tokens.append(x)
-            pooled.append(x.mean(dim=1))
-        return ObservationContext(tokens, pooled)
+        return encode_observation(self.observation, self.encoder, obs, drop)
 
     def cache_keys_values(self, context: ObservationContext) -> ObservationContext:
         """`context` with every decoder block's cross-attention keys and values computed once: what a
