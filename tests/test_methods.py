@@ -136,6 +136,7 @@ def test_methods_differ_only_in_trainable_set_data_and_loss(files):
         "ALTER-enc": ("base+head", "head+encoding", ("collab", "replay"), "alter"),
     }
     assert [n for n, m in METHODS.items() if not m.in_paper] == ["ALTER-enc"]
+    assert all(bool(m.variant_of) != m.in_paper for m in METHODS.values())  # each variant says what it is
     base = load_diffusion_policy(files["base"])
     base_state = base.state_dict()
     for name, method in METHODS.items():

@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from alter.errors import AlterError
-from alter.study import ALTER, ALTER_ENC, FS, PLACE_RETURN, PRIMARY_SIZE, SOURCE_TASKS, scale_runs
+from alter.study import PLACE_RETURN, PRIMARY_SIZE, SOURCE_TASKS, scale_runs
 
 # --- GPU-hours from counted FLOPs ---------------------------------------------------------------
 
@@ -144,12 +144,14 @@ def gpu_estimate(
                 f"adapt.size = {size}: gpu-check measures head {PRIMARY_SIZE} only; use --tflops"
             )
         measured = rates["samples_per_s"]
-        # ALTER-enc at ALTER-L's rate: gpu-check does not time its extra backward through the encoding
-        rate_of = {BASE_RUN: "base", ALTER: "ALTER_L", ALTER_ENC: "ALTER_L", FS: "FS_L"}
+        # gpu-check times the base, ALTER-L and FS-L: a run trains at the rate of the model it starts
+        # from (ALTER-enc at ALTER-L's, although its extra backward through the encoding is not timed)
+        rate_of = {"base+head": "ALTER_L", "fresh": "FS_L", "base": "base"}
         hours = {
-            name: run["jobs"] * run["steps"] * run["batch"] / measured[rate_of.get(name, "base")] / 3600
+            name: run["jobs"] * run["steps"] * run["batch"]
+            / measured[rate_of[get_method(name).start] if name != BASE_RUN else "base"] / 3600
             for name, run in runs.items()
-        }
+        }  # fmt: skip
         achieved = {key: measured[key] * per_sample[flops] / 1e12
                     for key, flops in (("base", BASE_RUN), ("ALTER_L", f"ALTER_{size}"), ("FS_L", f"FS_{size}"))
                     if flops in per_sample}  # fmt: skip

@@ -70,6 +70,7 @@ class Method:
     streams: tuple[str, ...]  # ("collab", "replay") or ("collab",)
     loss: str  # "alter": L_coord + lambda_ret L_replay; "denoising": the plain EDM loss on every row
     in_paper: bool = True  # False: a variant this project adds; the tables mark it, the ablation skips it
+    variant_of: str = ""  # a variant's description in the tables' captions (empty for the paper's)
 
     @property
     def tunes_base_encoding(self) -> bool:
@@ -108,7 +109,16 @@ METHODS = {
     FS: Method(FS, "fresh", "all", ("collab", "replay"), "denoising"),
     FT_MIXED: Method(FT_MIXED, "base", "all", ("collab", "replay"), "denoising"),
     FT_MULTI: Method(FT_MULTI, "base", "all", ("collab",), "denoising"),
-    ALTER_ENC: Method(ALTER_ENC, "base+head", "head+encoding", ("collab", "replay"), "alter", in_paper=False),
+    ALTER_ENC: Method(
+        ALTER_ENC,
+        "base+head",
+        "head+encoding",
+        ("collab", "replay"),
+        "alter",
+        in_paper=False,
+        variant_of="ALTER whose base observation encoding trains too, held at the pretrained base on"
+        " the replay rows",
+    ),
 }
 METHOD_NAMES = tuple(METHODS)  # the tables' and figures' order: the paper's four, then the variant
 PAPER_METHODS = tuple(name for name, method in METHODS.items() if method.in_paper)

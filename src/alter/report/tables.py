@@ -177,14 +177,13 @@ def _summary(result: dict) -> Measured:
 
 
 def _variants_note(rows: list[list], column: int) -> str:
-    """A caption's sentence on the rows whose method (rows[i][column]) is not the paper's, or ""."""
+    """A caption's sentence per method of the rows (rows[i][column]) that is not the paper's, or ""."""
     names = sorted(
         {row[column] for row in rows if row[column] in METHODS and not METHODS[row[column]].in_paper}
     )
-    if not names:
-        return ""
-    return (f" {', '.join(names)} is not in the paper: ALTER whose base observation encoding trains too, held at "
-            "the pretrained base on the replay rows (docs/departures.md).")  # fmt: skip
+    return "".join(
+        f" {name} is not in the paper: {METHODS[name].variant_of} (docs/departures.md)." for name in names
+    )
 
 
 def coordination_table(runs: dict, primary_size: str, reference: dict) -> Table:
