@@ -240,3 +240,84 @@ def test_pace_is_refused_outside_the_two_arm_task(tmp_path, capsys):
     assert main(["demos", "--task", "wipe_return", "--episodes", "1", "--seed", "0", "--pace", "0.2", "0.3",
                  "--out", str(out)]) == 2  # fmt: skip
     assert "--pace" in capsys.readouterr().err and not out.exists()
+
+
+def test_wipe_expert_picks_a_lost_sponge_up_again():
+    """Knocked out of the fingers mid-wipe, the sponge is lost: without recoveries the expert carries on
+    with empty fingers and fails; with one it lets go, picks the sponge up again, wipes and places it."""
+    env = envs.make("wipe_return")
+    try:
+        ends = {}
+        for recoveries in (0, 1):
+            env.reset(seed=5, mode=0)
+            raw = env.env
+            expert = make_expert(env)
+            expert.set_recoveries(recoveries)
+            expert.reset()
+            names, done, knocked = [], False, False
+            while not done and not expert.done:
+                if not knocked and expert.arms[0].phase_name == "wipe1":
+                    spot = scene.table_point(scene.SPONGE_SPAWN_OFFSETS[raw.sponge_side], scene.SPONGE_REST_Z)
+                    address = raw.sponge_qpos_addr
+                    raw.sim.data.qpos[address : address + 7] = np.concatenate([spot, (1.0, 0.0, 0.0, 0.0)])
+                    raw.sim.forward()
+                    knocked = True
+                _, done, _ = env.step(expert.act())
+                names.append(expert.arms[0].phase_name)
+            ends[recoveries] = (env.success(), expert.recovered, names)
+        assert knocked
+        assert ends[0][:2] == (False, 0) and "let_go" not in ends[0][2]
+        success, recovered, names = ends[1]
+        assert success and recovered == 1
+        after = names[names.index("let_go") :]
+        for phase in ("above_sponge", "grasp_sponge", "wipe0", "wipe3", "lower_sponge"):
+            assert phase in after, phase  # picked again, the wipe done again (the loss came mid-wipe), placed
+    finally:
+        env.close()
+
+
+def test_recoveries_leave_an_episode_without_a_loss_unchanged(tmp_path, capsys):
+    from alter.cli import main
+
+    env = envs.make("wipe_return")
+    try:
+        plain = run_episode(env, seed=100, mode=1)
+        watched = run_episode(env, seed=100, mode=1, recoveries=2)
+        assert plain.success and watched.recoveries == 0
+        assert all(np.array_equal(a, b) for a, b in zip(plain.actions, watched.actions, strict=True))
+        with pytest.raises(ValueError, match="wipe_return only"):
+            run_episode(envs.make("place_return"), seed=0, mode=0, recoveries=1)
+    finally:
+        env.close()
+    out = tmp_path / "x.hdf5"
+    assert main(["demos", "--task", "place_return", "--episodes", "1", "--seed", "0", "--recoveries", "1",
+                 "--out", str(out)]) == 2  # fmt: skip
+    assert "--recoveries" in capsys.readouterr().err and not out.exists()
+
+
+def test_demos_with_recoveries_say_which_demos_recovered(tmp_path, capsys):
+    """`alter demos --recoveries N`: the file records N and how many demos used a recovery, each such
+    demo its count; without the option neither attribute is written (earlier files stay as they were)."""
+    import h5py
+
+    from alter.cli import main
+
+    noisy = ["--action-noise", "0.1", "--noise-correlation", "0.9", "--gripper-noise", "0.03"]
+    for recoveries in (0, 2):
+        out = tmp_path / f"wipe{recoveries}.hdf5"
+        assert main(["demos", "--task", "wipe_return", "--episodes", "3", "--seed", "0", *noisy,
+                     "--recoveries", str(recoveries), "--out", str(out)]) == 0  # fmt: skip
+        printed = capsys.readouterr().out
+        with h5py.File(out) as f:
+            per_demo = [int(f[f"data/demo_{k}"].attrs.get("recoveries", 0)) for k in range(3)]
+            if recoveries == 0:
+                assert "recoveries" not in f.attrs and "recovered_demos" not in f.attrs
+                assert per_demo == [0, 0, 0] and "pick a lost sponge" not in printed
+            else:
+                assert f.attrs["recoveries"] == 2 and f.attrs["recovered_demos"] == sum(
+                    n > 0 for n in per_demo
+                )
+                assert (
+                    all(n <= 2 for n in per_demo)
+                    and f"{f.attrs['recovered_demos']} of the 3 demos" in printed
+                )

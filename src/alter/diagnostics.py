@@ -153,8 +153,10 @@ def state_probe(
 
 # --- how episodes end ---------------------------------------------------------------------------
 
-# the expert's noise settings and their defaults, as `alter demos` takes them (alter.experts.run_episode)
-EXPERT_NOISE = {"action_noise": 0.0, "noise_correlation": 0.0, "gripper_noise": 0.0, "precise_noise": 1.0}
+# the expert's settings and their defaults, as `alter demos` takes them (alter.experts.run_episode):
+# its noise, and how many times it may pick up a sponge it lost
+EXPERT_SETTINGS = {"action_noise": 0.0, "noise_correlation": 0.0, "gripper_noise": 0.0, "precise_noise": 1.0,
+                   "recoveries": 0}  # fmt: skip
 TIPPED_DEG = 30.0  # the object's up axis this far off vertical: tipped over
 HELD_ABOVE = 0.01  # m above the resting height, with the fingers on it (not wide open): still held
 OPEN_GAP = 0.08  # m: the Panda gripper's finger pads are ~8.6 cm apart when open
@@ -236,6 +238,8 @@ def _episode_row(env, job: dict[str, Any], result: dict[str, Any], max_steps: in
         "finger_gap_cm": round(100.0 * raw.finger_gap(0), 2),
     }  # fmt: skip
     positions, tilts, coverages = replay_track(env, result["episode"])
+    if "recoveries" in result:  # the expert's: times it picked a lost sponge up again
+        row["recoveries"] = result["recoveries"]
     row["capped"] = result["length"] >= max_steps and not result["success"]
     row["first_lifted_step"] = _first(positions[:, 2] - rest > scene.LIFTED)
     row["first_tipped_step"] = _first(tilts > TIPPED_DEG)
@@ -249,13 +253,13 @@ def episode_ends(
     episodes: int,
     seed: int,
     policy: str | os.PathLike | None = None,
-    expert_noise: dict[str, float] | None = None,
+    expert: dict[str, float] | None = None,
     max_steps: int | None = None,
     progress: bool = True,
 ) -> dict[str, Any]:
     """Where the episodes of a source-task panel end: `policy`'s (the episodes of `alter evaluate
     --episodes N --seed S [--max-steps C]`, one at a time), or, without a policy, the scripted expert's
-    with `expert_noise` (EXPERT_NOISE's keys; the others at their defaults). Both stop at the same cap
+    with the settings `expert` (EXPERT_SETTINGS' keys; the others at their defaults). Both stop at the same cap
     (alter.rollout.episode_cap)."""
     import torch
 
@@ -267,10 +271,10 @@ def episode_ends(
     if task not in ENDS:
         raise AlterError(f"task {task!r}: choose a source task, {' or '.join(ENDS)}")
     start = time.perf_counter()
-    unknown = sorted(set(expert_noise or {}) - set(EXPERT_NOISE))
+    unknown = sorted(set(expert or {}) - set(EXPERT_SETTINGS))
     if unknown:
-        raise AlterError(f"expert noise {unknown[0]!r}: choose from {', '.join(EXPERT_NOISE)}")
-    sampling, noise = None, EXPERT_NOISE | dict(expert_noise or {})
+        raise AlterError(f"expert setting {unknown[0]!r}: choose from {', '.join(EXPERT_SETTINGS)}")
+    sampling, noise = None, EXPERT_SETTINGS | dict(expert or {})
     if policy is None:
         cap = episode_cap(max_steps, scene.EPISODE_CAP)
         env = make(task, max_steps=cap)
@@ -287,7 +291,8 @@ def episode_ends(
         if policy is None:
             episode = run_expert(env, job["seed"], env.modes.index(job["mode"]), record=True, **noise)
             result = {"success": bool(episode.success), "length": episode.length,
-                      "subgoals": env_subgoals(env), "episode": episode}  # fmt: skip
+                      "subgoals": env_subgoals(env), "episode": episode,
+                      "recoveries": episode.recoveries}  # fmt: skip
         else:
             generator = torch.Generator().manual_seed(noise_seed(seed, job["seed"]))
             result = run_episode(env, loaded, job["seed"], job["mode"], sampling.replan_every, cap,
@@ -299,7 +304,7 @@ def episode_ends(
     counts = collections.Counter(row["end"] for row in rows)
     return {
         "policy": str(policy) if policy is not None else "expert",
-        "expert_noise": noise if policy is None else None,
+        "expert_noise": noise if policy is None else None,  # the expert's settings, recoveries included
         "task": task,
         "episodes": episodes,
         "panel_seed": seed,

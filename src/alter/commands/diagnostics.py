@@ -25,10 +25,10 @@ def _threads(count: int) -> None:
 
 
 def bench_ends(args: argparse.Namespace) -> int:
-    from alter.diagnostics import EXPERT_NOISE, episode_ends
+    from alter.diagnostics import EXPERT_SETTINGS, episode_ends
 
     _threads(args.threads)
-    noise = {key: getattr(args, key) for key in EXPERT_NOISE} if args.expert else None
+    noise = {key: getattr(args, key) for key in EXPERT_SETTINGS} if args.expert else None
     report = episode_ends(args.task, args.episodes, args.seed, args.policy, noise, args.max_steps)
     _write(args.out or f"results/bench/episode_ends_{args.task}.json", report)
     print(json.dumps({k: report[k] for k in ("task", "episodes", "successes", "ends", "wall_s")}))
@@ -212,6 +212,9 @@ def _add_episode_ends_parser(bench: argparse._SubParsersAction) -> None:
     parser.add_argument("--noise-correlation", type=float, default=0.0, help="expert only")
     parser.add_argument("--gripper-noise", type=float, default=0.0, help="expert only")
     parser.add_argument("--precise-noise", type=float, default=1.0, help="expert only")
+    parser.add_argument(
+        "--recoveries", type=int, default=0, help="expert only, wipe_return: pick a lost sponge up again"
+    )
     parser.add_argument("--task", required=True, choices=SOURCE_TASKS)
     parser.add_argument("--episodes", type=int, default=50)
     parser.add_argument("--seed", type=int, default=101, help="panel seed (as `alter evaluate --seed`)")

@@ -6,7 +6,7 @@ import json
 import sys
 
 from alter.commands import COLLAB_TASK, ROBOT, ROBOTS, TASKS, add_protocol_scale, bench_group, fill_from_scale
-from alter.study import DEMO_MAX_ATTEMPTS
+from alter.study import DEMO_MAX_ATTEMPTS, WIPE_RETURN
 
 # `alter demos` without --scale or the option: a noise-free expert at full pace, state only
 DEMO_DEFAULTS = {"obs": "state", "image_size": 84, "robot": ROBOT, "action_noise": 0.0, "noise_correlation": 0.0,
@@ -56,8 +56,10 @@ def demos(args: argparse.Namespace) -> int:
             )
         if not 0.0 < pace[0] <= pace[1] <= 1.0:
             raise AlterError(f"--pace {pace[0]} {pace[1]}: give LO HI with 0 < LO <= HI <= 1")
+    if args.recoveries < 0 or (args.recoveries and args.task != WIPE_RETURN):
+        raise AlterError(f"--recoveries {args.recoveries}: a count >= 0, for {WIPE_RETURN} only")
     noise = DemoNoise(args.action_noise, args.noise_correlation, args.gripper_noise, args.precise_noise,
-                      tuple(pace) if pace is not None else None)  # fmt: skip
+                      tuple(pace) if pace is not None else None, args.recoveries)  # fmt: skip
     obs = parse_obs(args.obs)
     env = envs.make(
         args.task, robot=args.robot, obs=obs, image_size=args.image_size, max_steps=args.max_steps
@@ -74,6 +76,8 @@ def demos(args: argparse.Namespace) -> int:
     print()
     if "timing_stats" in recorded:
         print(format_timing(recorded["timing_stats"]))
+    if "recovered_demos" in recorded:
+        print(f"{recorded['recovered_demos']} of the {args.episodes} demos pick a lost sponge up again")
     return 0
 
 
@@ -249,6 +253,14 @@ def _add_demos_parser(subparsers: argparse._SubParsersAction) -> None:
         default=None,
         help="place_wipe: slow one arm per demo by a factor in [LO, HI] (even demos the sponge arm, odd "
         "the tray arm), so that the demos show each arm waiting for the other (default: both at full pace)",
+    )
+    parser.add_argument(
+        "--recoveries",
+        type=int,
+        default=0,
+        metavar="N",
+        help="wipe_return: the expert picks up a sponge it lost (fingers closed on nothing) again, at most "
+        "N times an episode (default: 0, never)",
     )
     parser.set_defaults(func=demos)
 

@@ -175,6 +175,8 @@ class EpisodeWriter:
             "success": bool(episode.success),
             "n_agents": self.n_agents,
             **getattr(episode, "timing", {}),  # two-arm demos: how the arms waited (CoordinationTimer)
+            # wipe demos of an expert with recoveries: the times it picked a lost sponge up again
+            **({"recoveries": int(episode.recoveries)} if getattr(episode, "recoveries", 0) else {}),
         }
         for key, value in attrs.items():
             group.attrs[key] = _to_attr(value)

@@ -83,6 +83,12 @@ class ArmScript:
     def extend(self, phases) -> None:
         self.phases.extend(phases)
 
+    def replan(self, phases) -> None:
+        """Replace the current phase and all that follow with `phases` (a recovery)."""
+        self.phases = self.phases[: self.index] + list(phases)
+        self.steps_in_phase = 0
+        self.settled = 0
+
     def pad_offset(self) -> np.ndarray:
         """Grip site minus finger-pad midpoint: add it to an object point to grasp that point."""
         return self.env.eef_pos(self.agent) - self.env.pad_midpoint(self.agent)

@@ -70,6 +70,7 @@ class Episode:
     dones: list[bool] = field(default_factory=list)
     states: list[np.ndarray] = field(default_factory=list)  # [t] -> flattened MuJoCo state before action t
     timing: dict = field(default_factory=dict)  # two-arm episodes: CoordinationTimer.summary()
+    recoveries: int = 0  # times the wipe expert picked a lost sponge up again (WipeReturnExpert)
 
     @property
     def length(self) -> int:
@@ -124,6 +125,7 @@ def run_episode(
     noise_correlation: float = 0.0,
     gripper_noise: float = 0.0,
     precise_noise: float = 1.0,
+    recoveries: int = 0,
 ) -> Episode:
     """One expert episode; obs[t] and states[t] are what the agents saw before actions[t].
 
@@ -144,8 +146,15 @@ def run_episode(
     (`Phase.precise`: lowering and releasing the tray or sponge at its goal), so the demos keep their
     recoveries while travelling but still end on the marker. 1 = the same noise everywhere. The noise
     process itself runs on unscaled, so the same seed draws the same stream at any scale.
+
+    `recoveries` > 0 (wipe-return only) lets the expert pick up a sponge it lost, at most that many
+    times (WipeReturnExpert); 0 is the expert of the earlier demos, step for step.
     """
     expert = expert or make_expert(env)
+    if hasattr(expert, "set_recoveries"):
+        expert.set_recoveries(recoveries)
+    elif recoveries:
+        raise ValueError(f"recoveries: the {env.task} expert has none (wipe_return only)")
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0xDA27]))
     noise = [np.zeros(6) for _ in range(env.n_agents)]
     keep = float(noise_correlation)
@@ -179,6 +188,7 @@ def run_episode(
             # the script has finished but the task has not: stop instead of idling to the cap
             break
     ep.success = env.success()
+    ep.recoveries = int(getattr(expert, "recovered", 0))
     if timer is not None:
         ep.timing = timer.summary()
     return ep
@@ -278,13 +288,15 @@ class DemoNoise:
     """How a demo file's expert is perturbed (`alter demos` options; alter.config.demo_options): DART-style
     AR(1) pose noise on the executed actions (`action_noise`, `noise_correlation`, scaled by
     `precise_noise` while lowering and releasing at the goal), false gripper closes (`gripper_noise`),
-    and, for the two-arm task, one arm slowed per demo by a factor in `pace` (demo_pace)."""
+    and, for the two-arm task, one arm slowed per demo by a factor in `pace` (demo_pace); for the wipe,
+    how many times the expert may pick up a sponge it lost (`recoveries`, run_episode)."""
 
     action_noise: float = 0.0
     noise_correlation: float = 0.0
     gripper_noise: float = 0.0
     precise_noise: float = 1.0
     pace: tuple[float, float] | None = None
+    recoveries: int = 0
 
 
 def record_demos(env, episodes: int, seed: int, out, noise: DemoNoise, progress: bool = True) -> dict:
@@ -308,7 +320,9 @@ def record_demos(env, episodes: int, seed: int, out, noise: DemoNoise, progress:
         "precise_noise": noise.precise_noise,
         "pace": list(noise.pace) if noise.pace is not None else [1.0, 1.0],
         "source": "scripted expert (alter.experts)",
+        **({"recoveries": noise.recoveries} if noise.recoveries else {}),  # earlier files: none
     }
+    recovered = 0  # kept demos in which the expert picked up a lost sponge
     timings = []
     with EpisodeWriter(out, env_metadata(env), extra) as writer:
         for index in progress_bar(range(episodes), f"demos {env.task}", "demo", disable=not progress):
@@ -325,6 +339,7 @@ def record_demos(env, episodes: int, seed: int, out, noise: DemoNoise, progress:
                     noise_correlation=noise.noise_correlation,
                     gripper_noise=noise.gripper_noise,
                     precise_noise=noise.precise_noise,
+                    recoveries=noise.recoveries,
                 )
                 s = stats[env.modes[mode]]
                 s["attempts"] += 1
@@ -332,6 +347,7 @@ def record_demos(env, episodes: int, seed: int, out, noise: DemoNoise, progress:
                     s["successes"] += 1
                     s["lengths"].append(episode.length)
                     writer.add(episode)
+                    recovered += int(episode.recoveries > 0)
                     if episode.timing:
                         timings.append(episode.timing)
                     break
@@ -350,6 +366,8 @@ def record_demos(env, episodes: int, seed: int, out, noise: DemoNoise, progress:
             for m, s in stats.items()
         }
         writer.extra.update({"attempts": sum(s["attempts"] for s in stats.values()), "expert_stats": summary})
+        if noise.recoveries:
+            writer.extra["recovered_demos"] = recovered
         if timings:
             writer.extra["timing_stats"] = timing_summary(timings)
         return dict(writer.extra)

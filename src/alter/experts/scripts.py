@@ -23,6 +23,10 @@ HOVER = 0.07  # approach height above a grasp point
 GRASP_STEPS = 8  # steps the fingers get to close or open
 SPONGE_CLEAR = 0.03  # sponge centre this far above its rest height: lifted off the table
 WIPE_HEIGHT = scene.SPONGE_REST_Z + 0.004  # sponge centre while wiping (the wipe needs < table + 4 cm)
+# The wipe expert has lost the sponge when its fingers, commanded closed on it, have closed to under
+# LOST_GAP (the sponge is 6 cm across; the pads hold it ~6.6 cm apart) for LOST_STEPS steps in a row.
+LOST_GAP = 0.03
+LOST_STEPS = 5
 
 
 class TrayMover:
@@ -198,6 +202,16 @@ class SpongeMover:
             *self.release(),
         ]
 
+    def let_go(self) -> list[Phase]:
+        """Open the fingers and rise from where the arm is (before picking a lost sponge again)."""
+        hold = {}
+
+        def above_here():
+            hold.setdefault("p", self.env.eef_pos(self.arm.agent) + HOVER * UP)
+            return hold["p"]
+
+        return [Phase("let_go", above_here, grip=OPEN, tol=0.02, settle=GRASP_STEPS)]
+
     def release(self) -> list[Phase]:
         hold = {}
 
@@ -244,9 +258,46 @@ class PlaceReturnExpert(Expert):
 
 
 class WipeReturnExpert(Expert):
+    """Pick the sponge, wipe, put it on its pad. With `set_recoveries(n)`, n > 0, the arm picks the
+    sponge up again, at most n times an episode, when it has lost it (LOST_GAP) between the grasp and
+    the release: let go, pick, wipe again if the loss came before the wipe was done, then place.
+    `recovered` counts the episode's recoveries."""
+
+    recoveries = 0  # the default expert never recovers (the demos of earlier runs)
+    HOLDING = ("lift_sponge", "over_dirt", "wipe0", "wipe1", "wipe2", "wipe3",
+               "lift_off_dirt", "carry_sponge", "lower_sponge")  # fmt: skip
+
+    def set_recoveries(self, n: int) -> None:
+        if n < 0:
+            raise ValueError(f"recoveries = {n}: must be >= 0")
+        self.recoveries = int(n)
+
     def _plan(self, raw):
-        mover = SpongeMover(raw, self.arms[0])
-        self.arms[0].extend(mover.pick() + mover.wipe() + mover.place())
+        self.mover = SpongeMover(raw, self.arms[0])
+        self.recovered = 0
+        self._lost_steps = 0
+        self.arms[0].extend(self.mover.pick() + self.mover.wipe() + self.mover.place())
+
+    def act(self) -> list[np.ndarray]:
+        if self.recoveries > self.recovered:
+            self._watch()
+        return super().act()
+
+    def _watch(self) -> None:
+        arm, raw = self.arms[0], self.env.env
+        lost = arm.phase_name in self.HOLDING and raw.finger_gap(arm.agent) < LOST_GAP
+        self._lost_steps = self._lost_steps + 1 if lost else 0
+        if self._lost_steps < LOST_STEPS:
+            return
+        self.recovered += 1
+        self._lost_steps = 0
+        wipe_left = self.HOLDING.index(arm.phase_name) < self.HOLDING.index("lift_off_dirt")
+        arm.replan(
+            self.mover.let_go()
+            + self.mover.pick()
+            + (self.mover.wipe() if wipe_left else [])
+            + self.mover.place()
+        )
 
 
 class PlaceWipeExpert(Expert):
