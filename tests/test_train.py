@@ -128,6 +128,33 @@ def test_a_damaged_resume_state_is_refused_with_the_fix_or_restarted(demos, tmp_
     assert all(torch.equal(a[k], b[k]) for k in a) and reference.step == 14
 
 
+def test_a_resume_state_of_another_model_is_refused_or_restarted(demos, tmp_path, caplog):
+    """A sound state whose tensors do not fit the model (written before the model's modules changed):
+    refused with the fix; with --restart-changed the run starts over from fresh weights."""
+    from alter.integrity import nested_sha256
+    from alter.train import STATE_CHECKSUM
+
+    out = tmp_path / "run"
+    run(demos, out, train_config=TINY_TRAIN.replace(steps=8))
+    path = out / "train_state.pt"
+    state = torch.load(path, weights_only=True)
+    state.pop(STATE_CHECKSUM)
+    for part in ("model", "ema"):
+        state[part]["frozen_copy.weight"] = torch.zeros(3)  # a module this model no longer has
+    state[STATE_CHECKSUM] = nested_sha256(state)
+    torch.save(state, path)
+    with pytest.raises(AlterError, match=r"train_state\.pt: does not fit this model") as error:
+        run(demos, out)
+    assert "pass --restart-changed to start over" in str(error.value)
+    with caplog.at_level("WARNING", logger="alter"):
+        result = pretrain_base([demos], out, TINY, TINY_TRAIN, SAMPLING, threads=1, progress=False,
+                               restart_changed=True)  # fmt: skip
+    assert "starting over" in caplog.text and result.resumed_from == 0 and result.step == 14
+    run(demos, tmp_path / "clean")
+    a, b = weights(out / "model.safetensors"), weights(tmp_path / "clean" / "model.safetensors")
+    assert all(torch.equal(a[k], b[k]) for k in a)  # no half-loaded tensor stayed
+
+
 def test_checkpoints_carry_a_checksum_of_their_tensors_and_config(demos, tmp_path):
     run(demos, tmp_path / "run")
     path = tmp_path / "run" / "model.safetensors"

@@ -495,6 +495,8 @@ def _resume(
         return 0
     if state is None:
         return 0
+    # a state that does not fit may have been half loaded when that shows: keep the fresh weights
+    fresh = (copy.deepcopy(model.state_dict()), copy.deepcopy(ema.state_dict())) if restart_changed else None
     try:
         model.load_state_dict(state["model"])
         ema.load_state_dict(state["ema"])
@@ -502,9 +504,14 @@ def _resume(
         torch.set_rng_state(state["torch_rng"].cpu())
     except (RuntimeError, KeyError, ValueError, TypeError, AttributeError) as error:
         detail = str(error).splitlines()[0] if str(error) else error.__class__.__name__
-        raise AlterError(
-            _refusal(f"{out / STATE_FILE}: does not fit this model ({detail[:200]})", out)
-        ) from None
+        problem = f"{out / STATE_FILE}: does not fit this model ({detail[:200]})"
+        if fresh is None:
+            raise AlterError(_refusal(problem, out)) from None
+        model.load_state_dict(fresh[0])
+        ema.load_state_dict(fresh[1])
+        LOG.warning("%s; deleting that run's files and starting over", problem)
+        clear_run(out)
+        return 0
     return int(state["step"])
 
 
