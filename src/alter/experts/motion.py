@@ -89,6 +89,17 @@ class ArmScript:
         self.steps_in_phase = 0
         self.settled = 0
 
+    def pinned(self):
+        """A target that stays where the grip site is when the phase first asks for it (release, let go)."""
+        held = []
+
+        def here() -> np.ndarray:
+            if not held:
+                held.append(self.env.eef_pos(self.agent))
+            return held[0]
+
+        return here
+
     def pad_offset(self) -> np.ndarray:
         """Grip site minus finger-pad midpoint: add it to an object point to grasp that point."""
         return self.env.eef_pos(self.agent) - self.env.pad_midpoint(self.agent)

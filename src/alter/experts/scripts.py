@@ -89,12 +89,7 @@ class TrayMover:
         return phases
 
     def release(self, prefix="") -> list[Phase]:
-        hold = {}
-
-        def here():
-            hold.setdefault("p", self.env.eef_pos(self.arm.agent))
-            return hold["p"]
-
+        here = self.arm.pinned()
         return [
             Phase(prefix + "release_tray", here, grip=OPEN, tol=0.05, settle=GRASP_STEPS, precise=True),
             Phase(prefix + "retreat", lambda: here() + 0.08 * UP, tol=0.03),
@@ -204,21 +199,11 @@ class SpongeMover:
 
     def let_go(self) -> list[Phase]:
         """Open the fingers and rise from where the arm is (before picking a lost sponge again)."""
-        hold = {}
-
-        def above_here():
-            hold.setdefault("p", self.env.eef_pos(self.arm.agent) + HOVER * UP)
-            return hold["p"]
-
-        return [Phase("let_go", above_here, grip=OPEN, tol=0.02, settle=GRASP_STEPS)]
+        here = self.arm.pinned()
+        return [Phase("let_go", lambda: here() + HOVER * UP, grip=OPEN, tol=0.02, settle=GRASP_STEPS)]
 
     def release(self) -> list[Phase]:
-        hold = {}
-
-        def here():
-            hold.setdefault("p", self.env.eef_pos(self.arm.agent))
-            return hold["p"]
-
+        here = self.arm.pinned()
         return [
             Phase("release_sponge", here, grip=OPEN, tol=0.05, settle=GRASP_STEPS, precise=True),
             Phase("retreat", lambda: here() + 0.08 * UP, tol=0.03),
