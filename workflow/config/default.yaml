@@ -50,7 +50,7 @@ train:  # CPU run: peak lr 1e-3 with cosine decay, noise levels centred higher; 
 eval:
   sampler: heun
   steps: 10
-  replan_every: 15
+  replan_every: 10  # the paper's 15 costs the base a third of its wipe-returns (docs/departures.md, replanning)
 
 adapt:  # 1,800 steps of 64 + 64 rows, EMA checkpoints at 600 / 1,200 / 1,800 (docs/method.md, "Adaptation compute")
   retention_weight: 1.0
