@@ -474,10 +474,6 @@ stages:
       - adapt.budgets
       - adapt.methods
     outs:
-    - results/default/models/ALTER-enc/L/20/train.json:
-        persist: true
-    - results/default/models/ALTER-enc/L/60/train.json:
-        persist: true
     - results/default/models/ALTER/L/20/train.json:
         persist: true
     - results/default/models/ALTER/L/60/train.json:
@@ -497,8 +493,6 @@ stages:
   select_checkpoint:
     cmd: snakemake --cores 2 --config scale=default --until select_checkpoint
     deps:
-    - results/default/models/ALTER-enc/L/20/train.json
-    - results/default/models/ALTER-enc/L/60/train.json
     - results/default/models/ALTER/L/20/train.json
     - results/default/models/ALTER/L/60/train.json
     - results/default/models/FS/L/20/train.json
@@ -575,10 +569,6 @@ stages:
       - panels.workers
       - panels.selection_batch_episodes
     outs:
-    - results/default/eval/ALTER-enc/L/20/selection.json:
-        persist: true
-    - results/default/eval/ALTER-enc/L/60/selection.json:
-        persist: true
     - results/default/eval/ALTER/L/20/selection.json:
         persist: true
     - results/default/eval/ALTER/L/60/selection.json:
@@ -594,10 +584,6 @@ stages:
     - results/default/eval/FT-multi/full/20/selection.json:
         persist: true
     - results/default/eval/FT-multi/full/60/selection.json:
-        persist: true
-    - results/default/models/ALTER-enc/L/20/selected/model.safetensors:
-        persist: true
-    - results/default/models/ALTER-enc/L/60/selected/model.safetensors:
         persist: true
     - results/default/models/ALTER/L/20/selected/model.safetensors:
         persist: true
@@ -618,8 +604,6 @@ stages:
   eval_coord:
     cmd: snakemake --cores 2 --config scale=default --until eval_coord
     deps:
-    - results/default/models/ALTER-enc/L/20/selected/model.safetensors
-    - results/default/models/ALTER-enc/L/60/selected/model.safetensors
     - results/default/models/ALTER/L/20/selected/model.safetensors
     - results/default/models/ALTER/L/60/selected/model.safetensors
     - results/default/models/FS/L/20/selected/model.safetensors
@@ -695,10 +679,6 @@ stages:
       - panels.workers
       - panels.batch_episodes
     outs:
-    - results/default/eval/ALTER-enc/L/20/coordination.json:
-        persist: true
-    - results/default/eval/ALTER-enc/L/60/coordination.json:
-        persist: true
     - results/default/eval/ALTER/L/20/coordination.json:
         persist: true
     - results/default/eval/ALTER/L/60/coordination.json:
@@ -718,8 +698,6 @@ stages:
   eval_source:
     cmd: snakemake --cores 2 --config scale=default --until eval_source
     deps:
-    - results/default/models/ALTER-enc/L/20/selected/model.safetensors
-    - results/default/models/ALTER-enc/L/60/selected/model.safetensors
     - results/default/models/ALTER/L/20/selected/model.safetensors
     - results/default/models/ALTER/L/60/selected/model.safetensors
     - results/default/models/FS/L/20/selected/model.safetensors
@@ -796,14 +774,6 @@ stages:
       - panels.workers
       - panels.batch_episodes
     outs:
-    - results/default/eval/ALTER-enc/L/20/source_place_return.json:
-        persist: true
-    - results/default/eval/ALTER-enc/L/20/source_wipe_return.json:
-        persist: true
-    - results/default/eval/ALTER-enc/L/60/source_place_return.json:
-        persist: true
-    - results/default/eval/ALTER-enc/L/60/source_wipe_return.json:
-        persist: true
     - results/default/eval/ALTER/L/20/source_place_return.json:
         persist: true
     - results/default/eval/ALTER/L/20/source_wipe_return.json:
@@ -878,14 +848,6 @@ stages:
     cmd: snakemake --cores 2 --config scale=default --until tables
     deps:
     - data/reference/paper.csv
-    - results/default/eval/ALTER-enc/L/20/coordination.json
-    - results/default/eval/ALTER-enc/L/20/selection.json
-    - results/default/eval/ALTER-enc/L/20/source_place_return.json
-    - results/default/eval/ALTER-enc/L/20/source_wipe_return.json
-    - results/default/eval/ALTER-enc/L/60/coordination.json
-    - results/default/eval/ALTER-enc/L/60/selection.json
-    - results/default/eval/ALTER-enc/L/60/source_place_return.json
-    - results/default/eval/ALTER-enc/L/60/source_wipe_return.json
     - results/default/eval/ALTER/L/20/coordination.json
     - results/default/eval/ALTER/L/20/selection.json
     - results/default/eval/ALTER/L/20/source_place_return.json
@@ -995,14 +957,6 @@ stages:
     cmd: snakemake --cores 2 --config scale=default --until figures
     deps:
     - data/reference/paper.csv
-    - results/default/eval/ALTER-enc/L/20/coordination.json
-    - results/default/eval/ALTER-enc/L/20/selection.json
-    - results/default/eval/ALTER-enc/L/20/source_place_return.json
-    - results/default/eval/ALTER-enc/L/20/source_wipe_return.json
-    - results/default/eval/ALTER-enc/L/60/coordination.json
-    - results/default/eval/ALTER-enc/L/60/selection.json
-    - results/default/eval/ALTER-enc/L/60/source_place_return.json
-    - results/default/eval/ALTER-enc/L/60/source_wipe_return.json
     - results/default/eval/ALTER/L/20/coordination.json
     - results/default/eval/ALTER/L/20/selection.json
     - results/default/eval/ALTER/L/20/source_place_return.json
@@ -1161,14 +1115,6 @@ stages:
   metrics:
     cmd: snakemake --cores 2 --config scale=default --until metrics
     deps:
-    - results/default/eval/ALTER-enc/L/20/coordination.json
-    - results/default/eval/ALTER-enc/L/20/selection.json
-    - results/default/eval/ALTER-enc/L/20/source_place_return.json
-    - results/default/eval/ALTER-enc/L/20/source_wipe_return.json
-    - results/default/eval/ALTER-enc/L/60/coordination.json
-    - results/default/eval/ALTER-enc/L/60/selection.json
-    - results/default/eval/ALTER-enc/L/60/source_place_return.json
-    - results/default/eval/ALTER-enc/L/60/source_wipe_return.json
     - results/default/eval/ALTER/L/20/coordination.json
     - results/default/eval/ALTER/L/20/selection.json
     - results/default/eval/ALTER/L/20/source_place_return.json

@@ -64,7 +64,9 @@ adapt:  # 1,800 steps of 64 + 64 rows, EMA checkpoints at 600 / 1,200 / 1,800 (d
   sizes: [L]  # the head-size ablation's other sizes do not fit the two hours (docs/departures.md)
   ablation_budget: 20
   budgets: [20, 60]  # the paper's 20 / 40 / 60 without 40: the two hours (docs/departures.md, budgets)
-  methods: [ALTER, FS, FT-mixed, FT-multi, ALTER-enc]  # ALTER-enc: not the paper's (docs/departures.md)
+  # the paper's four; ALTER-enc (not the paper's, docs/departures.md) is left out for the two hours:
+  # add it to this list (26 more minutes of adaptation, eight more panels) to run it
+  methods: [ALTER, FS, FT-mixed, FT-multi]
   # successful rollouts only, but a slot that fails twice keeps its last rollout (counted in the file)
   replay: {episodes_per_task: 30, seed: 401, max_attempts: 2, keep_failed: false, fallback_failed: true}
 
