@@ -277,6 +277,18 @@ def test_benchmark_reports_training_stalls_and_alter_latency():
     xs = result["alter_inference"]["XS"]
     assert xs["trainable_parameters"] > 0 and xs["chunk_ms_vs_base"] > 0
     assert xs[f"chunks_x{BATCHED_CHUNKS}_ms_vs_base"] > 0
+    base_gflop, head_gflop = infer[f"chunks_x{BATCHED_CHUNKS}_gflop"], xs[f"chunks_x{BATCHED_CHUNKS}_gflop"]
+    assert 0 < base_gflop < head_gflop  # the head runs beside the base in every denoiser call
+    assert xs[f"chunks_x{BATCHED_CHUNKS}_gflop_vs_base"] == pytest.approx(head_gflop / base_gflop)
+    assert infer[f"chunks_x{BATCHED_CHUNKS}_gflop_per_s"] > 0
+
+
+def test_the_flop_count_is_that_of_the_matrix_products():
+    from alter.benchmarks import _gflop
+
+    layer, x = torch.nn.Linear(32, 64), torch.randn(16, 32)
+    assert _gflop(lambda: layer(x)) == pytest.approx(2 * 16 * 32 * 64 / 1e9)
+    assert _gflop(lambda: torch.relu(x)) == 0.0  # elementwise work is not counted
 
 
 def test_bench_medians_are_taken_figure_by_figure():

@@ -59,6 +59,16 @@ def synthetic_streams(model: ModelConfig, episodes: int = 8, length: int = 100, 
 BATCHED_CHUNKS = 16  # observations per act() call in the batched latency figure
 
 
+def _gflop(fn) -> float:
+    """GFLOP of one call of `fn`: torch's FlopCounterMode, which counts the matrix products (linear
+    layers, attention, convolutions), the bulk of a denoiser call; elementwise work is left out."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    with FlopCounterMode(display=False) as counter:
+        fn()
+    return counter.get_total_flops() / 1e9
+
+
 def _mean_ms(fn, repeats: int) -> float:
     """Milliseconds per call of `fn`, the mean of `repeats` calls."""
     start = time.perf_counter()
@@ -123,6 +133,7 @@ def _time_base_inference(
     chunk_ms = _mean_ms(lambda: policy.act(single, generator=0), act_repeats)
     pair_ms = _mean_ms(lambda: policy.act(pair, generator=0), act_repeats)
     crowd_ms = _mean_ms(lambda: policy.act(crowd, generator=0), max(3, act_repeats // 4))
+    crowd_gflop = _gflop(lambda: policy.act(crowd, generator=0))
     return {
         "sampler": sampling.sampler,
         "sampler_steps": sampling.steps,
@@ -132,6 +143,9 @@ def _time_base_inference(
         "chunk_ms": chunk_ms,
         "two_agent_chunks_ms": pair_ms,
         f"chunks_x{BATCHED_CHUNKS}_ms": crowd_ms,
+        # the matrix products of the batched chunks and the rate they ran at (GFLOP/s)
+        f"chunks_x{BATCHED_CHUNKS}_gflop": crowd_gflop,
+        f"chunks_x{BATCHED_CHUNKS}_gflop_per_s": crowd_gflop / (crowd_ms / 1e3),
     }
 
 
@@ -157,6 +171,8 @@ def _time_alter_head(
     alter_ms = _mean_ms(lambda p=alter_policy: p.act(single, generator=0), act_repeats)
     alter_pair_ms = _mean_ms(lambda p=alter_policy: p.act(pair, generator=0), act_repeats)
     alter_crowd_ms = _mean_ms(lambda p=alter_policy: p.act(crowd, generator=0), max(3, act_repeats // 4))
+    alter_gflop = _gflop(lambda p=alter_policy: p.act(crowd, generator=0))
+    base_gflop = base[f"chunks_x{BATCHED_CHUNKS}_gflop"]
     return {
         "trainable_parameters": sum(p.numel() for p in alter_policy.head.parameters()),
         "chunk_ms": alter_ms,
@@ -164,6 +180,10 @@ def _time_alter_head(
         "chunk_ms_vs_base": alter_ms / base["chunk_ms"],
         f"chunks_x{BATCHED_CHUNKS}_ms": alter_crowd_ms,
         f"chunks_x{BATCHED_CHUNKS}_ms_vs_base": alter_crowd_ms / base[f"chunks_x{BATCHED_CHUNKS}_ms"],
+        f"chunks_x{BATCHED_CHUNKS}_gflop": alter_gflop,
+        f"chunks_x{BATCHED_CHUNKS}_gflop_per_s": alter_gflop / (alter_crowd_ms / 1e3),
+        # the latency ratio if the head's products ran at the base's rate: what its FLOPs alone cost
+        f"chunks_x{BATCHED_CHUNKS}_gflop_vs_base": alter_gflop / base_gflop,
     }
 
 

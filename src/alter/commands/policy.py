@@ -208,7 +208,9 @@ def bench_policy(args: argparse.Namespace) -> int:
         for size, alter in result["alter_inference"].items():
             print(f"{name}: ALTER {size}: {alter['chunk_ms']:.1f} ms per chunk = "
                   f"{alter['chunk_ms_vs_base']:.2f}x the base; 16 chunks per call "
-                  f"{alter['chunks_x16_ms_vs_base']:.2f}x")  # fmt: skip
+                  f"{alter['chunks_x16_ms_vs_base']:.2f}x ({alter['chunks_x16_gflop']:.2f} GFLOP against "
+                  f"{infer['chunks_x16_gflop']:.2f}, {alter['chunks_x16_gflop_vs_base']:.2f}x; "
+                  f"{alter['chunks_x16_gflop_per_s']:.1f} GFLOP/s against {infer['chunks_x16_gflop_per_s']:.1f})")  # fmt: skip
     write_json_atomic(args.out, report)
     print(f"wrote {args.out}")
     return 0
