@@ -38,9 +38,11 @@ lint: $(STAMP)
 	$(BIN)/snakefmt --check Snakefile workflow/rules
 	$(BIN)/snakemake --lint --config scale=smoke
 
+# The unit tests in two worker processes, a test file to each (pytest-xdist: its module fixtures are
+# built once; each test runs torch on one thread, conftest.py).
 # Exit code 5 means "no tests collected": that is a failure here, not a pass.
 pytest: $(STAMP)
-	@$(BIN)/pytest -q --ignore=tests/workflow || { rc=$$?; [ $$rc -ne 5 ] || echo "pytest collected no tests: that is a failure" >&2; exit $$rc; }
+	@$(BIN)/pytest -q -n 2 --dist loadfile --ignore=tests/workflow || { rc=$$?; [ $$rc -ne 5 ] || echo "pytest collected no tests: that is a failure" >&2; exit $$rc; }
 
 smoke: $(STAMP)
 	$(BIN)/snakemake --cores 2 --config scale=smoke
