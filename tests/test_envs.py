@@ -574,3 +574,23 @@ def test_partner_reaches_are_two_arm_milestones(place_wipe, place_return, wipe_r
     for env in (place_return, wipe_return):
         env.reset(seed=3, mode=0)
         assert "sponge_arm_at_bar" not in env.subgoals() and "tray_arm_at_sponge" not in env.subgoals()
+
+
+def test_the_step_breakdown_times_each_part_on_the_recorded_states():
+    """`alter bench sim`'s step_parts_ms: physics, mass matrix and arm controllers each timed alone on
+    the states of the timed steps, the rest from the measured step time (no timing asserted)."""
+    from alter.envs.bench import _step_parts_ms, _timed_steps
+
+    env = envs.make("place_wipe", seed=0)
+    try:
+        states = []
+        rate = _timed_steps(env, 6, record=states)
+        parts = _step_parts_ms(env, states, rate)
+    finally:
+        env.close()
+    assert len(states) == 6 and set(parts) == {"physics", "mass_matrix", "arm_controllers", "step", "rest"}
+    assert all(parts[k] > 0 for k in ("physics", "mass_matrix", "arm_controllers"))
+    assert parts["step"] == pytest.approx(1e3 / rate)
+    assert parts["rest"] == pytest.approx(
+        parts["step"] - parts["physics"] - parts["mass_matrix"] - parts["arm_controllers"]
+    )

@@ -89,6 +89,41 @@ def _physics_bound(env, states) -> float:
     return len(states) / elapsed
 
 
+def _step_parts_ms(env, states, steps_per_s: float) -> dict:
+    """Where an env step's time goes (ms per env step), each part timed alone on the recorded states:
+    the physics (mj_step1 + mj_step2 per substep, as the step loop calls them), the dense mass
+    matrix (mj_fullM per substep) and every arm's OSC torques (ArmTorques.apply per substep: its
+    Jacobians and compiled kernel); `rest` is the measured step time less the three (Python, the
+    first substep's goal, wiping and success checks)."""
+    raw = env.env
+    model, data = raw.sim.model._model, raw.sim.data._data
+    per_step = round(raw.control_timestep / raw.model_timestep)
+    mass = np.zeros((model.nv, model.nv))
+    parts = {"physics": 0.0, "mass_matrix": 0.0, "arm_controllers": 0.0}
+    for qpos, qvel, ctrl in states:
+        data.qpos[:], data.qvel[:], data.ctrl[:] = qpos, qvel, ctrl
+        mujoco.mj_forward(model, data)
+        start = time.perf_counter()
+        for _ in range(per_step):
+            mujoco.mj_fullM(model, mass, data.qM)
+        after_mass = time.perf_counter()
+        for _ in range(per_step):
+            for arm in raw._arms:
+                arm.apply(mass, data.ctrl)
+        after_arms = time.perf_counter()
+        data.ctrl[:] = ctrl
+        for _ in range(per_step):
+            mujoco.mj_step1(model, data)
+            mujoco.mj_step2(model, data)
+        parts["physics"] += time.perf_counter() - after_arms
+        parts["mass_matrix"] += after_mass - start
+        parts["arm_controllers"] += after_arms - after_mass
+    out = {name: 1e3 * total / len(states) for name, total in parts.items()}
+    out["step"] = 1e3 / steps_per_s
+    out["rest"] = out["step"] - sum(out[name] for name in parts)
+    return out
+
+
 def benchmark_task(task: str, robot: str, steps: int, image_size: int) -> dict:
     out = {}
     env = make(task, robot=robot)
@@ -99,6 +134,7 @@ def benchmark_task(task: str, robot: str, steps: int, image_size: int) -> dict:
         out["robosuite_loop_steps_per_s"] = _timed_steps(env, steps, step_fn=_robosuite_step)
         out["physics_bound_steps_per_s"] = _physics_bound(env, states)
         out["physics_bound_fraction"] = out["steps_per_s"] / out["physics_bound_steps_per_s"]
+        out["step_parts_ms"] = _step_parts_ms(env, states, out["steps_per_s"])
         out["render_ms_per_frame"] = _render_ms(env, image_size)
         out["n_agents"] = env.n_agents
     finally:
