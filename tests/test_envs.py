@@ -585,6 +585,7 @@ def test_the_step_breakdown_times_each_part_on_the_recorded_states():
     try:
         states = []
         rate = _timed_steps(env, 6, record=states)
+        env.reset(seed=1)  # the controllers are rebuilt: the breakdown must not rely on the timed steps'
         parts = _step_parts_ms(env, states, rate)
     finally:
         env.close()

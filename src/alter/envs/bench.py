@@ -95,6 +95,7 @@ def _step_parts_ms(env, states, steps_per_s: float) -> dict:
     matrix (mj_fullM per substep) and every arm's OSC torques (ArmTorques.apply per substep: its
     Jacobians and compiled kernel); `rest` is the measured step time less the three (Python, the
     first substep's goal, wiping and success checks)."""
+    env.step([np.zeros(7)] * env.n_agents)  # the arms' controllers (rebuilt at every reset) get a goal
     raw = env.env
     model, data = raw.sim.model._model, raw.sim.data._data
     per_step = round(raw.control_timestep / raw.model_timestep)
