@@ -90,38 +90,40 @@ def _physics_bound(env, states) -> float:
 
 
 def _step_parts_ms(env, states, steps_per_s: float) -> dict:
-    """Where an env step's time goes (ms per env step), each part timed alone on the recorded states:
-    the physics (mj_step1 + mj_step2 per substep, as the step loop calls them), the dense mass
-    matrix (mj_fullM per substep) and every arm's OSC torques (ArmTorques.apply per substep: its
-    Jacobians and compiled kernel); `rest` is the measured step time less the three (Python, the
-    first substep's goal, wiping and success checks)."""
+    """Where an env step's time goes (ms per env step), replayed on the recorded states in the step
+    loop's order (TaskEnv.step: per substep mj_step1, the dense mass matrix, every arm's OSC torques,
+    mj_step2), each part under its own clock: `physics` (mj_step1 + mj_step2), `mass_matrix`
+    (mj_fullM), `arm_controllers` (ArmTorques.apply: the Jacobians and the compiled kernel), and
+    `rest`, the measured step time less the three (Python around them, the observations, the wiping,
+    success and sub-goal checks)."""
     env.step([np.zeros(7)] * env.n_agents)  # the arms' controllers (rebuilt at every reset) get a goal
     raw = env.env
     model, data = raw.sim.model._model, raw.sim.data._data
     per_step = round(raw.control_timestep / raw.model_timestep)
     mass = np.zeros((model.nv, model.nv))
-    parts = {"physics": 0.0, "mass_matrix": 0.0, "arm_controllers": 0.0}
+    clock = time.perf_counter
+    physics = mass_matrix = arms = 0.0
     for qpos, qvel, ctrl in states:
         data.qpos[:], data.qvel[:], data.ctrl[:] = qpos, qvel, ctrl
         mujoco.mj_forward(model, data)
-        start = time.perf_counter()
         for _ in range(per_step):
+            t0 = clock()
+            mujoco.mj_step1(model, data)
+            t1 = clock()
             mujoco.mj_fullM(model, mass, data.qM)
-        after_mass = time.perf_counter()
-        for _ in range(per_step):
+            t2 = clock()
             for arm in raw._arms:
                 arm.apply(mass, data.ctrl)
-        after_arms = time.perf_counter()
-        data.ctrl[:] = ctrl
-        for _ in range(per_step):
-            mujoco.mj_step1(model, data)
+            t3 = clock()
             mujoco.mj_step2(model, data)
-        parts["physics"] += time.perf_counter() - after_arms
-        parts["mass_matrix"] += after_mass - start
-        parts["arm_controllers"] += after_arms - after_mass
-    out = {name: 1e3 * total / len(states) for name, total in parts.items()}
+            t4 = clock()
+            physics += (t1 - t0) + (t4 - t3)
+            mass_matrix += t2 - t1
+            arms += t3 - t2
+    out = {"physics": physics, "mass_matrix": mass_matrix, "arm_controllers": arms}
+    out = {name: 1e3 * total / len(states) for name, total in out.items()}
     out["step"] = 1e3 / steps_per_s
-    out["rest"] = out["step"] - sum(out[name] for name in parts)
+    out["rest"] = out["step"] - out["physics"] - out["mass_matrix"] - out["arm_controllers"]
     return out
 
 
