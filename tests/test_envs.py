@@ -577,8 +577,9 @@ def test_partner_reaches_are_two_arm_milestones(place_wipe, place_return, wipe_r
 
 
 def test_the_step_breakdown_times_each_part_on_the_recorded_states():
-    """`alter bench sim`'s step_parts_ms: physics, mass matrix and arm controllers each timed alone on
-    the states of the timed steps, the rest from the measured step time (no timing asserted)."""
+    """`alter bench sim`'s step_parts_ms: physics, mass matrix and arm controllers, each under its own
+    clock in the step loop's order on the states of the timed steps, the rest from the measured step
+    time (no timing asserted)."""
     from alter.envs.bench import _step_parts_ms, _timed_steps
 
     env = envs.make("place_wipe", seed=0)

@@ -16,6 +16,7 @@ import numpy as np
 from robosuite import macros
 
 from alter.envs import TASKS, make, scene
+from alter.envs.control import full_mass_matrix
 from alter.experts import make_expert
 from alter.provenance import package_versions
 from alter.study import COLLAB_TASK, PLACE_RETURN, ROBOT, WIPE_RETURN
@@ -93,7 +94,7 @@ def _step_parts_ms(env, states, steps_per_s: float) -> dict:
     """Where an env step's time goes (ms per env step), replayed on the recorded states in the step
     loop's order (TaskEnv.step: per substep mj_step1, the dense mass matrix, every arm's OSC torques,
     mj_step2), each part under its own clock: `physics` (mj_step1 + mj_step2), `mass_matrix`
-    (mj_fullM), `arm_controllers` (ArmTorques.apply: the Jacobians and the compiled kernel), and
+    (full_mass_matrix), `arm_controllers` (ArmTorques.apply: the Jacobians and the compiled kernel), and
     `rest`, the measured step time less the three (Python around them, the observations, the wiping,
     success and sub-goal checks)."""
     env.step([np.zeros(7)] * env.n_agents)  # the arms' controllers (rebuilt at every reset) get a goal
@@ -110,7 +111,7 @@ def _step_parts_ms(env, states, steps_per_s: float) -> dict:
             t0 = clock()
             mujoco.mj_step1(model, data)
             t1 = clock()
-            mujoco.mj_fullM(model, mass, data.qM)
+            full_mass_matrix(raw.sim, mass)
             t2 = clock()
             for arm in raw._arms:
                 arm.apply(mass, data.ctrl)
