@@ -4,6 +4,7 @@ import re
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from alter.cli import COMMAND_ORDER, PIPELINE_STAGES, build_parser, main
@@ -159,3 +160,50 @@ def test_omp_wait_policy_passive_when_sharing_cores_short_spin_otherwise(monkeyp
     monkeypatch.setenv("OMP_WAIT_POLICY", "ACTIVE")  # the caller's choice wins
     assert set_omp_wait_policy(1, cores=2) is None
     assert os.environ["OMP_WAIT_POLICY"] == "ACTIVE" and "GOMP_SPINCOUNT" not in os.environ
+
+
+def test_keep_freed_memory_sets_glibc_malloc_for_this_process_and_its_children():
+    from alter.cli import MALLOC_SETTINGS, keep_freed_memory
+
+    environ = {"PATH": "/bin"}
+    said = keep_freed_memory(environ)
+    if said is None:  # not glibc: nothing to set, nothing set
+        assert environ == {"PATH": "/bin"}
+        pytest.skip("no mallopt (not glibc)")
+    assert environ == {"PATH": "/bin", **{name: str(value) for name, value in MALLOC_SETTINGS.items()}}
+    assert said == " ".join(f"{name}={value}" for name, value in MALLOC_SETTINGS.items())
+    for caller in ({"MALLOC_ARENA_MAX": "2"}, {"GLIBC_TUNABLES": "glibc.malloc.trim_threshold=0"}):
+        environ = dict(caller)  # the caller's own malloc settings win
+        assert keep_freed_memory(environ) is None and environ == caller
+
+
+def test_freed_memory_settings_change_no_number_a_policy_computes(tmp_path):
+    """The same batched action chunks, to the bit, with glibc's defaults and with the CLI's settings
+    (each in a fresh process, since glibc reads them at start-up)."""
+    from alter.cli import MALLOC_SETTINGS
+
+    script = tmp_path / "chunks.py"
+    script.write_text(
+        "import sys, numpy as np, torch\n"
+        "from alter.benchmarks import synthetic_streams\n"
+        "from alter.data.sampler import ChunkSampler\n"
+        "from alter.models.config import get_scale\n"
+        "from alter.pretrain import build_policy, scale_model\n"
+        "torch.set_num_threads(1)\n"
+        "torch.manual_seed(0)\n"
+        "model = scale_model('smoke')\n"
+        "sampler = ChunkSampler(synthetic_streams(model), model.horizon)\n"
+        "policy = build_policy(model, get_scale('smoke').eval, sampler)\n"
+        "for p in policy.network.parameters():\n"
+        "    torch.nn.init.normal_(p, std=0.1)\n"
+        "obs = sampler.sample(16, seed=1)\n"
+        "rows = [{k: obs[k][i] for k in model.obs_keys} for i in range(16)]\n"
+        "np.save(sys.argv[1], np.asarray(policy.act(rows, generator=0)))\n"
+    )
+    base_env = {k: v for k, v in os.environ.items() if not k.startswith("MALLOC_")}
+    outs = []
+    for extra in ({}, {name: str(value) for name, value in MALLOC_SETTINGS.items()}):
+        out = tmp_path / f"chunks{len(outs)}.npy"
+        subprocess.run([sys.executable, str(script), str(out)], env={**base_env, **extra}, check=True)
+        outs.append(np.load(out))
+    assert np.array_equal(outs[0], outs[1])

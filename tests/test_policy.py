@@ -281,6 +281,7 @@ def test_benchmark_reports_training_stalls_and_alter_latency():
     assert 0 < base_gflop < head_gflop  # the head runs beside the base in every denoiser call
     assert xs[f"chunks_x{BATCHED_CHUNKS}_gflop_vs_base"] == pytest.approx(head_gflop / base_gflop)
     assert infer[f"chunks_x{BATCHED_CHUNKS}_gflop_per_s"] > 0
+    assert infer[f"chunks_x{BATCHED_CHUNKS}_page_faults"] >= 0
 
 
 def test_the_flop_count_is_that_of_the_matrix_products():
@@ -289,6 +290,20 @@ def test_the_flop_count_is_that_of_the_matrix_products():
     layer, x = torch.nn.Linear(32, 64), torch.randn(16, 32)
     assert _gflop(lambda: layer(x)) == pytest.approx(2 * 16 * 32 * 64 / 1e9)
     assert _gflop(lambda: torch.relu(x)) == 0.0  # elementwise work is not counted
+
+
+def test_page_faults_count_the_fresh_pages_a_call_touches():
+    import mmap
+
+    from alter.benchmarks import _page_faults
+
+    def touch_fresh_pages():
+        with mmap.mmap(-1, 64 * mmap.PAGESIZE) as region:  # new anonymous pages, mapped on first write
+            for page in range(64):
+                region[page * mmap.PAGESIZE] = 1
+
+    assert _page_faults(touch_fresh_pages, 3) >= 64
+    assert _page_faults(lambda: None, 3) < 64
 
 
 def test_bench_medians_are_taken_figure_by_figure():

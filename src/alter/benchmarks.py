@@ -77,6 +77,17 @@ def _mean_ms(fn, repeats: int) -> float:
     return (time.perf_counter() - start) / repeats * 1e3
 
 
+def _page_faults(fn, repeats: int) -> float:
+    """Minor page faults of this process per call of `fn` (fresh pages the kernel had to map): what
+    glibc's malloc settings change (alter.cli.keep_freed_memory)."""
+    import resource
+
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    for _ in range(repeats):
+        fn()
+    return (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before) / repeats
+
+
 def _time_training(
     policy: DiffusionPolicy,
     sampler: ChunkSampler,
@@ -134,6 +145,7 @@ def _time_base_inference(
     pair_ms = _mean_ms(lambda: policy.act(pair, generator=0), act_repeats)
     crowd_ms = _mean_ms(lambda: policy.act(crowd, generator=0), max(3, act_repeats // 4))
     crowd_gflop = _gflop(lambda: policy.act(crowd, generator=0))
+    crowd_faults = _page_faults(lambda: policy.act(crowd, generator=0), 3)
     return {
         "sampler": sampling.sampler,
         "sampler_steps": sampling.steps,
@@ -146,6 +158,7 @@ def _time_base_inference(
         # the matrix products of the batched chunks and the rate they ran at (GFLOP/s)
         f"chunks_x{BATCHED_CHUNKS}_gflop": crowd_gflop,
         f"chunks_x{BATCHED_CHUNKS}_gflop_per_s": crowd_gflop / (crowd_ms / 1e3),
+        f"chunks_x{BATCHED_CHUNKS}_page_faults": crowd_faults,
     }
 
 

@@ -8,6 +8,7 @@ own help page shows its description, its options' defaults and their choices (He
 
 import argparse
 import copy
+import ctypes
 import importlib
 import os
 import sys
@@ -150,6 +151,36 @@ def set_omp_wait_policy(threads: int | None, cores: int | None = None) -> str | 
 
 SPIN_COUNT = 10_000  # OpenMP busy-wait iterations before a thread sleeps (libgomp's default: 300,000)
 
+# glibc malloc: blocks up to MMAP_THRESHOLD come from the heap (32 MiB, glibc's largest on 64-bit),
+# and a free heap top is handed back to the kernel only beyond TRIM_THRESHOLD
+MALLOC_SETTINGS = {"MALLOC_MMAP_THRESHOLD_": 32 * 2**20, "MALLOC_TRIM_THRESHOLD_": 256 * 2**20}
+_MALLOPT = {"MALLOC_TRIM_THRESHOLD_": -1, "MALLOC_MMAP_THRESHOLD_": -3}  # M_TRIM_THRESHOLD, M_MMAP_THRESHOLD
+
+
+def keep_freed_memory(environ=None) -> str | None:
+    """Let glibc keep the memory of freed tensors for the next ones, in this process (mallopt) and in
+    the processes it starts (MALLOC_*_ environment variables, read by glibc at start-up); returns what
+    was set, if anything.
+
+    With glibc's defaults the sampler's denoiser calls hand their large intermediate buffers back to
+    the kernel and take fresh pages for the next: 3,700-7,500 page faults per 16 batched action chunks
+    of the default base (one thread), 2,600 per default training step. With these settings: 0-16 per
+    16 chunks and 1,550 per step (docs/policy.md, "Freed memory"). The numbers computed are the same.
+    The caller's own MALLOC_* or GLIBC_TUNABLES settings win; off glibc (no mallopt) nothing is set.
+    """
+    environ = os.environ if environ is None else environ
+    if any(name.startswith("MALLOC_") for name in environ) or "malloc" in environ.get("GLIBC_TUNABLES", ""):
+        return None
+    try:
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):
+        return None
+    for name, value in MALLOC_SETTINGS.items():
+        if not mallopt(_MALLOPT[name], value):
+            return None
+    environ.update({name: str(value) for name, value in MALLOC_SETTINGS.items()})
+    return " ".join(f"{name}={value}" for name, value in MALLOC_SETTINGS.items())
+
 
 def main(argv: list[str] | None = None) -> int:
     # Headless rendering: EGL on Mesa's llvmpipe unless the caller chose (osmesa also works); on the
@@ -159,6 +190,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     set_omp_wait_policy(getattr(args, "threads", None))
+    keep_freed_memory()
     try:
         outputs = [getattr(args, name) for name in OUTPUT_ARGUMENTS if getattr(args, name, None)]
         if outputs:
