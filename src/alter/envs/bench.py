@@ -1,7 +1,8 @@
 """Simulator speed: env steps/s, render ms per frame, reset ms, and the raw-physics bound.
 
-Steps are timed on scripted-expert episodes (realistic contacts), restarting episodes as needed.
-The physics bound is mujoco.mj_step alone on the same model, expressed in env steps/s
+Steps are timed on scripted-expert episodes (realistic contacts), restarting episodes as needed,
+after an untimed warm-up, in ROUNDS rounds (medians). The physics bound is mujoco.mj_step alone on
+the same model and the same recorded states, expressed in env steps/s
 (mj_step calls per second / substeps per env step); physics_bound_fraction is how much of it
 the env step reaches. `robosuite_loop_steps_per_s` runs robosuite's own MujocoEnv.step on the same
 scene for comparison with our lean step loop.
@@ -128,17 +129,44 @@ def _step_parts_ms(env, states, steps_per_s: float) -> dict:
     return out
 
 
+ROUNDS = 3  # the step loop, its physics bound and the step's parts, measured side by side this often
+WARMUP_STEPS = 50
+
+
+def _median(values):
+    return float(np.median(values))
+
+
+def _step_rounds(env, steps: int, rounds: int = ROUNDS) -> dict:
+    """The env's steps/s, the physics bound on the same states and the step's parts, in `rounds`
+    rounds after an untimed warm-up (the first steps of a process load the arms' compiled kernels
+    and touch fresh memory: 209 steps/s against 280-380 afterwards, docs/measurements.md). Each figure
+    is the median over the rounds; the fraction is the median of each round's own ratio, so that a
+    machine whose speed drifts between rounds still compares neighbours."""
+    _timed_steps(env, WARMUP_STEPS)
+    per_round = []
+    for _ in range(rounds):
+        states = []
+        rate = _timed_steps(env, steps, record=states)
+        bound = _physics_bound(env, states)
+        per_round.append((rate, bound, _step_parts_ms(env, states, rate)))
+    parts = {name: _median([p[name] for _, _, p in per_round]) for name in per_round[0][2]}
+    return {
+        "steps_per_s": _median([rate for rate, _, _ in per_round]),
+        "physics_bound_steps_per_s": _median([bound for _, bound, _ in per_round]),
+        "physics_bound_fraction": _median([rate / bound for rate, bound, _ in per_round]),
+        "step_parts_ms": parts,
+        "rounds": rounds,
+    }
+
+
 def benchmark_task(task: str, robot: str, steps: int, image_size: int) -> dict:
     out = {}
     env = make(task, robot=robot)
     try:
         out["reset_ms"] = _reset_ms(env)
-        states = []
-        out["steps_per_s"] = _timed_steps(env, steps, record=states)
+        out.update(_step_rounds(env, steps))
         out["robosuite_loop_steps_per_s"] = _timed_steps(env, steps, step_fn=_robosuite_step)
-        out["physics_bound_steps_per_s"] = _physics_bound(env, states)
-        out["physics_bound_fraction"] = out["steps_per_s"] / out["physics_bound_steps_per_s"]
-        out["step_parts_ms"] = _step_parts_ms(env, states, out["steps_per_s"])
         out["render_ms_per_frame"] = _render_ms(env, image_size)
         out["n_agents"] = env.n_agents
     finally:
