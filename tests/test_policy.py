@@ -282,6 +282,10 @@ def test_benchmark_reports_training_stalls_and_alter_latency():
     assert xs[f"chunks_x{BATCHED_CHUNKS}_gflop_vs_base"] == pytest.approx(head_gflop / base_gflop)
     assert infer[f"chunks_x{BATCHED_CHUNKS}_gflop_per_s"] > 0
     assert infer[f"chunks_x{BATCHED_CHUNKS}_page_faults"] >= 0
+    if torch.backends.mkldnn.is_available():  # the oneDNN lever, measured beside the default path
+        for figures in (infer, xs):
+            assert figures[f"chunks_x{BATCHED_CHUNKS}_ms_onednn"] > 0
+            assert 0 <= figures[f"chunks_x{BATCHED_CHUNKS}_onednn_max_abs_diff"] < 1e-3
 
 
 def test_the_flop_count_is_that_of_the_matrix_products():
@@ -290,6 +294,25 @@ def test_the_flop_count_is_that_of_the_matrix_products():
     layer, x = torch.nn.Linear(32, 64), torch.randn(16, 32)
     assert _gflop(lambda: layer(x)) == pytest.approx(2 * 16 * 32 * 64 / 1e9)
     assert _gflop(lambda: torch.relu(x)) == 0.0  # elementwise work is not counted
+
+
+def test_onednn_linears_compute_the_same_layers_to_rounding_and_only_inside_the_block():
+    from alter.benchmarks import onednn_linears
+
+    if not torch.backends.mkldnn.is_available():
+        pytest.skip("this torch has no oneDNN")
+    torch.manual_seed(0)
+    net = torch.nn.Sequential(torch.nn.Linear(24, 512), torch.nn.GELU(), torch.nn.Linear(512, 7))
+    x = torch.randn(4, 20, 24)
+    with torch.no_grad():
+        reference = net(x)
+        with onednn_linears(net) as count:
+            fast = net(x)
+            assert count == 2 and "forward" in vars(net[0])
+        again = net(x)
+    assert fast.shape == reference.shape == (4, 20, 7)
+    torch.testing.assert_close(fast, reference, rtol=1e-5, atol=1e-5)
+    assert torch.equal(again, reference) and "forward" not in vars(net[0])  # the default path again
 
 
 def test_page_faults_count_the_fresh_pages_a_call_touches():

@@ -8,7 +8,9 @@
 - `synthetic_streams` / `synthetic_data`: random in-memory streams with a model's observation shapes.
 """
 
+import contextlib
 import dataclasses
+import functools
 import tempfile
 import time
 from collections.abc import Callable, Sequence
@@ -88,6 +90,43 @@ def _page_faults(fn, repeats: int) -> float:
     return (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before) / repeats
 
 
+def _onednn_forward(layer: torch.nn.Linear, x: torch.Tensor) -> torch.Tensor:
+    rows = x.reshape(-1, x.shape[-1])
+    y = torch.ops.mkldnn._linear_pointwise(rows, layer.weight, layer.bias, "none", [], "")
+    return y.reshape(*x.shape[:-1], layer.out_features)
+
+
+@contextlib.contextmanager
+def onednn_linears(module: torch.nn.Module):
+    """Every nn.Linear of `module` computed by oneDNN (torch.ops.mkldnn._linear_pointwise) instead of
+    torch's default CPU product (MKL's sgemm in the CPU wheels) while the block runs; yields how many.
+    A measurement of that lever (`alter bench policy`), not a path the pipeline takes: its sums run
+    in another order, so its numbers differ in the last bits."""
+    linears = [m for m in module.modules() if isinstance(m, torch.nn.Linear)]
+    for layer in linears:
+        layer.forward = functools.partial(_onednn_forward, layer)
+    try:
+        yield len(linears)
+    finally:
+        for layer in linears:
+            del layer.forward  # the class's own forward again
+
+
+def _onednn_lever(policy: DiffusionPolicy, crowd: list[dict[str, Any]], repeats: int) -> dict[str, Any]:
+    """The batched chunks with every linear layer on oneDNN: their milliseconds and the largest
+    difference from torch's default path in the actions (the same noise); {} without oneDNN."""
+    if not torch.backends.mkldnn.is_available() or next(policy.parameters()).device.type != "cpu":
+        return {}
+    reference = np.asarray(policy.act(crowd, generator=0))
+    with onednn_linears(policy):
+        fast = np.asarray(policy.act(crowd, generator=0))
+        crowd_ms = _mean_ms(lambda: policy.act(crowd, generator=0), repeats)
+    return {
+        f"chunks_x{BATCHED_CHUNKS}_ms_onednn": crowd_ms,
+        f"chunks_x{BATCHED_CHUNKS}_onednn_max_abs_diff": float(np.abs(fast - reference).max()),
+    }
+
+
 def _time_training(
     policy: DiffusionPolicy,
     sampler: ChunkSampler,
@@ -159,6 +198,7 @@ def _time_base_inference(
         f"chunks_x{BATCHED_CHUNKS}_gflop": crowd_gflop,
         f"chunks_x{BATCHED_CHUNKS}_gflop_per_s": crowd_gflop / (crowd_ms / 1e3),
         f"chunks_x{BATCHED_CHUNKS}_page_faults": crowd_faults,
+        **_onednn_lever(policy, crowd, max(3, act_repeats // 4)),
     }
 
 
@@ -197,6 +237,7 @@ def _time_alter_head(
         f"chunks_x{BATCHED_CHUNKS}_gflop_per_s": alter_gflop / (alter_crowd_ms / 1e3),
         # the latency ratio if the head's products ran at the base's rate: what its FLOPs alone cost
         f"chunks_x{BATCHED_CHUNKS}_gflop_vs_base": alter_gflop / base_gflop,
+        **_onednn_lever(alter_policy, crowd, max(3, act_repeats // 4)),
     }
 
 
