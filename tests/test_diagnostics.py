@@ -160,6 +160,10 @@ def test_panel_profile_splits_the_wall_time_and_counts_every_step(tmp_path):
     assert report["wall_s"] > report["policy_s"] + report["env_step_s"] > 0 and report["other_s"] > 0
     assert report["policy_share"] + report["panel_over_env_rate"] < 1
     assert report["panel_steps_per_s"] == pytest.approx(21 / report["wall_s"])
+    assert report["sampler"] == "heun"  # the checkpoint's own
+    euler = run(["bench", "panel-profile", "--policy", policy, "--task", PLACE_RETURN, "--episodes", "1",
+                 "--max-steps", "3", "--sampler", "euler"], tmp_path / "euler.json")  # fmt: skip
+    assert euler["sampler"] == "euler" and euler["sampler_steps"] == report["sampler_steps"]
 
 
 def test_eval_scaling_times_every_setting_and_caps_at_the_scales_max_steps(tmp_path):

@@ -275,11 +275,13 @@ def panel_profile(
     batch_episodes: int = 16,
     max_steps: int | None = None,
     scale: str = "default",
+    sampler: str | None = None,
 ) -> dict[str, Any]:
     """One fresh panel in this process (one torch thread, as the DAG's eval jobs), with the policy's
     `act` and every env's `step` timed: the panel's env steps per second against the env's own rate
     inside it (env steps / seconds in `step`), and the policy's share of the wall time. Episodes stop
-    at `max_steps` (default: the scale's sim.max_steps of the task)."""
+    at `max_steps` (default: the scale's sim.max_steps of the task); `sampler` overrides the
+    checkpoint's eval.sampler."""
     import torch
 
     from alter.checkpoints import load_policy
@@ -302,6 +304,8 @@ def panel_profile(
         return env
 
     sampling = load_policy(policy).eval_config.replace(max_steps=max_steps)
+    if sampler is not None:
+        sampling = sampling.replace(sampler=sampler)
     with tempfile.TemporaryDirectory() as scratch:
         start = time.perf_counter()
         report = evaluate_panel(
@@ -312,6 +316,7 @@ def panel_profile(
     env_steps = sum(episode["length"] for episode in report["per_episode"])
     return {
         "policy": str(policy), "task": task, "episodes": episodes, "seed": seed, "max_steps": max_steps,
+        "sampler": sampling.sampler, "sampler_steps": sampling.steps,
         "batch_episodes": batch_episodes, "successes": report["successes"], "env_steps": env_steps,
         "wall_s": wall, "policy_s": act.seconds, "policy_calls": act.calls, "env_step_s": step.seconds,
         "env_step_calls": step.calls, "other_s": wall - act.seconds - step.seconds,
