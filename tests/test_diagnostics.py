@@ -164,6 +164,11 @@ def test_panel_profile_splits_the_wall_time_and_counts_every_step(tmp_path):
     euler = run(["bench", "panel-profile", "--policy", policy, "--task", PLACE_RETURN, "--episodes", "1",
                  "--max-steps", "3", "--sampler", "euler"], tmp_path / "euler.json")  # fmt: skip
     assert euler["sampler"] == "euler" and euler["sampler_steps"] == report["sampler_steps"]
+    assert not report["onednn"] and not euler["onednn"]
+    if torch.backends.mkldnn.is_available():
+        fast = run(["bench", "panel-profile", "--policy", policy, "--task", PLACE_RETURN, "--episodes", "1",
+                    "--max-steps", "3", "--onednn"], tmp_path / "onednn.json")  # fmt: skip
+        assert fast["onednn"] and fast["env_steps"] == 3 and fast["policy_calls"] == 1
 
 
 def test_eval_scaling_times_every_setting_and_caps_at_the_scales_max_steps(tmp_path):

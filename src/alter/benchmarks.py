@@ -113,18 +113,15 @@ def onednn_linears(module: torch.nn.Module):
 
 
 def _onednn_lever(policy: DiffusionPolicy, crowd: list[dict[str, Any]], repeats: int) -> dict[str, Any]:
-    """The batched chunks with every linear layer on oneDNN: their milliseconds and the largest
-    difference from torch's default path in the actions (the same noise); {} without oneDNN."""
+    """Milliseconds of the batched chunks with every linear layer on oneDNN; {} without oneDNN. (On
+    this bench's barely trained policy the actions hardly depend on the layers; `alter bench
+    panel-profile --onednn` runs the lever on a real policy's panel.)"""
     if not torch.backends.mkldnn.is_available() or next(policy.parameters()).device.type != "cpu":
         return {}
-    reference = np.asarray(policy.act(crowd, generator=0))
     with onednn_linears(policy):
-        fast = np.asarray(policy.act(crowd, generator=0))
+        policy.act(crowd, generator=0)  # warm-up
         crowd_ms = _mean_ms(lambda: policy.act(crowd, generator=0), repeats)
-    return {
-        f"chunks_x{BATCHED_CHUNKS}_ms_onednn": crowd_ms,
-        f"chunks_x{BATCHED_CHUNKS}_onednn_max_abs_diff": float(np.abs(fast - reference).max()),
-    }
+    return {f"chunks_x{BATCHED_CHUNKS}_ms_onednn": crowd_ms}
 
 
 def _time_training(

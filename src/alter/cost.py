@@ -7,6 +7,7 @@
 Each returns the report its command writes (without the package versions, which the command adds).
 """
 
+import contextlib
 import multiprocessing
 import os
 import statistics
@@ -276,12 +277,15 @@ def panel_profile(
     max_steps: int | None = None,
     scale: str = "default",
     sampler: str | None = None,
+    onednn: bool = False,
 ) -> dict[str, Any]:
     """One fresh panel in this process (one torch thread, as the DAG's eval jobs), with the policy's
     `act` and every env's `step` timed: the panel's env steps per second against the env's own rate
     inside it (env steps / seconds in `step`), and the policy's share of the wall time. Episodes stop
-    at `max_steps` (default: the scale's sim.max_steps of the task); `sampler` overrides the
-    checkpoint's eval.sampler."""
+    at `max_steps` (default: the scale's sim.max_steps of the task). Two levers, measured here and
+    not used by the pipeline: `sampler` overrides the checkpoint's eval.sampler; `onednn` computes
+    the policy's linear layers with oneDNN (alter.benchmarks.onednn_linears: other rounding, so the
+    episodes are not those of the default path)."""
     import torch
 
     from alter.checkpoints import load_policy
@@ -295,6 +299,10 @@ def panel_profile(
 
     def timed_policy(path):
         loaded = load_policy(path)
+        if onednn:
+            from alter.benchmarks import onednn_linears
+
+            stack.enter_context(onednn_linears(loaded))
         loaded.act = act.wrap(loaded.act)
         return loaded
 
@@ -306,7 +314,7 @@ def panel_profile(
     sampling = load_policy(policy).eval_config.replace(max_steps=max_steps)
     if sampler is not None:
         sampling = sampling.replace(sampler=sampler)
-    with tempfile.TemporaryDirectory() as scratch:
+    with tempfile.TemporaryDirectory() as scratch, contextlib.ExitStack() as stack:
         start = time.perf_counter()
         report = evaluate_panel(
             str(policy), task, episodes, seed, out=Path(scratch) / "panel.json", sampling=sampling,
@@ -316,7 +324,7 @@ def panel_profile(
     env_steps = sum(episode["length"] for episode in report["per_episode"])
     return {
         "policy": str(policy), "task": task, "episodes": episodes, "seed": seed, "max_steps": max_steps,
-        "sampler": sampling.sampler, "sampler_steps": sampling.steps,
+        "sampler": sampling.sampler, "sampler_steps": sampling.steps, "onednn": onednn,
         "batch_episodes": batch_episodes, "successes": report["successes"], "env_steps": env_steps,
         "wall_s": wall, "policy_s": act.seconds, "policy_calls": act.calls, "env_step_s": step.seconds,
         "env_step_calls": step.calls, "other_s": wall - act.seconds - step.seconds,

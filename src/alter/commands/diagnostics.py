@@ -124,7 +124,7 @@ def bench_panel_profile(args: argparse.Namespace) -> int:
     from alter.cost import panel_profile
 
     report = panel_profile(args.policy, args.task, args.episodes, args.seed, args.batch_episodes,
-                           args.max_steps, args.scale, sampler=args.sampler)  # fmt: skip
+                           args.max_steps, args.scale, sampler=args.sampler, onednn=args.onednn)  # fmt: skip
     _write(args.out, report)
     print(f"{report['env_steps']} env steps in {report['wall_s']:.1f} s ({report['panel_steps_per_s']:.0f}/s): "
           f"policy {report['policy_share']:.0%} ({report['policy_calls']} calls, {report['ms_per_act_call']:.1f} ms "
@@ -353,6 +353,12 @@ def _add_panel_profile_parser(bench: argparse._SubParsersAction) -> None:
         "--sampler",
         choices=("heun", "euler"),
         help="override the checkpoint's eval.sampler (a lever: Euler makes one denoiser call per step)",
+    )
+    parser.add_argument(
+        "--onednn",
+        action="store_true",
+        help="compute the policy's linear layers with oneDNN instead of torch's default CPU product "
+        "(a lever: other rounding, so other episodes)",
     )
     parser.add_argument("--out", default="results/bench/panel_profile.json")
     parser.set_defaults(func=bench_panel_profile)
