@@ -74,8 +74,8 @@ test-slurm: $(STAMP)
 # `alter bench gpu-estimate` then reads its rates (README, "Scaling out"; alter.gpu_check).
 # The throughput targets at the default scale, each ratio measured in this one run (an idle machine):
 # the bare env, the policy's latency and adaptation step, two-arm panels of the base and of ALTER-L,
-# one evaluation process against two; then the table of targets. Needs a default run's base and
-# ALTER-L (make reproduce, or make pull).
+# one evaluation process against two (the median of three runs each); then the table of targets.
+# Needs a default run's base and ALTER-L (make reproduce, or make pull).
 BENCH := results/bench
 BENCH_BASE := results/default/models/base
 BENCH_ALTER := results/default/models/ALTER/L/60/selected
@@ -90,9 +90,9 @@ bench: $(STAMP)
 	$(BIN)/alter bench panel-profile --policy $(BENCH_ALTER) --task place_wipe --scale default \
 		--episodes 16 --batch-episodes 16 --out $(BENCH)/panel_profile_alter.json
 	$(BIN)/alter bench eval-scaling --policy $(BENCH_BASE) --task place_wipe --scale default --episodes 8 \
-		--workers 1 --batch-episodes 8 --repeats 1 --out $(BENCH)/eval_scaling_1.json
+		--workers 1 --batch-episodes 8 --repeats 3 --out $(BENCH)/eval_scaling_1.json
 	$(BIN)/alter bench eval-scaling --policy $(BENCH_BASE) --task place_wipe --scale default --episodes 8 \
-		--workers 1 --batch-episodes 8 --repeats 1 --jobs 2 --out $(BENCH)/eval_scaling_2.json
+		--workers 1 --batch-episodes 8 --repeats 3 --jobs 2 --out $(BENCH)/eval_scaling_2.json
 	$(BIN)/alter bench summary --dir $(BENCH) --out $(BENCH)/summary.md
 
 gpu-check: $(STAMP)
