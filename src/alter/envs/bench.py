@@ -140,7 +140,7 @@ def _median(values):
 def _step_rounds(env, steps: int, rounds: int = ROUNDS) -> dict:
     """The env's steps/s, the physics bound on the same states and the step's parts, in `rounds`
     rounds after an untimed warm-up (the first steps of a process load the arms' compiled kernels
-    and touch fresh memory: 209 steps/s against 280-380 afterwards, docs/measurements.md). Each figure
+    and touch fresh memory: 209 steps/s against 276-378 afterwards, docs/measurements.md). Each figure
     is the median over the rounds; the fraction is the median of each round's own ratio, so that a
     machine whose speed drifts between rounds still compares neighbours."""
     _timed_steps(env, WARMUP_STEPS)
