@@ -275,7 +275,9 @@ def test_benchmark_reports_training_stalls_and_alter_latency():
     infer = result["inference"]
     assert infer["denoiser_calls_per_chunk"] == 3 and infer[f"chunks_x{BATCHED_CHUNKS}_ms"] > 0
     xs = result["alter_inference"]["XS"]
-    assert xs["trainable_parameters"] > 0 and xs["chunk_ms_vs_base"] > 0
+    assert (
+        xs["trainable_parameters"] > 0 and xs["chunk_ms_vs_base"] > 0 and xs["base_chunk_ms_alternating"] > 0
+    )
     assert xs[f"chunks_x{BATCHED_CHUNKS}_ms_vs_base"] > 0
     base_gflop, head_gflop = infer[f"chunks_x{BATCHED_CHUNKS}_gflop"], xs[f"chunks_x{BATCHED_CHUNKS}_gflop"]
     assert 0 < base_gflop < head_gflop  # the head runs beside the base in every denoiser call
@@ -312,6 +314,21 @@ def test_onednn_linears_compute_the_same_layers_to_rounding_and_only_inside_the_
     assert fast.shape == reference.shape == (4, 20, 7)
     torch.testing.assert_close(fast, reference, rtol=1e-5, atol=1e-5)
     assert torch.equal(again, reference) and "forward" not in vars(net[0])  # the default path again
+
+
+def test_the_latency_ratio_is_the_median_of_alternating_rounds(monkeypatch):
+    from alter import benchmarks
+
+    calls, times = [], iter([10.0, 20.0, 30.0, 90.0, 10.0, 30.0])
+
+    def mean_ms(fn, repeats):
+        calls.append((fn(), repeats))
+        return next(times)
+
+    monkeypatch.setattr(benchmarks, "_mean_ms", mean_ms)
+    first, second, ratio = benchmarks._alternating_ratio(lambda: "a", lambda: "b", 4, rounds=3)
+    assert calls == [("a", 4), ("b", 4)] * 3  # the two alternate, round by round
+    assert (first, second) == (10.0, 30.0) and ratio == 3.0  # medians of 10/30/10, 20/90/30; of 2, 3, 3
 
 
 def test_page_faults_count_the_fresh_pages_a_call_touches():

@@ -79,6 +79,18 @@ def _mean_ms(fn, repeats: int) -> float:
     return (time.perf_counter() - start) / repeats * 1e3
 
 
+def _alternating_ratio(first, second, repeats: int, rounds: int = 5) -> tuple[float, float, float]:
+    """(ms per call of `first`, of `second`, and second / first), from `rounds` alternating rounds of
+    `repeats` calls each: the medians over the rounds, the ratio the median of each round's own, so
+    that a machine whose speed drifts between rounds still compares neighbours."""
+    firsts, seconds = [], []
+    for _ in range(rounds):
+        firsts.append(_mean_ms(first, repeats))
+        seconds.append(_mean_ms(second, repeats))
+    ratios = [b / a for a, b in zip(firsts, seconds, strict=True)]
+    return float(np.median(firsts)), float(np.median(seconds)), float(np.median(ratios))
+
+
 def _page_faults(fn, repeats: int) -> float:
     """Minor page faults of this process per call of `fn` (fresh pages the kernel had to map): what
     glibc's malloc settings change (alter.cli.keep_freed_memory)."""
@@ -218,7 +230,13 @@ def _time_alter_head(
     alter_policy.load_state_dict(policy.state_dict(), strict=False)
     alter_policy.eval()
     alter_policy.act(single, generator=0)  # warm-up
-    alter_ms = _mean_ms(lambda p=alter_policy: p.act(single, generator=0), act_repeats)
+    # the latency ratio from calls of the two policies in alternating rounds (a single chunk is
+    # short enough for the machine's drift between two separate measurements to move it)
+    base_ms, alter_ms, alter_vs_base = _alternating_ratio(
+        lambda: policy.act(single, generator=0),
+        lambda p=alter_policy: p.act(single, generator=0),
+        max(1, act_repeats // 4),
+    )
     alter_pair_ms = _mean_ms(lambda p=alter_policy: p.act(pair, generator=0), act_repeats)
     alter_crowd_ms = _mean_ms(lambda p=alter_policy: p.act(crowd, generator=0), max(3, act_repeats // 4))
     alter_gflop = _gflop(lambda p=alter_policy: p.act(crowd, generator=0))
@@ -227,7 +245,8 @@ def _time_alter_head(
         "trainable_parameters": sum(p.numel() for p in alter_policy.head.parameters()),
         "chunk_ms": alter_ms,
         "two_agent_chunks_ms": alter_pair_ms,
-        "chunk_ms_vs_base": alter_ms / base["chunk_ms"],
+        "chunk_ms_vs_base": alter_vs_base,
+        "base_chunk_ms_alternating": base_ms,
         f"chunks_x{BATCHED_CHUNKS}_ms": alter_crowd_ms,
         f"chunks_x{BATCHED_CHUNKS}_ms_vs_base": alter_crowd_ms / base[f"chunks_x{BATCHED_CHUNKS}_ms"],
         f"chunks_x{BATCHED_CHUNKS}_gflop": alter_gflop,
