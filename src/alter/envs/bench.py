@@ -11,6 +11,7 @@ scene for comparison with our lean step loop.
 import os
 import platform
 import time
+from statistics import median
 
 import mujoco
 import numpy as np
@@ -133,10 +134,6 @@ ROUNDS = 3  # the step loop, its physics bound and the step's parts, measured si
 WARMUP_STEPS = 50
 
 
-def _median(values):
-    return float(np.median(values))
-
-
 def _step_rounds(env, steps: int, rounds: int = ROUNDS) -> dict:
     """The env's steps/s, the physics bound on the same states and the step's parts, in `rounds`
     rounds after an untimed warm-up (the first steps of a process load the arms' compiled kernels
@@ -150,11 +147,11 @@ def _step_rounds(env, steps: int, rounds: int = ROUNDS) -> dict:
         rate = _timed_steps(env, steps, record=states)
         bound = _physics_bound(env, states)
         per_round.append((rate, bound, _step_parts_ms(env, states, rate)))
-    parts = {name: _median([p[name] for _, _, p in per_round]) for name in per_round[0][2]}
+    parts = {name: median([p[name] for _, _, p in per_round]) for name in per_round[0][2]}
     return {
-        "steps_per_s": _median([rate for rate, _, _ in per_round]),
-        "physics_bound_steps_per_s": _median([bound for _, bound, _ in per_round]),
-        "physics_bound_fraction": _median([rate / bound for rate, bound, _ in per_round]),
+        "steps_per_s": median([rate for rate, _, _ in per_round]),
+        "physics_bound_steps_per_s": median([bound for _, bound, _ in per_round]),
+        "physics_bound_fraction": median([rate / bound for rate, bound, _ in per_round]),
         "step_parts_ms": parts,
         "rounds": rounds,
     }
