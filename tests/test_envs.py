@@ -440,11 +440,66 @@ def test_one_compiled_call_per_arm_substep_matches_the_python_path(place_wipe, m
     """ArmTorques.apply (one numba call: OSC law, clip, ctrl writes) == apply_reference."""
     from alter.envs.control import ArmTorques
 
+    monkeypatch.setattr(place_wipe.env, "compiled_substeps", False)  # the loop that calls apply
     compiled = _random_rollout(place_wipe, seed=5, mode=1, steps=12)
     monkeypatch.setattr(ArmTorques, "apply", ArmTorques.apply_reference)
     reference = _random_rollout(place_wipe, seed=5, mode=1, steps=12)
     assert np.abs(compiled - reference).max() < 1e-12
     assert np.abs(compiled[-1] - compiled[0]).max() > 0.1
+
+
+def _substep_trace(env, compiled: bool, steps: int = 40) -> np.ndarray:
+    """Per env step: the full physics state, the controls and every arm's Jacobian buffers, with the
+    later substeps in one compiled call or in TaskEnv.step's Python loop."""
+    raw = env.env
+    raw.compiled_substeps = compiled
+    try:
+        rng = np.random.default_rng(3)
+        env.reset(seed=21, mode=1)
+        rows = []
+        for t in range(steps):
+            a = rng.uniform(-1, 1, size=(env.n_agents, 7))
+            a[:, 6] = 1.0 if t % 16 < 8 else -1.0  # close, then open: gripper contacts
+            env.step(list(a))
+            data = raw.sim.data
+            jac = [
+                np.concatenate([arm._jacp, arm._jacr, arm._cjacp, arm._cjacr]).ravel() for arm in raw._arms
+            ]
+            rows.append(
+                np.concatenate([data.qpos, data.qvel, data.qacc, data.ctrl, data.time * np.ones(1), *jac])
+            )
+        return np.array(rows)
+    finally:
+        raw.compiled_substeps = True
+
+
+@pytest.mark.parametrize("task", ["place_wipe", "place_return"])
+def test_compiled_substeps_are_the_python_loop_to_the_bit(task, request):
+    """ArmGroup.later_substeps (mj_step1, mj_fullM, the Jacobians, the OSC kernel, mj_step2 through
+    MuJoCo's C API in one compiled call) leaves exactly the numbers of the per-substep Python loop."""
+    env = request.getfixturevalue(task)
+    assert env.env._arm_group is not None  # the compiled path is the one taken
+    compiled = _substep_trace(env, compiled=True)
+    python = _substep_trace(env, compiled=False)
+    assert np.array_equal(compiled, python)
+    assert np.abs(compiled[-1] - compiled[0]).max() > 0.1  # the arms did move
+
+
+def test_arms_that_cannot_be_stacked_keep_the_python_loop():
+    from types import SimpleNamespace
+
+    from alter.envs.control import ArmGroup
+
+    def arm(joints):
+        return SimpleNamespace(
+            qvel_index=np.arange(joints),
+            qpos_index=np.arange(joints),
+            grip_act=np.arange(1),
+            _jacp=np.zeros((3, 20)),
+        )
+
+    assert ArmGroup.of([arm(7), arm(6)]) is None
+    assert ArmGroup.of([]) is None
 
 
 def test_mode_from_seed_and_explicit_mode_agree(place_return):
@@ -577,9 +632,10 @@ def test_partner_reaches_are_two_arm_milestones(place_wipe, place_return, wipe_r
 
 
 def test_the_step_breakdown_times_each_part_on_the_recorded_states():
-    """`alter bench sim`'s step_parts_ms: physics, mass matrix and arm controllers, each under its own
-    clock in the step loop's order on the states of the timed steps, the rest from the measured step
-    time (no timing asserted)."""
+    """`alter bench sim`'s step_parts_ms: physics, mass matrix and arm controllers of the Python
+    substep loop, each under its own clock in the step loop's order on the states of the timed steps;
+    the env's own (compiled) substep loop on the same states; the rest from the measured step time
+    (no timing asserted)."""
     from alter.envs.bench import _step_parts_ms, _timed_steps
 
     env = envs.make("place_wipe", seed=0)
@@ -588,13 +644,18 @@ def test_the_step_breakdown_times_each_part_on_the_recorded_states():
         rate = _timed_steps(env, 6, record=states)
         env.reset(seed=1)  # the controllers are rebuilt: the breakdown must not rely on the timed steps'
         parts = _step_parts_ms(env, states, rate)
+        env.env.compiled_substeps = False
+        python = _step_parts_ms(env, states, rate)
     finally:
         env.close()
-    assert len(states) == 6 and set(parts) == {"physics", "mass_matrix", "arm_controllers", "step", "rest"}
-    assert all(parts[k] > 0 for k in ("physics", "mass_matrix", "arm_controllers"))
+    names = {"physics", "mass_matrix", "arm_controllers", "substep_loop", "step", "rest"}
+    assert len(states) == 6 and set(parts) == set(python) == names
+    assert all(parts[k] > 0 for k in ("physics", "mass_matrix", "arm_controllers", "substep_loop"))
     assert parts["step"] == pytest.approx(1e3 / rate)
-    assert parts["rest"] == pytest.approx(
-        parts["step"] - parts["physics"] - parts["mass_matrix"] - parts["arm_controllers"]
+    assert parts["rest"] == pytest.approx(parts["step"] - parts["substep_loop"])
+    # without the compiled call the env's loop is the Python one: its parts' sum
+    assert python["substep_loop"] == pytest.approx(
+        python["physics"] + python["mass_matrix"] + python["arm_controllers"]
     )
 
 

@@ -93,19 +93,21 @@ def _physics_bound(env, states) -> float:
 
 
 def _step_parts_ms(env, states, steps_per_s: float) -> dict:
-    """Where an env step's time goes (ms per env step), replayed on the recorded states in the step
-    loop's order (TaskEnv.step: per substep mj_step1, the dense mass matrix, every arm's OSC torques,
-    mj_step2), each part under its own clock: `physics` (mj_step1 + mj_step2), `mass_matrix`
-    (full_mass_matrix), `arm_controllers` (ArmTorques.apply: the Jacobians and the compiled kernel), and
-    `rest`, the measured step time less the three (Python around them, the observations, the wiping,
-    success and sub-goal checks)."""
+    """Where an env step's time goes (ms per env step), replayed on the recorded states. First the
+    per-substep loop in Python (TaskEnv.step with compiled_substeps off: mj_step1, the dense mass
+    matrix, every arm's OSC torques, mj_step2), each part under its own clock: `physics` (mj_step1 +
+    mj_step2), `mass_matrix` (full_mass_matrix), `arm_controllers` (ArmTorques.apply: the Jacobians
+    and the compiled kernel). Then, on the same states, `substep_loop`: the env's own path, the first
+    substep in Python and the others in one compiled call (ArmGroup.later_substeps), timed whole;
+    `rest` is the measured step time less it (the first substep's goal, the observations, the
+    wiping, success and sub-goal checks)."""
     env.step([np.zeros(7)] * env.n_agents)  # the arms' controllers (rebuilt at every reset) get a goal
     raw = env.env
     model, data = raw.sim.model._model, raw.sim.data._data
     per_step = round(raw.control_timestep / raw.model_timestep)
     mass = np.zeros((model.nv, model.nv))
     clock = time.perf_counter
-    physics = mass_matrix = arms = 0.0
+    physics = mass_matrix = arms = loop = 0.0
     for qpos, qvel, ctrl in states:
         data.qpos[:], data.qvel[:], data.ctrl[:] = qpos, qvel, ctrl
         mujoco.mj_forward(model, data)
@@ -123,10 +125,24 @@ def _step_parts_ms(env, states, steps_per_s: float) -> dict:
             physics += (t1 - t0) + (t4 - t3)
             mass_matrix += t2 - t1
             arms += t3 - t2
-    out = {"physics": physics, "mass_matrix": mass_matrix, "arm_controllers": arms}
+    group = raw._arm_group if raw.compiled_substeps else None
+    for qpos, qvel, ctrl in states if group is not None else ():
+        data.qpos[:], data.qvel[:], data.ctrl[:] = qpos, qvel, ctrl
+        mujoco.mj_forward(model, data)
+        t0 = clock()
+        mujoco.mj_step1(model, data)
+        full_mass_matrix(raw.sim, mass)
+        for arm in raw._arms:
+            arm.apply(mass, data.ctrl)
+        mujoco.mj_step2(model, data)
+        group.later_substeps(raw.sim, per_step - 1, mass)
+        loop += clock() - t0
+    if group is None:  # the Python loop is the env's own path
+        loop = physics + mass_matrix + arms
+    out = {"physics": physics, "mass_matrix": mass_matrix, "arm_controllers": arms, "substep_loop": loop}
     out = {name: 1e3 * total / len(states) for name, total in out.items()}
     out["step"] = 1e3 / steps_per_s
-    out["rest"] = out["step"] - out["physics"] - out["mass_matrix"] - out["arm_controllers"]
+    out["rest"] = out["step"] - out["substep_loop"]
     return out
 
 

@@ -15,12 +15,16 @@ tests/test_envs.py checks that trajectories agree with robosuite's FixedBaseRobo
 rounding.
 """
 
+import ctypes
 from pathlib import Path
 
 import mujoco
 import numba
 import numpy as np
 import robosuite.utils.transform_utils as T
+from llvmlite import ir
+from numba import types
+from numba.extending import intrinsic
 from robosuite.controllers.composite.composite_controller import CompositeController
 from robosuite.controllers.parts.arm.osc import OperationalSpaceController
 from robosuite.controllers.parts.gripper.simple_grip import SimpleGripController
@@ -308,6 +312,96 @@ def policy_torques(jacp, jacr, cjacp, cjacr, qvel, qpos, qvel_index, qpos_index,
     return goal_pos, goal_ori
 
 
+# --- MuJoCo's C API from compiled code: the later substeps of a control step in one call ---------
+
+
+def _mujoco_library() -> ctypes.CDLL:
+    """The MuJoCo shared library that the mujoco bindings loaded (dlopen returns the same handle)."""
+    (path,) = Path(mujoco.__file__).parent.glob("libmujoco.so.*")
+    return ctypes.CDLL(str(path))
+
+
+def _function_address(library: ctypes.CDLL, name: str) -> int:
+    return ctypes.cast(getattr(library, name), ctypes.c_void_p).value
+
+
+_MUJOCO = _mujoco_library()
+# addresses of mj_step1, mj_step2, mj_fullM, mj_jacSite, passed at run time (so the kernels stay cacheable)
+MUJOCO_FUNCTIONS = np.array(
+    [_function_address(_MUJOCO, name) for name in ("mj_step1", "mj_step2", "mj_fullM", "mj_jacSite")],
+    dtype=np.uint64,
+)
+_I64, _I32 = ir.IntType(64), ir.IntType(32)
+
+
+def _c_call(builder, address, arguments, argument_types):
+    """Call the void C function at `address`; pointers travel as 64-bit integers (the x86-64 and
+    AArch64 calling conventions pass both in the same registers)."""
+    signature = ir.FunctionType(ir.VoidType(), argument_types)
+    builder.call(builder.inttoptr(address, signature.as_pointer()), arguments)
+
+
+@intrinsic
+def _mj_model_data(typingctx, function, model, data):
+    """function(const mjModel* m, mjData* d): mj_step1 or mj_step2."""
+
+    def codegen(context, builder, signature, args):
+        _c_call(builder, args[0], list(args[1:]), [_I64, _I64])
+        return context.get_dummy_value()
+
+    return types.void(types.uint64, types.uint64, types.uint64), codegen
+
+
+@intrinsic
+def _mj_full_m(typingctx, function, model, dst, qm):
+    """mj_fullM(const mjModel* m, mjtNum* dst, const mjtNum* M)."""
+
+    def codegen(context, builder, signature, args):
+        _c_call(builder, args[0], list(args[1:]), [_I64, _I64, _I64])
+        return context.get_dummy_value()
+
+    return types.void(types.uint64, types.uint64, types.uint64, types.uint64), codegen
+
+
+@intrinsic
+def _mj_jac_site(typingctx, function, model, data, jacp, jacr, site):
+    """mj_jacSite(const mjModel* m, const mjData* d, mjtNum* jacp, mjtNum* jacr, int site)."""
+
+    def codegen(context, builder, signature, args):
+        site_id = builder.trunc(args[5], _I32)
+        _c_call(builder, args[0], [*args[1:5], site_id], [_I64, _I64, _I64, _I64, _I32])
+        return context.get_dummy_value()
+
+    return types.void(
+        types.uint64, types.uint64, types.uint64, types.uint64, types.uint64, types.int64
+    ), codegen
+
+
+@numba.njit(cache=True)
+def later_substeps(functions, model, data, n_substeps, mass_matrix_full, qm, qvel, qpos, qfrc_bias, site_xpos,
+                   site_xmat, ctrl, jacobians, sites, qvel_index, qpos_index, goal_pos, goal_ori, kp, kd,
+                   initial_joint, uncoupling, low, high, arm_act, grip_act, grip_ctrl):  # fmt: skip
+    """`n_substeps` substeps after a control step's first, in one compiled call: per substep mj_step1,
+    mj_fullM into `mass_matrix_full`, every arm's two site Jacobians and clipped_osc_torques (as
+    ArmTorques.apply), mj_step2: the calls of TaskEnv.step's Python loop in the same order, on the same
+    buffers. `model` and `data` are the mjModel and mjData addresses, `functions` MUJOCO_FUNCTIONS;
+    the arm arrays are stacked per arm (ArmGroup): jacobians (arms, 4, 3, nv) = jacp, jacr and the
+    centre site's jacp, jacr; sites (arms, 2) = centre site, reference site."""
+    for _ in range(n_substeps):
+        _mj_model_data(functions[0], model, data)
+        _mj_full_m(functions[2], model, mass_matrix_full.ctypes.data, qm.ctypes.data)
+        for a in range(jacobians.shape[0]):
+            jac = jacobians[a]
+            center, ref = sites[a, 0], sites[a, 1]
+            _mj_jac_site(functions[3], model, data, jac[0].ctypes.data, jac[1].ctypes.data, ref)
+            _mj_jac_site(functions[3], model, data, jac[2].ctypes.data, jac[3].ctypes.data, center)
+            clipped_osc_torques(jac[0], jac[1], jac[2], jac[3], qvel, qpos, qvel_index[a], qpos_index[a],
+                                mass_matrix_full, site_xpos, site_xmat, center, ref, goal_pos[a], goal_ori[a],
+                                kp[a], kd[a], initial_joint[a], qfrc_bias, uncoupling[a], low[a], high[a], ctrl,
+                                arm_act[a], grip_act[a], grip_ctrl[a])  # fmt: skip
+        _mj_model_data(functions[1], model, data)
+
+
 def _scaling(ctrl):
     """A robosuite controller's input clip range and linear map to its output range, as arrays."""
     in_min = np.asarray(ctrl.input_min, dtype=np.float64)
@@ -512,6 +606,60 @@ class ArmTorques:
         )
         ctrl[self.arm_act] = np.clip(torques, self.arm_low, self.arm_high)
         ctrl[self.grip_act] = self.grip_ctrl
+
+
+class ArmGroup:
+    """The arms of one env stacked for later_substeps. Each arm's Jacobian buffers become views of one
+    array, so either path leaves the same numbers in them. `of` returns None when the arms cannot be
+    stacked (different joint or gripper actuator counts): the env then keeps its Python substep loop."""
+
+    def __init__(self, arms: list[ArmTorques]):
+        self.arms = arms
+        nv = arms[0]._jacp.shape[1]
+        self.jacobians = np.zeros((len(arms), 4, 3, nv))
+        for arm, jac in zip(arms, self.jacobians, strict=True):
+            arm._jacp, arm._jacr, arm._cjacp, arm._cjacr = jac
+
+        def stack(name, dtype):
+            return np.ascontiguousarray(
+                np.stack([np.asarray(getattr(arm, name)) for arm in arms]), dtype=dtype
+            )
+
+        self.sites = np.array([[arm.center_site, arm.ref_site] for arm in arms], dtype=np.int64)
+        self.qvel_index, self.qpos_index = stack("qvel_index", np.int64), stack("qpos_index", np.int64)
+        self.low, self.high = stack("arm_low", np.float64), stack("arm_high", np.float64)
+        self.arm_act, self.grip_act = stack("arm_act_i", np.int64), stack("grip_act_i", np.int64)
+        n_arms, n_joints = self.qvel_index.shape
+        self.goal_pos, self.goal_ori = np.zeros((n_arms, 3)), np.zeros((n_arms, 3, 3))
+        self.kp, self.kd = np.zeros((n_arms, 6)), np.zeros((n_arms, 6))
+        self.initial_joint = np.zeros((n_arms, n_joints))
+        self.uncoupling = np.zeros(n_arms, dtype=np.bool_)
+        self.grip_ctrl = np.zeros(self.grip_act.shape)
+
+    @classmethod
+    def of(cls, arms: list[ArmTorques]) -> "ArmGroup | None":
+        if not arms:
+            return None
+        shapes = {
+            (arm.qvel_index.shape, arm.qpos_index.shape, arm.grip_act.shape, arm._jacp.shape) for arm in arms
+        }
+        return cls(arms) if len(shapes) == 1 else None
+
+    def later_substeps(self, sim, n_substeps: int, mass_matrix_full: np.ndarray) -> None:
+        """The control step's substeps after the first (which set every arm's goal, gains and gripper
+        command): TaskEnv.step's per-substep loop in one compiled call."""
+        for a, arm in enumerate(self.arms):
+            self.goal_pos[a], self.goal_ori[a] = arm._goal_pos, arm._goal_ori
+            self.kp[a], self.kd[a], self.initial_joint[a] = arm._kp, arm._kd, arm._initial_joint
+            self.uncoupling[a], self.grip_ctrl[a] = arm._uncoupling, arm._grip_ctrl
+        model, data = sim.model._model, sim.data._data
+        later_substeps(
+            MUJOCO_FUNCTIONS, np.uint64(model._address), np.uint64(data._address), n_substeps, mass_matrix_full,
+            data.qM, data.qvel, data.qpos, data.qfrc_bias, data.site_xpos, data.site_xmat, data.ctrl,
+            self.jacobians, self.sites, self.qvel_index, self.qpos_index, self.goal_pos, self.goal_ori, self.kp,
+            self.kd, self.initial_joint, self.uncoupling, self.low, self.high, self.arm_act, self.grip_act,
+            self.grip_ctrl,
+        )  # fmt: skip
 
 
 def full_mass_matrix(sim, out: np.ndarray) -> np.ndarray:

@@ -16,7 +16,7 @@ from robosuite.environments.manipulation.two_arm_env import TwoArmEnv
 from robosuite.models.tasks import ManipulationTask
 
 from alter.envs import models, scene
-from alter.envs.control import ArmTorques, full_mass_matrix
+from alter.envs.control import ArmGroup, ArmTorques, full_mass_matrix
 from alter.study import COLLAB_TASK, PLACE_RETURN, ROBOT, WIPE_RETURN
 
 logging.getLogger("robosuite_logs").setLevel(logging.WARNING)  # one INFO line per controller load otherwise
@@ -46,6 +46,7 @@ class AlterScene:
         self.robot_name = robot
         self.fast_render = fast_render
         self.fast_control = fast_control
+        self.compiled_substeps = True  # with fast_control: substeps 2..n in one call (ArmGroup)
         self.mode = 0
         self.tray_parked = False  # two-arm task: the tray has rested on its waiting pad this episode
         self.wiped = np.zeros(scene.N_TILES, dtype=bool)
@@ -181,6 +182,7 @@ class AlterScene:
         self._show_tiles()
         # robosuite rebuilds the controllers at every reset
         self._arms = [ArmTorques(self.sim, robot) for robot in self.robots]
+        self._arm_group = ArmGroup.of(self._arms)
         self._mass_matrix = np.zeros((m.nv, m.nv))
 
     def tray_start_offset(self):
@@ -204,14 +206,17 @@ class AlterScene:
     def step(self, action):
         """One control step: robosuite's lite-physics substep loop (step1, controller, step2) without
         its per-substep observable updates. With fast_control the torques come from
-        alter.envs.control.ArmTorques (same arithmetic, fewer Python calls); else from robosuite's
+        alter.envs.control.ArmTorques (same arithmetic, fewer Python calls), and with
+        compiled_substeps every substep after the first runs in one compiled call against MuJoCo's C
+        API (ArmGroup.later_substeps: the same calls in the same order); else from robosuite's
         FixedBaseRobot.control. Returns (reward, success)."""
         action = np.asarray(action, dtype=float)
         split = [action[7 * i : 7 * i + 7] for i in range(len(self.robots))]
         self.timestep += 1
         n_substeps = round(self.control_timestep / self.model_timestep)
         ctrl = self.sim.data.ctrl
-        for k in range(n_substeps):
+        compiled = self.fast_control and self.compiled_substeps and self._arm_group is not None
+        for k in range(1 if compiled else n_substeps):
             self.sim.step1()
             if self.fast_control:
                 mass_matrix = full_mass_matrix(self.sim, self._mass_matrix)
@@ -225,6 +230,8 @@ class AlterScene:
                 for robot, ranges, a in zip(self.robots, self._ctrl_ranges, split, strict=True):
                     self._control(robot, ranges, a, k == 0)
             self.sim.step2()
+        if compiled:  # the other substeps: the loop above in one compiled call
+            self._arm_group.later_substeps(self.sim, n_substeps - 1, self._mass_matrix)
         self.cur_time += self.control_timestep
         self.update_wipe()
         self.update_tray_goal()
