@@ -682,3 +682,80 @@ def test_the_sim_bench_takes_each_figure_as_the_median_of_its_rounds(monkeypatch
     assert out["steps_per_s"] == 300.0 and out["physics_bound_steps_per_s"] == 500.0
     assert out["physics_bound_fraction"] == pytest.approx(0.5)  # median of 0.5, 0.4, 1.0
     assert out["step_parts_ms"] == {"step": pytest.approx(1e3 / 300.0)} and out["rounds"] == 3
+
+
+@pytest.mark.parametrize("task", ["place_wipe", "place_return", "wipe_return"])
+def test_the_cached_state_is_the_field_by_field_state_to_the_bit(task, request):
+    """agent_state (fixed entries cached per agent and sponge side) == agent_state_reference on
+    expert-driven steps of every mode: objects lifted and moved, tiles wiped, goals switched."""
+    from alter.experts import make_expert
+
+    env = request.getfixturevalue(task)
+    raw = env.env
+    expert = make_expert(env)
+    seen = []
+    for mode in range(len(env.modes)):
+        env.reset(seed=40 + mode, mode=mode)
+        expert.reset()
+        for t in range(160):
+            if t % 4 == 0:
+                for agent in range(env.n_agents):
+                    state = O.agent_state(raw, agent)
+                    assert np.array_equal(state, O.agent_state_reference(raw, agent)), (mode, t, agent)
+                    seen.append(state)
+            env.step(expert.act())
+    seen = np.array(seen)
+    moving = np.ptp(seen, axis=0) > 0
+    offsets = [O.STATE_SLICES[name] for name in ("bar_from_pads_near", "sponge_from_pads_near")]
+    assert any(moving[s].any() for s in offsets)  # the compared states did change
+    if raw.HAS_SPONGE:
+        assert moving[O.STATE_SLICES["dirt_mask"]].any() and moving[O.STATE_SLICES["sponge_pad_pos"]].any()
+
+
+def _numpy_scalar_mat_to_quat(mat):
+    """The conversion as first written, on numpy scalars (the reference for the float version)."""
+    m = np.asarray(mat, dtype=float)
+    tr = m[0, 0] + m[1, 1] + m[2, 2]
+    if tr > 0:
+        s = 2.0 * np.sqrt(tr + 1.0)
+        q = np.array((0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s))
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
+        q = np.array(((m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s))
+    elif m[1, 1] > m[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
+        q = np.array(((m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s))
+    else:
+        s = 2.0 * np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
+        q = np.array(((m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s))
+    q /= np.linalg.norm(q)
+    return q if q[0] >= 0 else -q
+
+
+def _numpy_scalar_quat_to_mat(q):
+    w, x, y, z = np.asarray(q, dtype=float) / np.linalg.norm(q)
+    return np.array(
+        (
+            (1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
+            (2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
+            (2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)),
+        )
+    )
+
+
+def test_quaternion_conversions_in_python_floats_match_the_numpy_scalar_ones_to_the_bit():
+    rng = np.random.default_rng(0)
+    quats = rng.normal(size=(4000, 4)) * rng.uniform(0.5, 2.0, size=(4000, 1))  # not unit: normalised inside
+    # near half-turns about each axis: the trace <= 0 branches
+    quats[:300, 0] *= 1e-3
+    for axis in range(1, 4):
+        quats[300 * axis : 300 * axis + 300, axis] *= 50.0
+    branches = set()
+    for q in quats:
+        mat = O.quat_to_mat(q)
+        assert np.array_equal(mat, _numpy_scalar_quat_to_mat(q))
+        got = O.mat_to_quat(mat)
+        assert np.array_equal(got, _numpy_scalar_mat_to_quat(mat))
+        trace = np.trace(mat)
+        branches.add(-1 if trace > 0 else int(np.argmax(np.diag(mat))))
+    assert branches == {-1, 0, 1, 2}

@@ -11,6 +11,8 @@ z-scored inputs (a grasp needs ~1 cm where positions span ~30 cm).
 `proprio` is the agent's own end-effector pose and finger gap.
 """
 
+import math
+
 import numpy as np
 
 from alter.envs import scene
@@ -94,27 +96,28 @@ def object_groups() -> tuple[tuple[int, ...], ...]:
 
 
 def mat_to_quat(mat) -> np.ndarray:
-    """Rotation matrix -> unit quaternion (w, x, y, z) with w >= 0."""
-    m = np.asarray(mat, dtype=float)
-    tr = m[0, 0] + m[1, 1] + m[2, 2]
+    """Rotation matrix -> unit quaternion (w, x, y, z) with w >= 0 (Shepperd's branches; the scalar
+    arithmetic in Python floats, the same IEEE operations as on numpy scalars, faster)."""
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = np.asarray(mat, dtype=float).tolist()
+    tr = m00 + m11 + m22
     if tr > 0:
-        s = 2.0 * np.sqrt(tr + 1.0)
-        q = np.array((0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s))
-    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-        s = 2.0 * np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
-        q = np.array(((m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s))
-    elif m[1, 1] > m[2, 2]:
-        s = 2.0 * np.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
-        q = np.array(((m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s))
+        s = 2.0 * math.sqrt(tr + 1.0)
+        q = np.array((0.25 * s, (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s))
+    elif m00 > m11 and m00 > m22:
+        s = 2.0 * math.sqrt(1.0 + m00 - m11 - m22)
+        q = np.array(((m21 - m12) / s, 0.25 * s, (m01 + m10) / s, (m02 + m20) / s))
+    elif m11 > m22:
+        s = 2.0 * math.sqrt(1.0 + m11 - m00 - m22)
+        q = np.array(((m02 - m20) / s, (m01 + m10) / s, 0.25 * s, (m12 + m21) / s))
     else:
-        s = 2.0 * np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
-        q = np.array(((m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s))
+        s = 2.0 * math.sqrt(1.0 + m22 - m00 - m11)
+        q = np.array(((m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, 0.25 * s))
     q /= np.linalg.norm(q)
     return q if q[0] >= 0 else -q
 
 
 def quat_to_mat(q) -> np.ndarray:
-    w, x, y, z = np.asarray(q, dtype=float) / np.linalg.norm(q)
+    w, x, y, z = (np.asarray(q, dtype=float) / np.linalg.norm(q)).tolist()
     return np.array(
         (
             (1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
@@ -146,7 +149,80 @@ def agent_frame(env, agent: int) -> BaseFrame:
 
 
 def agent_state(env, agent: int) -> np.ndarray:
-    """The `state` vector of one agent (float32, STATE_DIM), from object poses only."""
+    """The `state` vector of one agent (float32, STATE_DIM), from object poses only. The entries that
+    stay fixed for the scene's mode (presence flags, pad and dirt positions) come from a per-env cache
+    (_fixed_state); the rest is computed with agent_state_reference's arithmetic."""
+    frame = agent_frame(env, agent)
+    out = _fixed_state(env, agent, frame).copy()
+    rot_t = frame.rot.T
+    pads = env.pad_midpoint(agent)
+
+    def put_offset(name, world_vector):
+        vector = rot_t @ world_vector  # a direction: rotate only
+        out[STATE_SLICES[name]] = vector
+        if name + "_near" in STATE_SLICES:
+            out[STATE_SLICES[name + "_near"]] = np.minimum(np.maximum(vector, -OFFSET_CLIP), OFFSET_CLIP)
+
+    if env.HAS_TRAY:
+        tray = env.tray_pos()
+        put_offset("bar_from_pads", scene.bar_point(tray) - pads)
+        for i, pad in enumerate(_TRAY_PADS_WORLD):
+            put_offset(f"tray_from_dest_pad{i}", tray - pad)
+        put_offset("tray_from_return_pad", tray - _RETURN_PAD_WORLD)
+        out[STATE_SLICES["tray_pos"]] = frame.point(tray)
+        out[STATE_SLICES["tray_quat"]] = frame.quat(env.tray_quat())
+        for i in range(len(scene.DEST_PAD_OFFSETS)):
+            out[STATE_SLICES[f"dest_pad{i}_target"]] = float(i == env.target_pad and not env.tray_returns)
+        out[STATE_SLICES["return_pad_target"]] = float(env.tray_returns)
+    if env.HAS_SPONGE:
+        sponge = env.sponge_pos()
+        put_offset("sponge_from_pads", scene.sponge_grasp_point(sponge) - pads)
+        put_offset("sponge_from_sponge_pad", sponge - _SPONGE_PADS_WORLD[env.sponge_side])
+        out[STATE_SLICES["sponge_pos"]] = frame.point(sponge)
+        out[STATE_SLICES["sponge_quat"]] = frame.quat(env.sponge_quat())
+        out[STATE_SLICES["dirt_mask"]] = ~env.wiped
+    return out.astype(np.float32)
+
+
+# the world points agent_state measures the tray and the sponge from (as agent_state_reference forms them)
+_TRAY_PADS_WORLD = tuple(scene.table_point(offset, scene.TRAY_REST_Z) for offset in scene.DEST_PAD_OFFSETS)
+_RETURN_PAD_WORLD = scene.table_point(scene.RETURN_PAD_OFFSET, scene.TRAY_REST_Z)
+_SPONGE_PADS_WORLD = tuple(
+    scene.table_point(offset, scene.SPONGE_REST_Z) for offset in scene.SPONGE_PAD_OFFSETS
+)
+
+
+def _fixed_state(env, agent: int, frame: BaseFrame) -> np.ndarray:
+    """The entries of an agent's `state` that depend only on its base frame and the sponge's side
+    (float64, zeros elsewhere), cached on the env per (agent, side)."""
+    side = env.sponge_side if env.HAS_SPONGE else None
+    cache = env.__dict__.setdefault("_fixed_states", {})
+    key = (agent, side, frame.pos.tobytes(), frame.rot.tobytes())
+    if key not in cache:
+        out = np.zeros(STATE_DIM, dtype=np.float64)
+
+        def put(name, value):
+            out[STATE_SLICES[name]] = value
+
+        if env.HAS_TRAY:
+            put("tray_present", 1.0)
+            for i, offset in enumerate(scene.DEST_PAD_OFFSETS):
+                put(f"dest_pad{i}_present", 1.0)
+                put(f"dest_pad{i}_pos", frame.point(scene.table_point(offset)))
+            put("return_pad_present", 1.0)
+            put("return_pad_pos", frame.point(scene.table_point(scene.RETURN_PAD_OFFSET)))
+        if env.HAS_SPONGE:
+            put("sponge_present", 1.0)
+            put("sponge_pad_present", 1.0)
+            put("sponge_pad_pos", frame.point(scene.table_point(scene.SPONGE_PAD_OFFSETS[side])))
+            put("dirt_present", 1.0)
+            put("dirt_pos", frame.point(scene.TABLE_TOP))
+        cache[key] = out
+    return cache[key]
+
+
+def agent_state_reference(env, agent: int) -> np.ndarray:
+    """`agent_state` computed field by field, every constant included (the tests compare the two)."""
     frame = agent_frame(env, agent)
     out = np.zeros(STATE_DIM, dtype=np.float64)
 
