@@ -449,8 +449,9 @@ def test_one_compiled_call_per_arm_substep_matches_the_python_path(place_wipe, m
 
 
 def _substep_trace(env, compiled: bool, steps: int = 40) -> np.ndarray:
-    """Per env step: the full physics state, the controls and every arm's Jacobian buffers, with the
-    later substeps in one compiled call or in TaskEnv.step's Python loop."""
+    """Per env step: the full physics state, the controls, every arm's Jacobian buffers and what the
+    first substep leaves in robosuite's controllers (goal, gripper command and state), with the
+    substeps in one compiled call or in TaskEnv.step's Python loop."""
     raw = env.env
     raw.compiled_substeps = compiled
     try:
@@ -462,11 +463,16 @@ def _substep_trace(env, compiled: bool, steps: int = 40) -> np.ndarray:
             a[:, 6] = 1.0 if t % 16 < 8 else -1.0  # close, then open: gripper contacts
             env.step(list(a))
             data = raw.sim.data
-            jac = [
-                np.concatenate([arm._jacp, arm._jacr, arm._cjacp, arm._cjacr]).ravel() for arm in raw._arms
-            ]
+            arms = [
+                np.concatenate([
+                    np.ravel(x) for x in (arm._jacp, arm._jacr, arm._cjacp, arm._cjacr, arm.osc.goal_pos,
+                                          arm.osc.goal_ori, arm.grip_controller.goal_qvel, arm.grip_ctrl,
+                                          arm.gripper.current_action)
+                ])
+                for arm in raw._arms
+            ]  # fmt: skip
             rows.append(
-                np.concatenate([data.qpos, data.qvel, data.qacc, data.ctrl, data.time * np.ones(1), *jac])
+                np.concatenate([data.qpos, data.qvel, data.qacc, data.ctrl, data.time * np.ones(1), *arms])
             )
         return np.array(rows)
     finally:
@@ -474,13 +480,25 @@ def _substep_trace(env, compiled: bool, steps: int = 40) -> np.ndarray:
 
 
 @pytest.mark.parametrize("task", ["place_wipe", "place_return"])
-def test_compiled_substeps_are_the_python_loop_to_the_bit(task, request):
-    """ArmGroup.later_substeps (mj_step1, mj_fullM, the Jacobians, the OSC kernel, mj_step2 through
-    MuJoCo's C API in one compiled call) leaves exactly the numbers of the per-substep Python loop."""
+def test_compiled_substeps_are_the_python_loop_to_the_bit(task, request, monkeypatch):
+    """ArmGroup.control_step (mj_step1, mj_fullM, the Jacobians, the goal and OSC kernels, mj_step2
+    through MuJoCo's C API in one compiled call; later_substeps on the first step after a reset,
+    where robosuite's goal code runs) leaves exactly the numbers of the per-substep Python loop."""
+    from alter.envs.control import ArmGroup
+
     env = request.getfixturevalue(task)
-    assert env.env._arm_group is not None  # the compiled path is the one taken
+    assert env.env._arm_group is not None and env.env._arm_group.fast_goal  # the compiled path is taken
+    taken = []
+    control_step = ArmGroup.control_step
+
+    def counted(self, *args):
+        taken.append(control_step(self, *args))
+        return taken[-1]
+
+    monkeypatch.setattr(ArmGroup, "control_step", counted)
     compiled = _substep_trace(env, compiled=True)
     python = _substep_trace(env, compiled=False)
+    assert taken == [False] + [True] * 39  # robosuite's goal code only on the first step after reset
     assert np.array_equal(compiled, python)
     assert np.abs(compiled[-1] - compiled[0]).max() > 0.1  # the arms did move
 
@@ -574,6 +592,7 @@ def test_first_substep_goal_and_torques_match_robosuites_set_goal(place_wipe, mo
 
     monkeypatch.setattr(ArmTorques, "policy_substep", both)
     raw = place_wipe.env
+    monkeypatch.setattr(raw, "compiled_substeps", False)  # the loop that calls policy_substep
     rng = np.random.default_rng(4)
     place_wipe.reset(seed=11, mode=0)
     grips = []

@@ -402,6 +402,36 @@ def later_substeps(functions, model, data, n_substeps, mass_matrix_full, qm, qve
         _mj_model_data(functions[1], model, data)
 
 
+@numba.njit(cache=True)
+def control_substeps(functions, model, data, n_substeps, mass_matrix_full, qm, qvel, qpos, qfrc_bias, site_xpos,
+                     site_xmat, ctrl, jacobians, sites, qvel_index, qpos_index, goal_pos, goal_ori, kp, kd,
+                     initial_joint, uncoupling, low, high, arm_act, grip_act, grip_ctrl, arm_action, osc_scaling,
+                     grip_cmd, grip_scaling, grip_bias, grip_weight, grip_low, grip_high):  # fmt: skip
+    """A whole control step's `n_substeps` substeps in one compiled call: the first as
+    ArmTorques.policy_substep (mj_step1, mj_fullM, every arm's Jacobians and policy_torques, whose goal
+    lands in goal_pos / goal_ori and gripper command in grip_ctrl; mj_step2), then later_substeps.
+    osc_scaling (arms, 5, 6) and grip_scaling (arms, 5, grippers) stack _scaling's five arrays."""
+    _mj_model_data(functions[0], model, data)
+    _mj_full_m(functions[2], model, mass_matrix_full.ctypes.data, qm.ctypes.data)
+    for a in range(jacobians.shape[0]):
+        jac = jacobians[a]
+        center, ref = sites[a, 0], sites[a, 1]
+        _mj_jac_site(functions[3], model, data, jac[0].ctypes.data, jac[1].ctypes.data, ref)
+        _mj_jac_site(functions[3], model, data, jac[2].ctypes.data, jac[3].ctypes.data, center)
+        o, g = osc_scaling[a], grip_scaling[a]
+        pos, ori = policy_torques(jac[0], jac[1], jac[2], jac[3], qvel, qpos, qvel_index[a], qpos_index[a],
+                                  mass_matrix_full, site_xpos, site_xmat, center, ref, arm_action[a], o[0], o[1],
+                                  o[2], o[3], o[4], kp[a], kd[a], initial_joint[a], qfrc_bias, uncoupling[a], low[a],
+                                  high[a], ctrl, arm_act[a], grip_cmd[a], g[0], g[1], g[2], g[3], g[4], grip_bias[a],
+                                  grip_weight[a], grip_low[a], grip_high[a], grip_act[a], grip_ctrl[a])  # fmt: skip
+        goal_pos[a] = pos
+        goal_ori[a] = ori
+    _mj_model_data(functions[1], model, data)
+    later_substeps(functions, model, data, n_substeps - 1, mass_matrix_full, qm, qvel, qpos, qfrc_bias, site_xpos,
+                   site_xmat, ctrl, jacobians, sites, qvel_index, qpos_index, goal_pos, goal_ori, kp, kd,
+                   initial_joint, uncoupling, low, high, arm_act, grip_act, grip_ctrl)  # fmt: skip
+
+
 def _scaling(ctrl):
     """A robosuite controller's input clip range and linear map to its output range, as arrays."""
     in_min = np.asarray(ctrl.input_min, dtype=np.float64)
@@ -635,6 +665,18 @@ class ArmGroup:
         self.initial_joint = np.zeros((n_arms, n_joints))
         self.uncoupling = np.zeros(n_arms, dtype=np.bool_)
         self.grip_ctrl = np.zeros(self.grip_act.shape)
+        # the first substep's goal in the same call (control_step), when every arm takes the fast goal
+        self.fast_goal = all(arm.fast_goal for arm in arms)
+        if self.fast_goal:
+            self.osc_scaling = np.array([arm._osc_scaling for arm in arms], dtype=np.float64)
+            self.grip_scaling = np.array([arm._grip_scaling for arm in arms], dtype=np.float64)
+            self.grip_bias, self.grip_weight = (
+                stack("_grip_bias", np.float64),
+                stack("_grip_weight", np.float64),
+            )
+            self.grip_low, self.grip_high = stack("grip_low", np.float64), stack("grip_high", np.float64)
+            self.arm_action = np.zeros((n_arms, self.osc_scaling.shape[2]))
+            self.grip_cmd = np.zeros(self.grip_act.shape)
 
     @classmethod
     def of(cls, arms: list[ArmTorques]) -> "ArmGroup | None":
@@ -645,13 +687,52 @@ class ArmGroup:
         }
         return cls(arms) if len(shapes) == 1 else None
 
+    def _load_gains(self) -> None:
+        for a, arm in enumerate(self.arms):
+            self.kp[a], self.kd[a], self.initial_joint[a] = arm._kp, arm._kd, arm._initial_joint
+            self.uncoupling[a] = arm._uncoupling
+
+    def control_step(self, sim, actions, n_substeps: int, mass_matrix_full: np.ndarray) -> bool:
+        """A whole control step in one compiled call (control_substeps), with the first substep's goal
+        and gripper command as ArmTorques.policy_substep forms them and leaves them behind. False (and
+        nothing done) when an arm is not on policy_substep's fast path this step (robosuite's code
+        runs there: TaskEnv.step then takes the first substep in Python and later_substeps)."""
+        if not self.fast_goal or not all(
+            arm.osc.new_update and arm.osc._goal_update_mode == "achieved" for arm in self.arms
+        ):
+            return False
+        for a, (arm, action) in enumerate(zip(self.arms, actions, strict=True)):
+            action = np.asarray(action, dtype=np.float64)
+            self.arm_action[a] = action[arm.arm_slice]
+            self.grip_cmd[a] = np.asarray(arm.gripper.format_action(action[arm.grip_slice]), dtype=np.float64)
+        self._load_gains()
+        model, data = sim.model._model, sim.data._data
+        control_substeps(
+            MUJOCO_FUNCTIONS, np.uint64(model._address), np.uint64(data._address), n_substeps, mass_matrix_full,
+            data.qM, data.qvel, data.qpos, data.qfrc_bias, data.site_xpos, data.site_xmat, data.ctrl,
+            self.jacobians, self.sites, self.qvel_index, self.qpos_index, self.goal_pos, self.goal_ori, self.kp,
+            self.kd, self.initial_joint, self.uncoupling, self.low, self.high, self.arm_act, self.grip_act,
+            self.grip_ctrl, self.arm_action, self.osc_scaling, self.grip_cmd, self.grip_scaling, self.grip_bias,
+            self.grip_weight, self.grip_low, self.grip_high,
+        )  # fmt: skip
+        for a, arm in enumerate(self.arms):  # what policy_substep leaves behind
+            arm._goal_pos, arm._goal_ori = self.goal_pos[a].copy(), self.goal_ori[a].copy()
+            arm._grip_ctrl = self.grip_ctrl[a].copy()
+            arm.grip_ctrl = arm._grip_ctrl
+            arm.osc.goal_pos, arm.osc.goal_ori = arm._goal_pos, arm._goal_ori
+            g_min, g_max, g_scale, g_in_mid, g_out_mid = arm._grip_scaling
+            arm.grip_controller.goal_qvel = (
+                np.clip(self.grip_cmd[a], g_min, g_max) - g_in_mid
+            ) * g_scale + g_out_mid
+        return True
+
     def later_substeps(self, sim, n_substeps: int, mass_matrix_full: np.ndarray) -> None:
         """The control step's substeps after the first (which set every arm's goal, gains and gripper
         command): TaskEnv.step's per-substep loop in one compiled call."""
         for a, arm in enumerate(self.arms):
             self.goal_pos[a], self.goal_ori[a] = arm._goal_pos, arm._goal_ori
-            self.kp[a], self.kd[a], self.initial_joint[a] = arm._kp, arm._kd, arm._initial_joint
-            self.uncoupling[a], self.grip_ctrl[a] = arm._uncoupling, arm._grip_ctrl
+            self.grip_ctrl[a] = arm._grip_ctrl
+        self._load_gains()
         model, data = sim.model._model, sim.data._data
         later_substeps(
             MUJOCO_FUNCTIONS, np.uint64(model._address), np.uint64(data._address), n_substeps, mass_matrix_full,

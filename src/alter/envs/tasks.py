@@ -46,7 +46,7 @@ class AlterScene:
         self.robot_name = robot
         self.fast_render = fast_render
         self.fast_control = fast_control
-        self.compiled_substeps = True  # with fast_control: substeps 2..n in one call (ArmGroup)
+        self.compiled_substeps = True  # with fast_control: the substeps in one compiled call (_substeps)
         self.mode = 0
         self.tray_parked = False  # two-arm task: the tray has rested on its waiting pad this episode
         self.wiped = np.zeros(scene.N_TILES, dtype=bool)
@@ -205,18 +205,29 @@ class AlterScene:
     # --- stepping ----------------------------------------------------------------------------------
     def step(self, action):
         """One control step: robosuite's lite-physics substep loop (step1, controller, step2) without
-        its per-substep observable updates. With fast_control the torques come from
-        alter.envs.control.ArmTorques (same arithmetic, fewer Python calls), and with
-        compiled_substeps every substep after the first runs in one compiled call against MuJoCo's C
-        API (ArmGroup.later_substeps: the same calls in the same order); else from robosuite's
-        FixedBaseRobot.control. Returns (reward, success)."""
+        its per-substep observable updates (_substeps). Returns (reward, success)."""
         action = np.asarray(action, dtype=float)
         split = [action[7 * i : 7 * i + 7] for i in range(len(self.robots))]
         self.timestep += 1
-        n_substeps = round(self.control_timestep / self.model_timestep)
+        self._substeps(split, round(self.control_timestep / self.model_timestep))
+        self.cur_time += self.control_timestep
+        self.update_wipe()
+        self.update_tray_goal()
+        success = self._check_success()
+        return float(success), success
+
+    def _substeps(self, split, n_substeps: int) -> None:
+        """The control step's physics substeps. With fast_control the torques come from
+        alter.envs.control.ArmTorques (robosuite's arithmetic, fewer Python calls); with
+        compiled_substeps too, the substeps run in one compiled call against MuJoCo's C API
+        (ArmGroup.control_step: the same calls in the same order), or all but the first when an arm
+        takes robosuite's own goal code on this step (ArmGroup.later_substeps). Without fast_control
+        the torques come from robosuite's FixedBaseRobot.control."""
+        group = self._arm_group if self.fast_control and self.compiled_substeps else None
+        if group is not None and group.control_step(self.sim, split, n_substeps, self._mass_matrix):
+            return
         ctrl = self.sim.data.ctrl
-        compiled = self.fast_control and self.compiled_substeps and self._arm_group is not None
-        for k in range(1 if compiled else n_substeps):
+        for k in range(1 if group is not None else n_substeps):
             self.sim.step1()
             if self.fast_control:
                 mass_matrix = full_mass_matrix(self.sim, self._mass_matrix)
@@ -230,13 +241,8 @@ class AlterScene:
                 for robot, ranges, a in zip(self.robots, self._ctrl_ranges, split, strict=True):
                     self._control(robot, ranges, a, k == 0)
             self.sim.step2()
-        if compiled:  # the other substeps: the loop above in one compiled call
-            self._arm_group.later_substeps(self.sim, n_substeps - 1, self._mass_matrix)
-        self.cur_time += self.control_timestep
-        self.update_wipe()
-        self.update_tray_goal()
-        success = self._check_success()
-        return float(success), success
+        if group is not None:
+            group.later_substeps(self.sim, n_substeps - 1, self._mass_matrix)
 
     def _control(self, robot, ranges, action, policy_step):
         """robosuite's FixedBaseRobot.control without its asserts and proprio buffers."""
