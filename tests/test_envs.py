@@ -680,25 +680,38 @@ def test_the_step_breakdown_times_each_part_on_the_recorded_states():
 
 def test_the_sim_bench_takes_each_figure_as_the_median_of_its_rounds(monkeypatch):
     """`alter bench sim` warms the step loop up untimed, then measures the loop, its physics bound on
-    the same states and the step's parts in rounds: each figure the median over the rounds, the
-    fraction the median of each round's own ratio."""
+    the same states (block by block, right after each block ran) and the step's parts in rounds:
+    each figure the median over the rounds, the fraction the median of each round's own ratio."""
     from alter.envs import bench
 
-    rates, bounds, calls = iter([300.0, 200.0, 400.0]), iter([600.0, 500.0, 400.0]), []
+    rates, bounds, calls, bounded = iter([300.0, 200.0, 400.0]), iter([600.0, 500.0, 400.0]), [], []
+    bound_now = [None]
 
-    def timed(env, steps, record=None, **kwargs):
+    def timed(env, steps, record=None, every=None, **kwargs):
         calls.append((steps, record is not None))
         if record is None:
             return 1.0
-        record.append(steps)
+        bound_now[0] = next(bounds)
+        for step in range(steps):
+            record.append((len(calls), step))
+            if len(record) % every[0] == 0:
+                every[1](record[-every[0] :])
         return next(rates)
 
+    def physics_bound(env, states):
+        bounded.append(list(states))
+        return bound_now[0]
+
+    monkeypatch.setattr(bench, "BOUND_BLOCK", 3)
     monkeypatch.setattr(bench, "_timed_steps", timed)
-    monkeypatch.setattr(bench, "_physics_bound", lambda env, states: next(bounds))
+    monkeypatch.setattr(bench, "_physics_bound", physics_bound)
     monkeypatch.setattr(bench, "_step_parts_ms", lambda env, states, rate: {"step": 1e3 / rate})
     out = bench._step_rounds(None, 7, rounds=3)
     assert calls == [(bench.WARMUP_STEPS, False)] + [(7, True)] * 3  # the warm-up is not recorded
-    assert out["steps_per_s"] == 300.0 and out["physics_bound_steps_per_s"] == 500.0
+    # every recorded state bounded once, in blocks of 3 and the rest of each round
+    assert [len(b) for b in bounded] == [3, 3, 1] * 3
+    assert [s for b in bounded for s in b] == [(r, step) for r in (2, 3, 4) for step in range(7)]
+    assert out["steps_per_s"] == 300.0 and out["physics_bound_steps_per_s"] == pytest.approx(500.0)
     assert out["physics_bound_fraction"] == pytest.approx(0.5)  # median of 0.5, 0.4, 1.0
     assert out["step_parts_ms"] == {"step": pytest.approx(1e3 / 300.0)} and out["rounds"] == 3
 

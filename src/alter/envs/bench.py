@@ -26,9 +26,10 @@ from alter.study import COLLAB_TASK, PLACE_RETURN, ROBOT, WIPE_RETURN
 SUBSTEPS = round(1.0 / scene.CONTROL_FREQ / macros.SIMULATION_TIMESTEP)
 
 
-def _timed_steps(env, steps: int, seed: int = 0, step_fn=None, record=None) -> float:
+def _timed_steps(env, steps: int, seed: int = 0, step_fn=None, record=None, every=None) -> float:
     """Env steps/s over `steps` expert-driven steps (time spent inside env.step only). `record`, a
-    list, receives (qpos, qvel, ctrl) before every step for the physics bound."""
+    list, receives (qpos, qvel, ctrl) before every step for the physics bound; `every` = (n, fn)
+    calls fn(the last n recorded states) after every n steps, outside the timing."""
     expert = make_expert(env)
     env.reset(seed=seed, mode=0)
     expert.reset()
@@ -48,6 +49,8 @@ def _timed_steps(env, steps: int, seed: int = 0, step_fn=None, record=None) -> f
         else:
             done = step_fn(env, actions)
         elapsed += time.perf_counter() - start
+        if every is not None and record is not None and len(record) % every[0] == 0:
+            every[1](record[-every[0] :])
     return steps / elapsed
 
 
@@ -148,20 +151,29 @@ def _step_parts_ms(env, states, steps_per_s: float) -> dict:
 
 ROUNDS = 3  # the step loop, its physics bound and the step's parts, measured side by side this often
 WARMUP_STEPS = 50
+BOUND_BLOCK = 20  # the physics bound runs on each block of this many recorded steps right after it
 
 
 def _step_rounds(env, steps: int, rounds: int = ROUNDS) -> dict:
     """The env's steps/s, the physics bound on the same states and the step's parts, in `rounds`
     rounds after an untimed warm-up (the first steps of a process load the arms' compiled kernels
     and touch fresh memory: 209 steps/s against 276-378 afterwards, docs/measurements.md). Each figure
-    is the median over the rounds; the fraction is the median of each round's own ratio, so that a
-    machine whose speed drifts between rounds still compares neighbours."""
+    is the median over the rounds; the fraction is the median of each round's own ratio. Within a
+    round the bound is timed on every BOUND_BLOCK recorded steps right after they ran, so that a
+    machine whose speed drifts (by up to 1.5x within a minute here) still compares neighbours."""
     _timed_steps(env, WARMUP_STEPS)
     per_round = []
     for _ in range(rounds):
-        states = []
-        rate = _timed_steps(env, steps, record=states)
-        bound = _physics_bound(env, states)
+        states, bound_s = [], []
+
+        def bound_block(block, seconds=bound_s):
+            seconds.append(len(block) / _physics_bound(env, block))
+
+        rate = _timed_steps(env, steps, record=states, every=(BOUND_BLOCK, bound_block))
+        rest = len(states) % BOUND_BLOCK
+        if rest:
+            bound_block(states[-rest:])
+        bound = len(states) / sum(bound_s)
         per_round.append((rate, bound, _step_parts_ms(env, states, rate)))
     parts = {name: median([p[name] for _, _, p in per_round]) for name in per_round[0][2]}
     return {
