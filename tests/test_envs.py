@@ -520,6 +520,20 @@ def test_arms_that_cannot_be_stacked_keep_the_python_loop():
     assert ArmGroup.of([]) is None
 
 
+def test_without_the_mujoco_library_file_the_env_keeps_the_python_loop(monkeypatch):
+    from alter.envs import control
+
+    env = envs.make("wipe_return", seed=0)
+    try:
+        assert env.env._arm_group is not None
+        monkeypatch.setattr(control, "MUJOCO_FUNCTIONS", None)
+        env.reset(seed=1)  # the arms are rebuilt at every reset
+        assert env.env._arm_group is None
+        env.step([np.zeros(7)])  # and the step runs
+    finally:
+        env.close()
+
+
 def test_mode_from_seed_and_explicit_mode_agree(place_return):
     place_return.reset(seed=11)
     mode = place_return.mode

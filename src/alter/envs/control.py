@@ -315,22 +315,20 @@ def policy_torques(jacp, jacr, cjacp, cjacr, qvel, qpos, qvel_index, qpos_index,
 # --- MuJoCo's C API from compiled code: the later substeps of a control step in one call ---------
 
 
-def _mujoco_library() -> ctypes.CDLL:
-    """The MuJoCo shared library that the mujoco bindings loaded (dlopen returns the same handle)."""
-    (path,) = Path(mujoco.__file__).parent.glob("libmujoco.so.*")
-    return ctypes.CDLL(str(path))
+def _mujoco_functions() -> np.ndarray | None:
+    """Addresses of mj_step1, mj_step2, mj_fullM and mj_jacSite in the MuJoCo library that the mujoco
+    bindings loaded (dlopen returns the same handle), passed to the kernels at run time so that numba
+    can cache them; None where no library file lies beside the bindings (the Python loop runs)."""
+    found = sorted(Path(mujoco.__file__).parent.glob("libmujoco*.so*"))
+    found += sorted(Path(mujoco.__file__).parent.glob("libmujoco*.dylib"))
+    if not found:
+        return None
+    library = ctypes.CDLL(str(found[0]))
+    names = ("mj_step1", "mj_step2", "mj_fullM", "mj_jacSite")
+    return np.array([ctypes.cast(getattr(library, n), ctypes.c_void_p).value for n in names], dtype=np.uint64)
 
 
-def _function_address(library: ctypes.CDLL, name: str) -> int:
-    return ctypes.cast(getattr(library, name), ctypes.c_void_p).value
-
-
-_MUJOCO = _mujoco_library()
-# addresses of mj_step1, mj_step2, mj_fullM, mj_jacSite, passed at run time (so the kernels stay cacheable)
-MUJOCO_FUNCTIONS = np.array(
-    [_function_address(_MUJOCO, name) for name in ("mj_step1", "mj_step2", "mj_fullM", "mj_jacSite")],
-    dtype=np.uint64,
-)
+MUJOCO_FUNCTIONS = _mujoco_functions()
 _I64, _I32 = ir.IntType(64), ir.IntType(32)
 
 
@@ -680,7 +678,7 @@ class ArmGroup:
 
     @classmethod
     def of(cls, arms: list[ArmTorques]) -> "ArmGroup | None":
-        if not arms:
+        if not arms or MUJOCO_FUNCTIONS is None:
             return None
         shapes = {
             (arm.qvel_index.shape, arm.qpos_index.shape, arm.grip_act.shape, arm._jacp.shape) for arm in arms
