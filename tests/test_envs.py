@@ -805,3 +805,58 @@ def test_quaternion_conversions_in_python_floats_match_the_numpy_scalar_ones_to_
         trace = np.trace(mat)
         branches.add(-1 if trace > 0 else int(np.argmax(np.diag(mat))))
     assert branches == {-1, 0, 1, 2}
+
+
+class _StatePolicy:
+    """Chunks (horizon 5) that depend on every observed number, so that a stale or wrong observation
+    changes the run; it keeps what it saw."""
+
+    def __init__(self):
+        self.seen = []
+
+    def act(self, observations, generator=None, row_generators=None):
+        rows = []
+        for o in observations:
+            x = np.concatenate([o["state"], o["proprio"]]).astype(np.float64)
+            self.seen.append(x)
+            a = np.tanh(0.05 * np.sin(0.37 * np.arange(7)[:, None] + x[None, :]).sum(axis=1))
+            rows.append(np.repeat(a[None], 5, axis=0))
+        return np.array(rows, dtype=np.float32)
+
+
+def test_the_rollout_observes_only_where_it_plans_and_runs_the_same_episode(place_wipe, monkeypatch):
+    """run_episodes advances an env without forming its observations between plans
+    (AlterEnv.advance) and observes when a plan needs them: the same observations, episode and end
+    state as observing at every step."""
+    from alter.envs.wrapper import AlterEnv
+    from alter.rollout import run_episodes
+
+    job = {"index": 0, "seed": 3, "mode": 1, "noise_seed": 0}
+    observe, calls = AlterEnv.observe, []
+
+    def counted(self):
+        calls.append(self.t)
+        return observe(self)
+
+    monkeypatch.setattr(AlterEnv, "observe", counted)
+
+    class StepOnly:  # the env without `advance`: the rollout then observes at every step
+        def __getattr__(self, name):
+            if name == "advance":
+                raise AttributeError(name)
+            return getattr(place_wipe, name)
+
+    def run(env):
+        policy, calls[:] = _StatePolicy(), []
+        (result,) = run_episodes([env], policy, [job], replan_every=3, max_steps=31)
+        return policy.seen, result, place_wipe.flat_state(), list(calls)
+
+    lazy = run(place_wipe)
+    every = run(StepOnly())
+    assert lazy[3] == list(range(0, 31, 3))  # at reset, then at each plan
+    assert every[3] == list(range(0, 32))  # at reset, then after every step
+    assert np.array_equal(np.array(lazy[0]), np.array(every[0])) and len(lazy[0]) == 2 * 11
+    assert {k: v for k, v in lazy[1].items() if k != "wall_s"} == {
+        k: v for k, v in every[1].items() if k != "wall_s"
+    }
+    assert np.array_equal(lazy[2], every[2])

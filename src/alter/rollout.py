@@ -149,7 +149,7 @@ class _RunningEpisode:
     job: dict[str, Any]
     generator: torch.Generator | None
     expert: Any
-    obs: list[dict[str, Any]]
+    obs: list[dict[str, Any]] | None  # None: not formed since the last step (`observed`)
     recorded: RecordedEpisode | None
     steps: int = 0
     plans: int = 0
@@ -169,12 +169,24 @@ class _RunningEpisode:
     def over(self, max_steps: int) -> bool:
         return self.done or self.steps >= max_steps
 
+    def observed(self) -> list[dict[str, Any]]:
+        """The agents' observations of the current state."""
+        if self.obs is None:
+            self.obs = self.env.observe()
+        return self.obs
+
     def step(self, actions: list[np.ndarray]) -> None:
-        """Execute one action per agent (and record the step, with its observation and state before it)."""
+        """Execute one action per agent (and record the step, with its observation and state before it).
+        Unrecorded, an env that can `advance` leaves its observations unformed until a plan needs
+        them (`observed`): a policy reads one step in `replan_every`."""
         if self.recorded is not None:
             self.recorded.obs.append(self.obs)
             self.recorded.states.append(np.asarray(self.env.flat_state()))
-        self.obs, self.done, info = self.env.step(actions)
+        if self.recorded is None and hasattr(self.env, "advance"):
+            self.done, info = self.env.advance(actions)
+            self.obs = None
+        else:
+            self.obs, self.done, info = self.env.step(actions)
         self.steps += 1
         if self.recorded is not None:
             self.recorded.actions.append(np.concatenate(actions).astype(np.float32))
@@ -194,7 +206,9 @@ def _plan(
     rows = [(e, a) for e, agents in zip(active, planned, strict=True) for a in agents]
     if not rows:
         return None
-    observations = [_partner_hidden(e.obs[a], e.env, a) if a in hide_partner else e.obs[a] for e, a in rows]
+    observations = [
+        _partner_hidden(e.observed()[a], e.env, a) if a in hide_partner else e.observed()[a] for e, a in rows
+    ]
     if len(active) == 1:
         return policy.act(observations, generator=active[0].generator)
     generators = [(e.generator, len(agents)) for e, agents in zip(active, planned, strict=True)]

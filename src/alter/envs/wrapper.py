@@ -111,7 +111,15 @@ class AlterEnv:
         return self.observe()
 
     def step(self, actions):
-        """Apply one 7-D action per agent (OSC delta pose in that robot's base frame + gripper)."""
+        """Apply one 7-D action per agent (OSC delta pose in that robot's base frame + gripper):
+        (observations, done, info)."""
+        done, info = self.advance(actions)
+        return self.observe(), done, info
+
+    def advance(self, actions):
+        """`step` without forming the observations: (done, info). The rollout loop observes only where
+        a policy plans (alter.rollout.run_episodes); an observation depends on the state alone, so
+        observing later gives what `step` would have returned."""
         if len(actions) != self.n_agents:
             raise ValueError(f"{self.task} expects {self.n_agents} actions, got {len(actions)}")
         flat = np.concatenate([np.asarray(a, dtype=float).reshape(7) for a in actions])
@@ -122,7 +130,7 @@ class AlterEnv:
             self._reached[name] = self._reached[name] or now
         done = self._success or self.t >= self.max_steps
         info = {"success": self._success, "reward": reward, "coverage": self.env.coverage(), "t": self.t}
-        return self.observe(), done, info
+        return done, info
 
     def success(self) -> bool:
         return self._success
