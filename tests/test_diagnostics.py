@@ -155,8 +155,10 @@ def test_panel_profile_splits_the_wall_time_and_counts_every_step(tmp_path):
     report = run(["bench", "panel-profile", "--policy", policy, "--task", PLACE_RETURN, "--episodes", "3",
                   "--batch-episodes", "2", "--max-steps", "7"], tmp_path / "profile.json")  # fmt: skip
     assert report["env_steps"] == 3 * 7 and report["successes"] == 0  # an untrained policy runs to the cap
-    # one step call per env step; groups of 2 + 1 episodes: 7 rounds each, replanning every 15 steps
-    assert report["env_step_calls"] == 21 and report["policy_calls"] == 2
+    # one advance per env step; groups of 2 + 1 episodes: 7 rounds each, replanning every 15 steps,
+    # so the envs are observed at their resets only
+    assert report["env_step_calls"] == 21 and report["policy_calls"] == 2 and report["env_observe_calls"] == 3
+    assert 0 < report["env_observe_s"] < report["env_step_s"]
     assert report["wall_s"] > report["policy_s"] + report["env_step_s"] > 0 and report["other_s"] > 0
     assert report["policy_share"] + report["panel_over_env_rate"] < 1
     assert report["panel_steps_per_s"] == pytest.approx(21 / report["wall_s"])

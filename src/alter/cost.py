@@ -280,8 +280,9 @@ def panel_profile(
     onednn: bool = False,
 ) -> dict[str, Any]:
     """One fresh panel in this process (one torch thread, as the DAG's eval jobs), with the policy's
-    `act` and every env's `step` timed: the panel's env steps per second against the env's own rate
-    inside it (env steps / seconds in `step`), and the policy's share of the wall time. Episodes stop
+    `act` and every env's work timed (env_step_s: its `advance` calls, one per env step, and its
+    `observe` calls, at reset and where a plan reads them): the panel's env steps per second against
+    the env's own rate inside it (env steps / env_step_s), and the policy's share of the wall time. Episodes stop
     at `max_steps` (default: the scale's sim.max_steps of the task). Two levers, measured here and
     not used by the pipeline: `sampler` overrides the checkpoint's eval.sampler; `onednn` computes
     the policy's linear layers with oneDNN (alter.benchmarks.onednn_linears: other rounding, so the
@@ -295,7 +296,7 @@ def panel_profile(
 
     torch.set_num_threads(1)
     max_steps = max_steps or load_config(scale)["sim"]["max_steps"][task]
-    act, step = Stopwatch(), Stopwatch()
+    act, step, observe = Stopwatch(), Stopwatch(), Stopwatch()
 
     def timed_policy(path):
         loaded = load_policy(path)
@@ -308,7 +309,10 @@ def panel_profile(
 
     def timed_env(name, **kwargs):
         env = make(name, **kwargs)
-        env.step = step.wrap(env.step)
+        # the env's work: its steps (the rollout advances it) and the observations it forms (at reset
+        # and where a plan reads them); AlterEnv.step calls the two wrapped methods, so none counts twice
+        env.advance = step.wrap(env.advance)
+        env.observe = observe.wrap(env.observe)
         return env
 
     sampling = load_policy(policy).eval_config.replace(max_steps=max_steps)
@@ -322,15 +326,17 @@ def panel_profile(
         )  # fmt: skip
         wall = time.perf_counter() - start
     env_steps = sum(episode["length"] for episode in report["per_episode"])
+    env_s = step.seconds + observe.seconds
     return {
         "policy": str(policy), "task": task, "episodes": episodes, "seed": seed, "max_steps": max_steps,
         "sampler": sampling.sampler, "sampler_steps": sampling.steps, "onednn": onednn,
         "batch_episodes": batch_episodes, "successes": report["successes"], "env_steps": env_steps,
-        "wall_s": wall, "policy_s": act.seconds, "policy_calls": act.calls, "env_step_s": step.seconds,
-        "env_step_calls": step.calls, "other_s": wall - act.seconds - step.seconds,
+        "wall_s": wall, "policy_s": act.seconds, "policy_calls": act.calls, "env_step_s": env_s,
+        "env_step_calls": step.calls, "env_observe_s": observe.seconds, "env_observe_calls": observe.calls,
+        "other_s": wall - act.seconds - env_s,
         "panel_steps_per_s": env_steps / wall,
-        "env_steps_per_s_inside": env_steps / step.seconds if step.seconds else None,
-        "panel_over_env_rate": step.seconds / wall,
+        "env_steps_per_s_inside": env_steps / env_s if env_s else None,
+        "panel_over_env_rate": env_s / wall,
         "policy_share": act.seconds / wall,
         "ms_per_act_call": 1000 * act.seconds / max(act.calls, 1),
     }  # fmt: skip
