@@ -376,6 +376,18 @@ def _mj_jac_site(typingctx, function, model, data, jacp, jacr, site):
 
 
 @numba.njit(cache=True)
+def _substep_state(functions, model, data, mass_matrix_full, qm, jacobians, sites):
+    """A substep's start: mj_step1, mj_fullM into `mass_matrix_full`, and every arm's two site
+    Jacobians (they read positions only, so taking them before any arm's torques changes nothing)."""
+    _mj_model_data(functions[0], model, data)
+    _mj_full_m(functions[2], model, mass_matrix_full.ctypes.data, qm.ctypes.data)
+    for a in range(jacobians.shape[0]):
+        jac = jacobians[a]
+        _mj_jac_site(functions[3], model, data, jac[0].ctypes.data, jac[1].ctypes.data, sites[a, 1])
+        _mj_jac_site(functions[3], model, data, jac[2].ctypes.data, jac[3].ctypes.data, sites[a, 0])
+
+
+@numba.njit(cache=True)
 def later_substeps(functions, model, data, n_substeps, mass_matrix_full, qm, qvel, qpos, qfrc_bias, site_xpos,
                    site_xmat, ctrl, jacobians, sites, qvel_index, qpos_index, goal_pos, goal_ori, kp, kd,
                    initial_joint, uncoupling, low, high, arm_act, grip_act, grip_ctrl):  # fmt: skip
@@ -386,13 +398,10 @@ def later_substeps(functions, model, data, n_substeps, mass_matrix_full, qm, qve
     the arm arrays are stacked per arm (ArmGroup): jacobians (arms, 4, 3, nv) = jacp, jacr and the
     centre site's jacp, jacr; sites (arms, 2) = centre site, reference site."""
     for _ in range(n_substeps):
-        _mj_model_data(functions[0], model, data)
-        _mj_full_m(functions[2], model, mass_matrix_full.ctypes.data, qm.ctypes.data)
+        _substep_state(functions, model, data, mass_matrix_full, qm, jacobians, sites)
         for a in range(jacobians.shape[0]):
             jac = jacobians[a]
             center, ref = sites[a, 0], sites[a, 1]
-            _mj_jac_site(functions[3], model, data, jac[0].ctypes.data, jac[1].ctypes.data, ref)
-            _mj_jac_site(functions[3], model, data, jac[2].ctypes.data, jac[3].ctypes.data, center)
             clipped_osc_torques(jac[0], jac[1], jac[2], jac[3], qvel, qpos, qvel_index[a], qpos_index[a],
                                 mass_matrix_full, site_xpos, site_xmat, center, ref, goal_pos[a], goal_ori[a],
                                 kp[a], kd[a], initial_joint[a], qfrc_bias, uncoupling[a], low[a], high[a], ctrl,
@@ -409,13 +418,10 @@ def control_substeps(functions, model, data, n_substeps, mass_matrix_full, qm, q
     ArmTorques.policy_substep (mj_step1, mj_fullM, every arm's Jacobians and policy_torques, whose goal
     lands in goal_pos / goal_ori and gripper command in grip_ctrl; mj_step2), then later_substeps.
     osc_scaling (arms, 5, 6) and grip_scaling (arms, 5, grippers) stack _scaling's five arrays."""
-    _mj_model_data(functions[0], model, data)
-    _mj_full_m(functions[2], model, mass_matrix_full.ctypes.data, qm.ctypes.data)
+    _substep_state(functions, model, data, mass_matrix_full, qm, jacobians, sites)
     for a in range(jacobians.shape[0]):
         jac = jacobians[a]
         center, ref = sites[a, 0], sites[a, 1]
-        _mj_jac_site(functions[3], model, data, jac[0].ctypes.data, jac[1].ctypes.data, ref)
-        _mj_jac_site(functions[3], model, data, jac[2].ctypes.data, jac[3].ctypes.data, center)
         o, g = osc_scaling[a], grip_scaling[a]
         pos, ori = policy_torques(jac[0], jac[1], jac[2], jac[3], qvel, qpos, qvel_index[a], qpos_index[a],
                                   mass_matrix_full, site_xpos, site_xmat, center, ref, arm_action[a], o[0], o[1],
@@ -685,11 +691,6 @@ class ArmGroup:
         }
         return cls(arms) if len(shapes) == 1 else None
 
-    def _load_gains(self) -> None:
-        for a, arm in enumerate(self.arms):
-            self.kp[a], self.kd[a], self.initial_joint[a] = arm._kp, arm._kd, arm._initial_joint
-            self.uncoupling[a] = arm._uncoupling
-
     def control_step(self, sim, actions, n_substeps: int, mass_matrix_full: np.ndarray) -> bool:
         """A whole control step in one compiled call (control_substeps), with the first substep's goal
         and gripper command as ArmTorques.policy_substep forms them and leaves them behind. False (and
@@ -703,15 +704,9 @@ class ArmGroup:
             action = np.asarray(action, dtype=np.float64)
             self.arm_action[a] = action[arm.arm_slice]
             self.grip_cmd[a] = np.asarray(arm.gripper.format_action(action[arm.grip_slice]), dtype=np.float64)
-        self._load_gains()
-        model, data = sim.model._model, sim.data._data
-        control_substeps(
-            MUJOCO_FUNCTIONS, np.uint64(model._address), np.uint64(data._address), n_substeps, mass_matrix_full,
-            data.qM, data.qvel, data.qpos, data.qfrc_bias, data.site_xpos, data.site_xmat, data.ctrl,
-            self.jacobians, self.sites, self.qvel_index, self.qpos_index, self.goal_pos, self.goal_ori, self.kp,
-            self.kd, self.initial_joint, self.uncoupling, self.low, self.high, self.arm_act, self.grip_act,
-            self.grip_ctrl, self.arm_action, self.osc_scaling, self.grip_cmd, self.grip_scaling, self.grip_bias,
-            self.grip_weight, self.grip_low, self.grip_high,
+        self._run(
+            control_substeps, sim, n_substeps, mass_matrix_full, self.arm_action, self.osc_scaling,
+            self.grip_cmd, self.grip_scaling, self.grip_bias, self.grip_weight, self.grip_low, self.grip_high,
         )  # fmt: skip
         for a, arm in enumerate(self.arms):  # what policy_substep leaves behind
             arm._goal_pos, arm._goal_ori = self.goal_pos[a].copy(), self.goal_ori[a].copy()
@@ -730,14 +725,21 @@ class ArmGroup:
         for a, arm in enumerate(self.arms):
             self.goal_pos[a], self.goal_ori[a] = arm._goal_pos, arm._goal_ori
             self.grip_ctrl[a] = arm._grip_ctrl
-        self._load_gains()
+        self._run(later_substeps, sim, n_substeps, mass_matrix_full)
+
+    def _run(self, kernel, sim, n_substeps: int, mass_matrix_full: np.ndarray, *first_substep) -> None:
+        """kernel(the MuJoCo functions and pointers, n_substeps, the state arrays, the stacked arm
+        arrays, *first_substep) with the arms' current gains."""
+        for a, arm in enumerate(self.arms):
+            self.kp[a], self.kd[a], self.initial_joint[a] = arm._kp, arm._kd, arm._initial_joint
+            self.uncoupling[a] = arm._uncoupling
         model, data = sim.model._model, sim.data._data
-        later_substeps(
+        kernel(
             MUJOCO_FUNCTIONS, np.uint64(model._address), np.uint64(data._address), n_substeps, mass_matrix_full,
             data.qM, data.qvel, data.qpos, data.qfrc_bias, data.site_xpos, data.site_xmat, data.ctrl,
             self.jacobians, self.sites, self.qvel_index, self.qpos_index, self.goal_pos, self.goal_ori, self.kp,
             self.kd, self.initial_joint, self.uncoupling, self.low, self.high, self.arm_act, self.grip_act,
-            self.grip_ctrl,
+            self.grip_ctrl, *first_substep,
         )  # fmt: skip
 
 
