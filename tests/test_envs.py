@@ -860,3 +860,33 @@ def test_the_rollout_observes_only_where_it_plans_and_runs_the_same_episode(plac
         k: v for k, v in every[1].items() if k != "wall_s"
     }
     assert np.array_equal(lazy[2], every[2])
+
+
+def test_envs_of_one_scene_share_a_compile_and_nothing_else():
+    """Both envs of a scene copy one compiled MjModel, which stays as compiled (every array equal to
+    a fresh compile of the same XML; each env then edits its own copy for rendering and the tiles):
+    the two envs' models are equal array for array, run the same trajectory, and a change to one
+    reaches neither the other nor the cache."""
+    import mujoco
+
+    from alter.envs import tasks
+
+    tasks._COMPILED.clear()
+    first, second = envs.make("wipe_return", seed=0), envs.make("wipe_return", seed=0)
+    try:
+        ((xml, cached),) = tasks._COMPILED.items()
+        compiled = mujoco.MjModel.from_xml_string(xml)
+        models = first.env.sim.model._model, second.env.sim.model._model
+        arrays = [
+            n for n in dir(compiled) if not n.startswith("_") and isinstance(getattr(compiled, n), np.ndarray)
+        ]
+        assert len(arrays) > 100
+        for name in arrays:
+            assert np.array_equal(getattr(cached, name), getattr(compiled, name), equal_nan=True), name
+            assert np.array_equal(getattr(models[0], name), getattr(models[1], name), equal_nan=True), name
+        assert np.array_equal(_random_rollout(first, seed=5, mode=1), _random_rollout(second, seed=5, mode=1))
+        first.env.sim.model.geom_rgba[0, 0] = 0.123
+        assert second.env.sim.model.geom_rgba[0, 0] != 0.123 and cached.geom_rgba[0, 0] != 0.123
+    finally:
+        first.close()
+        second.close()

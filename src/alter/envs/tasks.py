@@ -6,14 +6,17 @@ alter.envs.observations builds each agent's view, and the step loop skips robosu
 observable updates and bookkeeping (the physics and the controller calls are the same as robosuite's).
 """
 
+import copy
 import logging
 from collections import OrderedDict
 
+import mujoco
 import numpy as np
 from robosuite.controllers import load_composite_controller_config
 from robosuite.environments.manipulation.manipulation_env import ManipulationEnv
 from robosuite.environments.manipulation.two_arm_env import TwoArmEnv
 from robosuite.models.tasks import ManipulationTask
+from robosuite.utils.binding_utils import MjSim
 
 from alter.envs import models, scene
 from alter.envs.control import ArmGroup, ArmTorques, full_mass_matrix
@@ -22,6 +25,7 @@ from alter.study import COLLAB_TASK, PLACE_RETURN, ROBOT, WIPE_RETURN
 logging.getLogger("robosuite_logs").setLevel(logging.WARNING)  # one INFO line per controller load otherwise
 
 INITIALIZATION_NOISE = {"magnitude": 0.02, "type": "gaussian"}  # robosuite's default joint noise (rad)
+_COMPILED: dict[str, mujoco.MjModel] = {}  # this process's compiled scenes, by their XML text
 
 
 class AlterScene:
@@ -71,6 +75,19 @@ class AlterScene:
         )
 
     # --- model -----------------------------------------------------------------------------------
+    def _initialize_sim(self, xml_string=None):
+        """robosuite's MujocoEnv._initialize_sim, with each scene's XML compiled once per process: a
+        later env of the same scene gets a copy of that MjModel (mj_copyModel: the same model, its own
+        memory; a compile takes ~0.13 s of an env's ~0.2 s construction, and a panel builds 16)."""
+        xml = xml_string if xml_string else self.model.get_xml()
+        for processor in self._xml_processors:
+            xml = processor(xml)
+        if xml not in _COMPILED:
+            _COMPILED[xml] = mujoco.MjModel.from_xml_string(xml)
+        self.sim = MjSim(copy.copy(_COMPILED[xml]))
+        self.sim.forward()
+        self.initialize_time(self.control_freq)
+
     def _load_model(self):
         super()._load_model()
         for agent, (robot, slot) in enumerate(zip(self.robots, self.SLOTS, strict=True)):
