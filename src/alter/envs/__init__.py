@@ -4,6 +4,8 @@
                           max_steps=None, control_freq=20, fast_render=True, lowpoly=None)
     obs_list = env.reset(seed=S, mode=M)         # one dict per agent; M: index or name in env.modes
     obs_list, done, info = env.step(actions)      # actions: one float array of shape (7,) per agent
+    done, info = env.advance(actions)             # the same step without forming observations;
+    obs_list = env.observe()                      #   observe the current state when they are needed
     env.success(); env.subgoals(); env.n_agents; env.modes; env.max_steps; env.close()
 
 Tasks ("place_return", "wipe_return": one agent; "place_wipe": two agents):
