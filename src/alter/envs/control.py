@@ -538,16 +538,12 @@ class ArmTorques:
         """First substep of a control step: robosuite's set_goal + run_controller for this arm and
         its gripper (FixedBaseRobot.control(policy_step=True)) in one compiled call (policy_torques).
         Leaves the goal in the OSC and gripper controllers as robosuite would."""
-        osc = self.osc
-        # robosuite reuses the kinematics it cached at construction on the first control step
-        # after a reset (its update flag is clear until run_controller sets it): run its code there
-        if not (self.fast_goal and osc.new_update and osc._goal_update_mode == "achieved"):
+        if not self.goal_is_fast():
             self.policy_substep_reference(action, mass_matrix_full, ctrl)
             return
         action = np.asarray(action, dtype=np.float64)
-        grip_cmd = np.asarray(self.gripper.format_action(action[self.grip_slice]), dtype=np.float64)
-        grip_cmd = np.broadcast_to(grip_cmd, self.grip_act.shape)
-        self._grip_ctrl = np.empty(self.grip_act.shape)
+        grip_cmd = self.grip_command(action)
+        grip_ctrl = np.empty(self.grip_act.shape)
         data = self.sim.data._data
         model = self.sim.model._model
         mujoco.mj_jacSite(model, data, self._jacp, self._jacr, self.ref_site)
@@ -560,12 +556,31 @@ class ArmTorques:
             np.ascontiguousarray(action[self.arm_slice]), in_min, in_max, scale, in_mid, out_mid, self._kp,
             self._kd, self._initial_joint, data.qfrc_bias, self._uncoupling, self.arm_low, self.arm_high,
             ctrl, self.arm_act_i, grip_cmd, g_min, g_max, g_scale, g_in_mid, g_out_mid, self._grip_bias,
-            self._grip_weight, self.grip_low, self.grip_high, self.grip_act_i, self._grip_ctrl,
+            self._grip_weight, self.grip_low, self.grip_high, self.grip_act_i, grip_ctrl,
         )  # fmt: skip
+        self.leave_goal(goal_pos, goal_ori, grip_ctrl, grip_cmd)
+
+    def goal_is_fast(self) -> bool:
+        """Whether this control step's first substep takes the compiled goal (policy_substep's fast
+        path). robosuite reuses the kinematics it cached at construction on the first control step
+        after a reset (its update flag is clear until run_controller sets it): its code runs there."""
+        osc = self.osc
+        return self.fast_goal and osc.new_update and osc._goal_update_mode == "achieved"
+
+    def grip_command(self, action: np.ndarray) -> np.ndarray:
+        """The gripper model's command for a control step's `action`, per gripper actuator (the model
+        keeps state: one call per control step)."""
+        grip_cmd = np.asarray(self.gripper.format_action(action[self.grip_slice]), dtype=np.float64)
+        return np.broadcast_to(grip_cmd, self.grip_act.shape)
+
+    def leave_goal(self, goal_pos, goal_ori, grip_ctrl, grip_cmd) -> None:
+        """Keep the compiled first substep's goal and gripper control for the later substeps, and
+        leave in robosuite's controllers what its set_goal would (apply_reference and the reference
+        path read them)."""
         self._goal_pos, self._goal_ori = goal_pos, goal_ori
-        self.grip_ctrl = self._grip_ctrl
-        # what robosuite's set_goal leaves behind (apply_reference and the reference path read it)
-        osc.goal_pos, osc.goal_ori = goal_pos, goal_ori
+        self._grip_ctrl = self.grip_ctrl = grip_ctrl
+        self.osc.goal_pos, self.osc.goal_ori = goal_pos, goal_ori
+        g_min, g_max, g_scale, g_in_mid, g_out_mid = self._grip_scaling
         self.grip_controller.goal_qvel = (np.clip(grip_cmd, g_min, g_max) - g_in_mid) * g_scale + g_out_mid
 
     def policy_substep_reference(self, action, mass_matrix_full, ctrl) -> None:
@@ -696,27 +711,20 @@ class ArmGroup:
         and gripper command as ArmTorques.policy_substep forms them and leaves them behind. False (and
         nothing done) when an arm is not on policy_substep's fast path this step (robosuite's code
         runs there: TaskEnv.step then takes the first substep in Python and later_substeps)."""
-        if not self.fast_goal or not all(
-            arm.osc.new_update and arm.osc._goal_update_mode == "achieved" for arm in self.arms
-        ):
+        if not self.fast_goal or not all(arm.goal_is_fast() for arm in self.arms):
             return False
         for a, (arm, action) in enumerate(zip(self.arms, actions, strict=True)):
             action = np.asarray(action, dtype=np.float64)
             self.arm_action[a] = action[arm.arm_slice]
-            self.grip_cmd[a] = np.asarray(arm.gripper.format_action(action[arm.grip_slice]), dtype=np.float64)
+            self.grip_cmd[a] = arm.grip_command(action)
         self._run(
             control_substeps, sim, n_substeps, mass_matrix_full, self.arm_action, self.osc_scaling,
             self.grip_cmd, self.grip_scaling, self.grip_bias, self.grip_weight, self.grip_low, self.grip_high,
         )  # fmt: skip
         for a, arm in enumerate(self.arms):  # what policy_substep leaves behind
-            arm._goal_pos, arm._goal_ori = self.goal_pos[a].copy(), self.goal_ori[a].copy()
-            arm._grip_ctrl = self.grip_ctrl[a].copy()
-            arm.grip_ctrl = arm._grip_ctrl
-            arm.osc.goal_pos, arm.osc.goal_ori = arm._goal_pos, arm._goal_ori
-            g_min, g_max, g_scale, g_in_mid, g_out_mid = arm._grip_scaling
-            arm.grip_controller.goal_qvel = (
-                np.clip(self.grip_cmd[a], g_min, g_max) - g_in_mid
-            ) * g_scale + g_out_mid
+            arm.leave_goal(
+                self.goal_pos[a].copy(), self.goal_ori[a].copy(), self.grip_ctrl[a].copy(), self.grip_cmd[a]
+            )
         return True
 
     def later_substeps(self, sim, n_substeps: int, mass_matrix_full: np.ndarray) -> None:

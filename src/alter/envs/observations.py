@@ -193,11 +193,12 @@ _SPONGE_PADS_WORLD = tuple(
 
 
 def _fixed_state(env, agent: int, frame: BaseFrame) -> np.ndarray:
-    """The entries of an agent's `state` that depend only on its base frame and the sponge's side
-    (float64, zeros elsewhere), cached on the env per (agent, side)."""
+    """The entries of an agent's `state` that depend only on its base frame (fixed when the env is
+    built) and the sponge's side (float64, zeros elsewhere), cached in env._fixed_states per (agent,
+    side)."""
     side = env.sponge_side if env.HAS_SPONGE else None
-    cache = env.__dict__.setdefault("_fixed_states", {})
-    key = (agent, side, frame.pos.tobytes(), frame.rot.tobytes())
+    cache = env._fixed_states
+    key = (agent, side)
     if key not in cache:
         out = np.zeros(STATE_DIM, dtype=np.float64)
 

@@ -56,6 +56,7 @@ class AlterScene:
         self.wiped = np.zeros(scene.N_TILES, dtype=bool)
         self.base_rot = [models.yaw_matrix(scene.BASE_YAW[s]) for s in self.SLOTS]
         self.base_pos = [scene.BASE_POS[s].copy() for s in self.SLOTS]
+        self._fixed_states = {}  # observations._fixed_state's cache: per (agent, sponge side)
         n = len(self.SLOTS)
         super().__init__(
             robots=[robot] * n,
