@@ -658,9 +658,10 @@ class ArmTorques:
 
 
 class ArmGroup:
-    """The arms of one env stacked for the compiled substeps (control_step, later_substeps). Each arm's Jacobian buffers become views of one
-    array, so either path leaves the same numbers in them. `of` returns None when the arms cannot be
-    stacked (different joint or gripper actuator counts): the env then keeps its Python substep loop."""
+    """The arms of one env stacked for the compiled substeps (control_step, later_substeps). Each
+    arm's Jacobian buffers become views of one array, so either path leaves the same numbers in them.
+    `of` returns None when the arms cannot be stacked (different joint or gripper actuator counts) or
+    the MuJoCo library file is not found: the env then keeps its Python substep loop."""
 
     def __init__(self, arms: list[ArmTorques]):
         self.arms = arms
