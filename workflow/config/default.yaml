@@ -48,7 +48,7 @@ train:  # CPU run: peak lr 1e-3 with cosine decay, noise levels centred higher; 
   p_mean: 0.0
 
 eval:
-  sampler: heun
+  sampler: euler  # the authors' release's solver: 10 denoiser calls per chunk (docs/departures.md, ODE sampler)
   steps: 10
   replan_every: 10  # the paper's 15 costs the base a third of its wipe-returns (docs/departures.md, replanning)
 
