@@ -890,3 +890,51 @@ def test_envs_of_one_scene_share_a_compile_and_nothing_else():
     finally:
         first.close()
         second.close()
+
+
+def test_close_frees_the_simulation_without_a_collection(monkeypatch):
+    """close() drops the sim as robosuite's MjSim.free does (model, data, render context), without the
+    gc.collect() per env that made a 16-env panel's close take 3 s; the model and data are freed by
+    their last reference going, not by the collector."""
+    import gc
+    import sys
+
+    env = envs.make("place_return", seed=0)
+    env.reset(seed=1)
+    sim = env.env.sim
+    model, data = sim.model._model, sim.data._data
+    held = sys.getrefcount(model), sys.getrefcount(data)
+    collections = []
+    monkeypatch.setattr(gc, "collect", lambda *args: collections.append(args))
+    env.close()
+    assert env.env.sim is None and env.env.viewer is None and env._renderers == {}
+    assert not any(hasattr(sim, name) for name in ("model", "data", "_render_context_offscreen"))
+    assert collections == []
+    assert sys.getrefcount(model) < held[0] and sys.getrefcount(data) < held[1]
+
+
+def test_robot_models_compiled_once_per_process():
+    """Every robot's own MjModel (robosuite compiles one per robot as it loads it, before the scene
+    places it) is compiled once per XML and process: later envs share it, it equals a fresh compile of
+    its XML, and robosuite's own set_mujoco_model is back in place after each construction."""
+    import mujoco
+    from robosuite.models.robots.robot_model import RobotModel
+
+    from alter.envs import tasks
+
+    original = RobotModel.set_mujoco_model
+    first, second = envs.make("place_wipe", seed=0), envs.make("place_wipe", seed=1)
+    try:
+        assert RobotModel.set_mujoco_model is original
+        shared = [r.robot_model.mujoco_model for r in first.env.robots]
+        assert shared == [r.robot_model.mujoco_model for r in second.env.robots]  # the same objects
+        assert shared[0] is not shared[1]  # robot0_ and robot1_ are different XML
+        for xml, model in tasks._ROBOT_MODELS.items():
+            fresh = mujoco.MjModel.from_xml_string(xml)
+            assert (model.nq, model.nbody, model.ngeom) == (fresh.nq, fresh.nbody, fresh.ngeom)
+            for name in ("body_pos", "body_quat", "body_mass", "geom_size", "jnt_range", "dof_damping"):
+                assert np.array_equal(getattr(model, name), getattr(fresh, name)), name
+        assert any(model is shared[0] for model in tasks._ROBOT_MODELS.values())
+    finally:
+        first.close()
+        second.close()

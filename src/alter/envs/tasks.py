@@ -8,6 +8,7 @@ observable updates and bookkeeping (the physics and the controller calls are the
 
 import copy
 import logging
+import xml.etree.ElementTree as ET
 from collections import OrderedDict
 
 import mujoco
@@ -15,6 +16,7 @@ import numpy as np
 from robosuite.controllers import load_composite_controller_config
 from robosuite.environments.manipulation.manipulation_env import ManipulationEnv
 from robosuite.environments.manipulation.two_arm_env import TwoArmEnv
+from robosuite.models.robots.robot_model import RobotModel
 from robosuite.models.tasks import ManipulationTask
 from robosuite.utils.binding_utils import MjSim
 
@@ -26,6 +28,20 @@ logging.getLogger("robosuite_logs").setLevel(logging.WARNING)  # one INFO line p
 
 INITIALIZATION_NOISE = {"magnitude": 0.02, "type": "gaussian"}  # robosuite's default joint noise (rad)
 _COMPILED: dict[str, mujoco.MjModel] = {}  # this process's compiled scenes, by their XML text
+_ROBOT_MODELS: dict[str, mujoco.MjModel] = {}  # this process's compiled robot-only models, by their XML
+
+
+def _robot_model_once(robot_model: RobotModel, mujoco_model: mujoco.MjModel | None = None) -> None:
+    """RobotModel.set_mujoco_model with each robot's own XML compiled once per process. robosuite
+    compiles every robot alone when it loads it (Robot.load_model) and keeps the MjModel in
+    `robot_model.mujoco_model`, which neither robosuite nor this project reads; the compile took
+    48 ms a robot, 1.5 s of a two-arm panel's 16 envs. Robots with the same XML share one MjModel."""
+    if mujoco_model is None:
+        xml = ET.tostring(robot_model.root, encoding="unicode")
+        if xml not in _ROBOT_MODELS:
+            _ROBOT_MODELS[xml] = robot_model.get_model()
+        mujoco_model = _ROBOT_MODELS[xml]
+    robot_model.mujoco_model = mujoco_model
 
 
 class AlterScene:
@@ -88,6 +104,15 @@ class AlterScene:
         self.sim = MjSim(copy.copy(_COMPILED[xml]))
         self.sim.forward()
         self.initialize_time(self.control_freq)
+
+    def _load_robots(self):
+        """robosuite's, with each robot's own XML compiled once per process (`_robot_model_once`)."""
+        original = RobotModel.set_mujoco_model
+        RobotModel.set_mujoco_model = _robot_model_once
+        try:
+            super()._load_robots()
+        finally:
+            RobotModel.set_mujoco_model = original
 
     def _load_model(self):
         super()._load_model()

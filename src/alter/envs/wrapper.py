@@ -223,10 +223,17 @@ class AlterEnv:
         self.env.update_tray_goal()
 
     def close(self) -> None:
+        """Frees the renderers and the simulation as robosuite's close does, but without its garbage
+        collection: MjSim.free ends with gc.collect(), about 0.2 s in a process that holds a policy,
+        and a panel closes 16 envs (3 of a panel's 65 s). What the collection would reclaim, Python's
+        own collector reclaims later."""
         for renderer in self._renderers.values():
             renderer.close()
         self._renderers.clear()
-        self.env.close()
+        self.env._destroy_viewer()
+        sim, self.env.sim = self.env.sim, None
+        if sim is not None:
+            del sim._render_context_offscreen, sim.data, sim.model  # MjSim.free, less its gc.collect()
 
     def __enter__(self):
         return self
