@@ -31,16 +31,21 @@ _COMPILED: dict[str, mujoco.MjModel] = {}  # this process's compiled scenes, by 
 _ROBOT_MODELS: dict[str, mujoco.MjModel] = {}  # this process's compiled robot-only models, by their XML
 
 
+def _compiled(cache: dict[str, mujoco.MjModel], xml: str) -> mujoco.MjModel:
+    """The MjModel of `xml`, compiled on its first request in this process and kept in `cache`."""
+    if xml not in cache:
+        cache[xml] = mujoco.MjModel.from_xml_string(xml)
+    return cache[xml]
+
+
 def _robot_model_once(robot_model: RobotModel, mujoco_model: mujoco.MjModel | None = None) -> None:
     """RobotModel.set_mujoco_model with each robot's own XML compiled once per process. robosuite
-    compiles every robot alone when it loads it (Robot.load_model) and keeps the MjModel in
-    `robot_model.mujoco_model`, which neither robosuite nor this project reads; the compile took
-    48 ms a robot, 1.5 s of a two-arm panel's 16 envs. Robots with the same XML share one MjModel."""
+    compiles every robot alone when it loads it (Robot.load_model, the XML that RobotModel.get_model
+    compiles) and keeps the MjModel in `robot_model.mujoco_model`, which neither robosuite nor this
+    project reads; the compile took 48 ms a robot, 1.5 s of a two-arm panel's 16 envs. Robots with the
+    same XML share one MjModel."""
     if mujoco_model is None:
-        xml = ET.tostring(robot_model.root, encoding="unicode")
-        if xml not in _ROBOT_MODELS:
-            _ROBOT_MODELS[xml] = robot_model.get_model()
-        mujoco_model = _ROBOT_MODELS[xml]
+        mujoco_model = _compiled(_ROBOT_MODELS, ET.tostring(robot_model.root, encoding="unicode"))
     robot_model.mujoco_model = mujoco_model
 
 
@@ -99,9 +104,7 @@ class AlterScene:
         xml = xml_string if xml_string else self.model.get_xml()
         for processor in self._xml_processors:
             xml = processor(xml)
-        if xml not in _COMPILED:
-            _COMPILED[xml] = mujoco.MjModel.from_xml_string(xml)
-        self.sim = MjSim(copy.copy(_COMPILED[xml]))
+        self.sim = MjSim(copy.copy(_compiled(_COMPILED, xml)))
         self.sim.forward()
         self.initialize_time(self.control_freq)
 
