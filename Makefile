@@ -74,7 +74,8 @@ test-slurm: $(STAMP)
 # `alter bench gpu-estimate` then reads its rates (README, "Scaling out"; alter.gpu_check).
 # The throughput targets at the default scale, each ratio measured in this one run (an idle machine):
 # the bare env, the policy's latency and adaptation step, two-arm panels of the base and of ALTER-L,
-# one evaluation process against two (the median of three runs each); then the table of targets.
+# one evaluation process against two (three rounds, the settings taking turns: medians of the
+# rounds' own ratios where two settings are compared); then the table of targets.
 # Needs a default run's base and ALTER-L (make reproduce, or make pull).
 BENCH := results/bench
 BENCH_BASE := results/default/models/base
@@ -90,9 +91,7 @@ bench: $(STAMP)
 	$(BIN)/alter bench panel-profile --policy $(BENCH_ALTER) --task place_wipe --scale default \
 		--episodes 16 --batch-episodes 16 --out $(BENCH)/panel_profile_alter.json
 	$(BIN)/alter bench eval-scaling --policy $(BENCH_BASE) --task place_wipe --scale default --episodes 8 \
-		--workers 1 --batch-episodes 8 --repeats 3 --out $(BENCH)/eval_scaling_1.json
-	$(BIN)/alter bench eval-scaling --policy $(BENCH_BASE) --task place_wipe --scale default --episodes 8 \
-		--workers 1 --batch-episodes 8 --repeats 3 --jobs 2 --out $(BENCH)/eval_scaling_2.json
+		--workers 1 --batch-episodes 8 --repeats 3 --jobs 1 2 --out $(BENCH)/eval_scaling.json
 	$(BIN)/alter bench summary --dir $(BENCH) --out $(BENCH)/summary.md
 
 gpu-check: $(STAMP)

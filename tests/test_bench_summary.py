@@ -20,13 +20,12 @@ def test_targets_from_every_file(tmp_path):
         "policy.json",
         {"scales": {"default": {"alter_inference": {"L": {"chunk_ms_vs_base": 2.0}}}}},
     )
-    _write(
-        tmp_path, "adapt.json", {"methods": {"ALTER": {"s_per_step": 0.3}, "FT-mixed": {"s_per_step": 0.25}}}
-    )
-    _write(tmp_path, "eval_scaling_1.json", {"runs": {"workers=1,batch=8": {"wall_per_panel_s": 100.0}}})
-    _write(
-        tmp_path, "eval_scaling_2.json", {"runs": {"workers=1,batch=8,jobs=2": {"wall_per_panel_s": 50.0}}}
-    )
+    # paired rounds: the median of the rounds' own ratios (1.2), not the ratio of the medians (0.3 / 0.2)
+    rounds = {"ALTER": [0.3, 0.36, 0.12], "FT-mixed": [0.25, 0.2, 0.1]}
+    _write(tmp_path, "adapt.json", {"methods": {m: {"s_per_step_rounds": r} for m, r in rounds.items()}})
+    runs = {"workers=1,batch=8": {"jobs": 1}, "workers=1,batch=8,jobs=2": {"jobs": 2}}
+    _write(tmp_path, "eval_scaling.json",
+           {"runs": runs, "speedup": {"workers=1,batch=8": 1.0, "workers=1,batch=8,jobs=2": 2.0}})  # fmt: skip
     rows = {row.source: row for row in bench_targets(tmp_path)}
     assert len(rows) == 6
     assert rows["sim.json"].value == pytest.approx(0.6) and not rows["sim.json"].met
@@ -34,7 +33,7 @@ def test_targets_from_every_file(tmp_path):
     assert not rows["panel_profile_alter.json"].met
     assert not rows["policy.json"].met
     assert rows["adapt.json"].value == pytest.approx(1.2) and rows["adapt.json"].met
-    scaling = rows["eval_scaling_1.json, eval_scaling_2.json"]
+    scaling = rows["eval_scaling.json"]
     assert scaling.value == pytest.approx(2.0) and scaling.met
     table = targets_markdown(list(rows.values()))
     assert table.count("\n") == 8 and "| 1.20 | <= 1.50 | yes |" in table
@@ -42,8 +41,8 @@ def test_targets_from_every_file(tmp_path):
 
 def test_missing_files_leave_rows_out(tmp_path):
     assert bench_targets(tmp_path) == []
-    _write(tmp_path, "eval_scaling_1.json", {"runs": {"a": {"wall_per_panel_s": 1.0}}})
-    assert bench_targets(tmp_path) == []  # the pair needs both files
+    _write(tmp_path, "panel_profile_base.json", {"panel_over_env_rate": 0.8})
+    assert [row.source for row in bench_targets(tmp_path)] == ["panel_profile_base.json"]
 
 
 def test_bad_files_name_themselves(tmp_path):
@@ -52,6 +51,17 @@ def test_bad_files_name_themselves(tmp_path):
         bench_targets(tmp_path)
     _write(tmp_path, "sim.json", {"tasks": {}})
     with pytest.raises(AlterError, match=r"sim\.json: has no tasks\.place_wipe\.physics_bound_fraction"):
+        bench_targets(tmp_path)
+    (tmp_path / "sim.json").unlink()
+    one_process = {"runs": {"workers=1,batch=8": {"jobs": 1}}, "speedup": {"workers=1,batch=8": 1.0}}
+    _write(tmp_path, "eval_scaling.json", one_process)  # the old one-file-per-setting form
+    with pytest.raises(AlterError, match=r"eval_scaling\.json: not one process against two"):
+        bench_targets(tmp_path)
+    (tmp_path / "eval_scaling.json").unlink()
+    _write(
+        tmp_path, "adapt.json", {"methods": {"ALTER": {"s_per_step": 0.3}, "FT-mixed": {"s_per_step": 0.2}}}
+    )
+    with pytest.raises(AlterError, match=r"adapt\.json: has no methods\.ALTER\.s_per_step_rounds"):
         bench_targets(tmp_path)
 
 

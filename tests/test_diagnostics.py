@@ -9,7 +9,9 @@ import torch
 from alter.checkpoints import load_policy, save_policy
 from alter.cli import main
 from alter.config import load_config
+from alter.cost import eval_scaling
 from alter.diagnostics import ENDS, failure_class
+from alter.errors import AlterError
 from alter.models.config import EvalConfig, ModelConfig
 from alter.policy import DiffusionPolicy
 from alter.study import METHODS, PLACE_RETURN, WIPE_RETURN, scale_runs
@@ -182,6 +184,19 @@ def test_eval_scaling_times_every_setting_and_caps_at_the_scales_max_steps(tmp_p
     for entry in report["runs"].values():
         assert len(entry["wall_s"]) == 2 and entry["median_wall_s"] > 0 and entry["successes"] == [0]
     assert report["speedup"]["workers=1,batch=1"] == 1.0
+    # the settings take turns in every round; a speed-up is the median of the rounds' own ratios
+    logged = []
+    paired = eval_scaling(policy, PLACE_RETURN, 1, workers=(1,), repeats=3, max_steps=4, jobs=(1, 2),
+                          log=logged.append)  # fmt: skip
+    rounds = [line.rsplit(":", 1)[0] for line in logged if line.startswith("round ")]
+    assert rounds == [f"round {r}/3, workers=1,batch=1{jobs}" for r in (1, 2, 3) for jobs in ("", ",jobs=2")]
+    one, two = (paired["runs"][key]["wall_s"] for key in ("workers=1,batch=1", "workers=1,batch=1,jobs=2"))
+    assert paired["runs"]["workers=1,batch=1,jobs=2"]["jobs"] == 2
+    assert paired["speedup"]["workers=1,batch=1,jobs=2"] == pytest.approx(
+        sorted(2 * a / b for a, b in zip(one, two, strict=True))[1]
+    )
+    with pytest.raises(AlterError, match="one process per panel"):
+        eval_scaling(policy, PLACE_RETURN, 1, workers=(1, 2), jobs=(1, 2))
     smoke = load_config("smoke")["sim"]["max_steps"][PLACE_RETURN]
     default = run(["bench", "eval-scaling", "--policy", policy, "--episodes", "1", "--workers", "1",
                    "--repeats", "1", "--scale", "smoke"], tmp_path / "default.json")  # fmt: skip

@@ -1,6 +1,7 @@
 """DiffusionPolicy.act and decentralised rollouts / evaluation panels against a fake env."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -287,6 +288,31 @@ def test_benchmark_reports_training_stalls_and_alter_latency():
     if torch.backends.mkldnn.is_available():  # the oneDNN lever, measured beside the default path
         for figures in (infer, xs):
             assert figures[f"chunks_x{BATCHED_CHUNKS}_ms_onednn"] > 0
+
+
+def test_adaptation_bench_alternates_the_methods_and_pairs_their_rounds(monkeypatch):
+    """`alter bench adapt` at the smoke scale: each method trains once per round, in turn; the
+    figures are medians over the rounds, and vs_first the median of each round's own ratio."""
+    import alter.benchmarks as benchmarks
+
+    order, real_train = [], benchmarks.train
+
+    def counted(policy, loss, sample_batch, config, out, **kwargs):
+        order.append(Path(out).name)
+        return real_train(policy, loss, sample_batch, config, out, **kwargs)
+
+    monkeypatch.setattr(benchmarks, "train", counted)
+    report = benchmarks.benchmark_methods("smoke", ["ALTER", "FT-mixed"], "XS", steps=2, threads=1, rounds=3)
+    assert order == ["ALTER-0", "FT-mixed-0", "ALTER-1", "FT-mixed-1", "ALTER-2", "FT-mixed-2"]
+    alter, full = report["methods"]["ALTER"], report["methods"]["FT-mixed"]
+    for entry in (alter, full):
+        assert len(entry["s_per_step_rounds"]) == 3 and entry["rounds"] == 3 and entry["steps_timed"] == 2
+        assert entry["s_per_step"] == pytest.approx(sorted(entry["s_per_step_rounds"])[1])
+        assert entry["samples_per_s"] == pytest.approx(entry["batch"] / entry["s_per_step"])
+    assert alter["vs_first"] == 1.0
+    ratios = sorted(f / a for f, a in zip(full["s_per_step_rounds"], alter["s_per_step_rounds"], strict=True))
+    assert full["vs_first"] == pytest.approx(ratios[1])
+    assert alter["trainable"] < alter["total"] and full["trainable"] == full["total"]
 
 
 def test_the_flop_count_is_that_of_the_matrix_products():

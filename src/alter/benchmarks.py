@@ -11,6 +11,7 @@
 import contextlib
 import dataclasses
 import functools
+import statistics
 import tempfile
 import time
 from collections.abc import Callable, Sequence
@@ -330,9 +331,13 @@ def benchmark_methods(
     steps: int = 20,
     threads: int | None = None,
     config: AdaptConfig | None = None,
+    rounds: int = 3,
 ) -> dict[str, Any]:
     """Training samples/s of each method at a scale (the real loop: loss, AdamW, EMA, prefetch), on
-    synthetic data with the env's observation sizes and a random base of the scale's config."""
+    synthetic data with the env's observation sizes and a random base of the scale's config. The
+    methods take turns in each of `rounds` rounds (a fresh run of `steps` timed steps each time):
+    s_per_step is the median over the rounds, and `vs_first` the median of each round's own ratio
+    to the first method's, which a machine whose speed drifts between rounds leaves comparable."""
     from alter.provenance import package_versions
 
     if threads:
@@ -343,36 +348,51 @@ def benchmark_methods(
     data = synthetic_data(model)
     report: dict[str, Any] = {"scale": scale, "size": size, "threads": torch.get_num_threads(),
                               "adapt": config.to_dict(), "versions": package_versions(), "methods": {}}  # fmt: skip
+    seconds: dict[str, list[float]] = {name: [] for name in methods}
+    counts: dict[str, tuple[int, int, int]] = {}
     with tempfile.TemporaryDirectory() as scratch:
         torch.manual_seed(0)
         base = build_policy(model, scale_config.eval, ChunkSampler(data.replay, model.horizon))
         save_policy(base, Path(scratch) / "base")
-        for name in methods:
-            method = get_method(name)
-            built = build_model(method, Path(scratch) / "base", size, data, 0, config.zero_head_inputs)
-            train_config = config.train_config(scale_config.train, method, steps + 3).replace(
-                checkpoint_every=10**9, log_every=1
-            )
-            sampler = batch_sampler(method, data, model.horizon, config, seed=0)
-            starts: dict[int, float] = {}
+        for round_ in range(rounds):
+            for name in methods:
+                method = get_method(name)
+                built = build_model(method, Path(scratch) / "base", size, data, 0, config.zero_head_inputs)
+                train_config = config.train_config(scale_config.train, method, steps + 3).replace(
+                    checkpoint_every=10**9, log_every=1
+                )
+                sampler = batch_sampler(method, data, model.horizon, config, seed=0)
+                starts: dict[int, float] = {}
 
-            def sample_batch(step: int, sampler=sampler, starts=starts) -> dict[str, np.ndarray]:
-                starts[step - 1] = time.perf_counter()  # batch k + 1 is drawn when step k starts
-                return sampler(step)
+                def sample_batch(step: int, sampler=sampler, starts=starts) -> dict[str, np.ndarray]:
+                    starts[step - 1] = time.perf_counter()  # batch k + 1 is drawn when step k starts
+                    return sampler(step)
 
-            train(built.policy, method_loss(method, train_config, config.retention_weight), sample_batch,
-                  train_config, Path(scratch) / name, trainable=built.trainable, progress=False,
-                  threads=threads, checkpoint_tensors=built.checkpoint_tensors)  # fmt: skip
-            seconds = (starts[steps + 1] - starts[1]) / steps
-            trainable = sum(p.numel() for p in built.trainable)
-            report["methods"][name] = {
-                "batch": train_config.batch_size,
-                "s_per_step": seconds,
-                "samples_per_s": train_config.batch_size / seconds,
-                "trainable": trainable,
-                "total": sum(p.numel() for p in built.policy.parameters()),
-                "steps_timed": steps,
-            }
+                out = Path(scratch) / f"{name}-{round_}"
+                train(built.policy, method_loss(method, train_config, config.retention_weight), sample_batch,
+                      train_config, out, trainable=built.trainable, progress=False, threads=threads,
+                      checkpoint_tensors=built.checkpoint_tensors)  # fmt: skip
+                seconds[name].append((starts[steps + 1] - starts[1]) / steps)
+                counts[name] = (
+                    train_config.batch_size,
+                    sum(p.numel() for p in built.trainable),
+                    sum(p.numel() for p in built.policy.parameters()),
+                )
+    first = methods[0]
+    for name in methods:
+        batch, trainable, total = counts[name]
+        per_step = statistics.median(seconds[name])
+        report["methods"][name] = {
+            "batch": batch,
+            "s_per_step": per_step,
+            "s_per_step_rounds": seconds[name],
+            "vs_first": statistics.median(a / b for a, b in zip(seconds[name], seconds[first], strict=True)),
+            "samples_per_s": batch / per_step,
+            "trainable": trainable,
+            "total": total,
+            "steps_timed": steps,
+            "rounds": rounds,
+        }
     return report
 
 

@@ -212,37 +212,54 @@ def eval_scaling(
     repeats: int = 3,
     batch_episodes=(1,),
     max_steps: int | None = None,
-    jobs: int = 1,
+    jobs=(1,),
     scale: str = "default",
     log=print,
 ) -> dict[str, Any]:
-    """Median wall time of `repeats` fresh panels per (batch_episodes, workers), with one torch thread
-    per worker as the DAG's eval rules run them, and the speed-up over the first; `jobs` > 1 runs that
-    many one-process copies at once (wall_per_panel_s: the wall time / jobs). Episodes stop at
-    `max_steps` (default: the scale's sim.max_steps of the task, as the DAG's panels)."""
+    """Wall times of `repeats` fresh panels per setting (batch_episodes x workers x jobs), with one
+    torch thread per worker as the DAG's eval rules run them. A setting with jobs > 1 runs that many
+    one-process copies at once (wall_per_panel_s: the wall time / jobs). The settings take turns
+    within each of `repeats` rounds, and a setting's speed-up over the first is the median of its
+    rounds' own ratios: a machine whose speed drifts between rounds (up to 1.5x within a minute here)
+    then still compares neighbours. Episodes stop at `max_steps` (default: the scale's sim.max_steps
+    of the task, as the DAG's panels)."""
     from alter.checkpoints import load_policy
     from alter.config import load_config
 
-    if jobs > 1 and max(workers) > 1:
+    jobs = (jobs,) if isinstance(jobs, int) else tuple(jobs)
+    if max(jobs) > 1 and max(workers) > 1:
         raise AlterError("--jobs > 1 runs one process per panel: use --workers 1")
     max_steps = max_steps or load_config(scale)["sim"]["max_steps"][task]
     sampling = load_policy(policy).eval_config.replace(max_steps=max_steps)  # outside the timing
-    runs: dict[str, dict] = {}
-    for batch in batch_episodes:
-        for count in workers:
+    settings = {
+        f"workers={count},batch={batch}" + (f",jobs={copies}" if copies > 1 else ""): (count, batch, copies)
+        for batch in batch_episodes
+        for count in workers
+        for copies in jobs
+    }
+    timed: dict[str, list[tuple[float, list[dict]]]] = {key: [] for key in settings}
+    for round_ in range(repeats):
+        for key, (count, batch, copies) in settings.items():
             panel = (str(policy), task, episodes, seed, count, batch, sampling)
-            timed = [_timed(panel, jobs) for _ in range(repeats)]
-            walls = [wall for wall, _ in timed]
-            successes = sorted({report["successes"] for _, reports in timed for report in reports})
-            key = f"workers={count},batch={batch}" + (f",jobs={jobs}" if jobs > 1 else "")
-            median = statistics.median(walls)
-            runs[key] = {"workers": count, "batch_episodes": batch, "jobs": jobs, "wall_s": walls,
-                         "median_wall_s": median, "wall_per_panel_s": median / jobs,
-                         "successes": successes}  # fmt: skip
-            log(f"{key}: median {median:.1f} s over {repeats} runs ({', '.join(f'{w:.1f}' for w in walls)}), "
-                f"successes {successes}")  # fmt: skip
+            timed[key].append(_timed(panel, copies))
+            log(f"round {round_ + 1}/{repeats}, {key}: {timed[key][-1][0]:.1f} s")
+    runs: dict[str, dict] = {}
+    for key, (count, batch, copies) in settings.items():
+        walls = [wall for wall, _ in timed[key]]
+        successes = sorted({report["successes"] for _, reports in timed[key] for report in reports})
+        median = statistics.median(walls)
+        runs[key] = {"workers": count, "batch_episodes": batch, "jobs": copies, "wall_s": walls,
+                     "median_wall_s": median, "wall_per_panel_s": median / copies,
+                     "successes": successes}  # fmt: skip
+        log(f"{key}: median {median:.1f} s over {repeats} runs ({', '.join(f'{w:.1f}' for w in walls)}), "
+            f"successes {successes}")  # fmt: skip
     first = next(iter(runs))
-    speedup = {key: runs[first]["wall_per_panel_s"] / run["wall_per_panel_s"] for key, run in runs.items()}
+
+    def per_panel(key: str, round_: int) -> float:
+        return runs[key]["wall_s"][round_] / runs[key]["jobs"]
+
+    speedup = {key: statistics.median(per_panel(first, r) / per_panel(key, r) for r in range(repeats))
+               for key in runs}  # fmt: skip
     return {"policy": str(policy), "task": task, "episodes": episodes, "seed": seed, "max_steps": max_steps,
             "runs": runs, "speedup": speedup, "cpus": os.cpu_count()}  # fmt: skip
 

@@ -172,7 +172,9 @@ def bench_adapt(args: argparse.Namespace) -> int:
     from alter.benchmarks import benchmark_methods
     from alter.io import write_json_atomic
 
-    report = benchmark_methods(args.scale, args.methods, args.size, args.steps, threads=args.threads)
+    report = benchmark_methods(
+        args.scale, args.methods, args.size, args.steps, threads=args.threads, rounds=args.rounds
+    )
     for name, entry in report["methods"].items():
         print(f"{name}: {entry['trainable']:,} trainable / {entry['total']:,} parameters, "
               f"{entry['samples_per_s']:.0f} samples/s at batch {entry['batch']} ({entry['s_per_step']:.3f} s/step)")  # fmt: skip
@@ -309,6 +311,9 @@ def _add_bench_adapt_parser(bench: argparse._SubParsersAction) -> None:
         "--size", default=PRIMARY_SIZE, choices=SIZES, help="ALTER's head size (FS matched to it)"
     )
     parser.add_argument("--steps", type=int, default=20, help="timed steps per method")
+    parser.add_argument(
+        "--rounds", type=int, default=3, help="rounds in which the methods take turns; medians are reported"
+    )
     parser.add_argument("--threads", type=int, default=2, help="torch threads")
     parser.add_argument("--out", default="results/bench/adapt.json")
     parser.set_defaults(func=bench_adapt)

@@ -323,16 +323,16 @@ def _add_eval_scaling_parser(bench: argparse._SubParsersAction) -> None:
         help="wall time of an evaluation panel against worker processes, batched episodes and jobs",
         description="Run fresh evaluation panels (alter.panels.evaluate_panel, one torch thread per worker, "
         "as the DAG's eval rules) and report the median wall time per worker count and batch size and the "
-        "speed-up over the first; the successes must not depend on the worker count. --jobs 2 runs two "
+        "speed-up over the first (the median of each round's own ratio: the settings take turns in every "
+        "round); the successes must not depend on the worker count. --jobs 1 2 times one panel against two "
         "one-process copies at once (as Snakemake runs two evaluation jobs). Run it on idle cores.",
     )
     _add_panel(parser, PLACE_RETURN, episodes=8, seed=101)
     parser.add_argument("--workers", type=int, nargs="+", default=[1, 2], help="worker counts to time")
     parser.add_argument("--repeats", type=int, default=3, help="runs per setting; the median is reported")
     parser.add_argument("--batch-episodes", type=int, nargs="+", default=[1], help="episodes in lockstep")
-    parser.add_argument(
-        "--jobs", type=int, default=1, help="copies of the panel run at once (one process each)"
-    )
+    parser.add_argument("--jobs", type=int, nargs="+", default=[1],
+                        help="copies of the panel run at once (one process each), one setting per value")  # fmt: skip
     parser.add_argument("--out", default="results/bench/eval_scaling.json")
     parser.set_defaults(func=bench_eval_scaling)
 
@@ -448,7 +448,7 @@ def _add_summary_parser(bench: argparse._SubParsersAction) -> None:
         "summary",
         help="the throughput targets (met or not) from the benchmark files of `make bench`",
         description="Read the benchmark files in --dir (sim.json, panel_profile_base.json, "
-        "panel_profile_alter.json, policy.json, adapt.json, eval_scaling_1.json, eval_scaling_2.json) and "
+        "panel_profile_alter.json, policy.json, adapt.json, eval_scaling.json) and "
         "print each throughput target, its measured ratio and whether it is met, as a Markdown table; a "
         "missing file leaves its rows out.",
     )

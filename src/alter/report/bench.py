@@ -9,13 +9,16 @@ Each target is a ratio measured within one run, so the machine's speed cancels o
     panel_profile_base.json  the share of a two-arm panel's wall time spent outside the env's steps
     panel_profile_alter.json   (the policy's act calls and the rest), for the base and ALTER-L
     policy.json              ALTER-L's action-chunk latency over the base's (default scale)
-    adapt.json               ALTER-L's adaptation step over FT-mixed's
-    eval_scaling_1.json      the wall time per panel of one evaluation process over that of two
-    eval_scaling_2.json        processes at once (full-length two-arm panels)
+    adapt.json               ALTER-L's adaptation step over FT-mixed's (the median of the rounds'
+                               own ratios: the two methods take turns)
+    eval_scaling.json        the wall time per panel of one evaluation process over that of two
+                               processes at once (full-length two-arm panels, taking turns: its
+                               speed-up of the two-process setting)
 
 A file that is missing leaves its rows out (its command has not run).
 """
 
+import statistics
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -82,18 +85,25 @@ def bench_targets(folder: str | Path = "results/bench") -> list[Target]:
                            1.5, False, "policy.json"))  # fmt: skip
     adapt = _read(folder, "adapt.json")
     if adapt is not None:
-        alter = _get(adapt, "adapt.json", ("methods", ALTER, "s_per_step"))
-        full = _get(adapt, "adapt.json", ("methods", FT_MIXED, "s_per_step"))
-        rows.append(Target(f"{ALTER}-{PRIMARY_SIZE} adaptation step / {FT_MIXED}'s", alter / full, 1.5, False,
+        alter = _get(adapt, "adapt.json", ("methods", ALTER, "s_per_step_rounds"))
+        full = _get(adapt, "adapt.json", ("methods", FT_MIXED, "s_per_step_rounds"))
+        if not alter or len(alter) != len(full):
+            raise AlterError("adapt.json: the two methods have no paired rounds; rerun make bench")
+        ratio = statistics.median(a / f for a, f in zip(alter, full, strict=True))
+        rows.append(Target(f"{ALTER}-{PRIMARY_SIZE} adaptation step / {FT_MIXED}'s", ratio, 1.5, False,
                            "adapt.json"))  # fmt: skip
-    one, two = _read(folder, "eval_scaling_1.json"), _read(folder, "eval_scaling_2.json")
-    if one is not None and two is not None:
-        walls = [
-            _get(r, n, ("runs",)) for r, n in ((one, "eval_scaling_1.json"), (two, "eval_scaling_2.json"))
+    scaling = _read(folder, "eval_scaling.json")
+    if scaling is not None:
+        speedup = _get(scaling, "eval_scaling.json", ("speedup",))
+        two = [
+            key for key, run in _get(scaling, "eval_scaling.json", ("runs",)).items() if run.get("jobs") == 2
         ]
-        per_panel = [next(iter(runs.values()))["wall_per_panel_s"] for runs in walls]
-        rows.append(Target("two evaluation processes / one (throughput)", per_panel[0] / per_panel[1], 1.8, True,
-                           "eval_scaling_1.json, eval_scaling_2.json"))  # fmt: skip
+        if len(two) != 1 or len(speedup) != 2:
+            raise AlterError(
+                "eval_scaling.json: not one process against two (--jobs 1 2, one setting); rerun make bench"
+            )
+        rows.append(Target("two evaluation processes / one (throughput)", speedup[two[0]], 1.8, True,
+                           "eval_scaling.json"))  # fmt: skip
     return rows
 
 
