@@ -192,10 +192,11 @@ def run_panel(panel: tuple) -> dict:
         )  # fmt: skip
 
 
-def _timed(panel: tuple, jobs: int) -> tuple[float, list[dict]]:
-    """Wall time of `jobs` copies of a panel run at once (one process each when jobs > 1)."""
+def _timed(panel: tuple, jobs: int, fresh: bool = False) -> tuple[float, list[dict]]:
+    """Wall time of `jobs` copies of a panel run at once: one fresh process each when jobs > 1 or
+    `fresh` (each pays its start-up, as a DAG job does), else in this process."""
     start = time.perf_counter()
-    if jobs > 1:
+    if jobs > 1 or fresh:
         with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
             reports = list(pool.map(run_panel, [panel] * jobs))
     else:
@@ -221,8 +222,10 @@ def eval_scaling(
     one-process copies at once (wall_per_panel_s: the wall time / jobs). The settings take turns
     within each of `repeats` rounds, and a setting's speed-up over the first is the median of its
     rounds' own ratios: a machine whose speed drifts between rounds (up to 1.5x within a minute here)
-    then still compares neighbours. Episodes stop at `max_steps` (default: the scale's sim.max_steps
-    of the task, as the DAG's panels)."""
+    then still compares neighbours. When `jobs` compares copies, the one-copy setting runs in a fresh
+    process too, so that every setting pays a process's start-up (imports, the policy, the first
+    env's compile), as the DAG's evaluation jobs do. Episodes stop at `max_steps` (default: the
+    scale's sim.max_steps of the task, as the DAG's panels)."""
     from alter.checkpoints import load_policy
     from alter.config import load_config
 
@@ -241,7 +244,7 @@ def eval_scaling(
     for round_ in range(repeats):
         for key, (count, batch, copies) in settings.items():
             panel = (str(policy), task, episodes, seed, count, batch, sampling)
-            timed[key].append(_timed(panel, copies))
+            timed[key].append(_timed(panel, copies, fresh=max(jobs) > 1))
             log(f"round {round_ + 1}/{repeats}, {key}: {timed[key][-1][0]:.1f} s")
     runs: dict[str, dict] = {}
     for key, (count, batch, copies) in settings.items():
