@@ -168,6 +168,9 @@ def test_panel_profile_splits_the_wall_time_and_counts_every_step(tmp_path):
     euler = run(["bench", "panel-profile", "--policy", policy, "--task", PLACE_RETURN, "--episodes", "1",
                  "--max-steps", "3", "--sampler", "euler"], tmp_path / "euler.json")  # fmt: skip
     assert euler["sampler"] == "euler" and euler["sampler_steps"] == report["sampler_steps"]
+    fewer = run(["bench", "panel-profile", "--policy", policy, "--task", PLACE_RETURN, "--episodes", "1",
+                 "--max-steps", "3", "--sampler-steps", "1"], tmp_path / "fewer.json")  # fmt: skip
+    assert fewer["sampler"] == "heun" and fewer["sampler_steps"] == 1 != report["sampler_steps"]
     assert not report["onednn"] and not euler["onednn"]
     if torch.backends.mkldnn.is_available():
         fast = run(["bench", "panel-profile", "--policy", policy, "--task", PLACE_RETURN, "--episodes", "1",

@@ -298,15 +298,17 @@ def panel_profile(
     scale: str = "default",
     sampler: str | None = None,
     onednn: bool = False,
+    sampler_steps: int | None = None,
 ) -> dict[str, Any]:
     """One fresh panel in this process (one torch thread, as the DAG's eval jobs), with the policy's
     `act` and every env's work timed (env_step_s: its `advance` calls, one per env step, and its
     `observe` calls, at reset and where a plan reads them): the panel's env steps per second against
     the env's own rate inside it (env steps / env_step_s), and the policy's share of the wall time. Episodes stop
-    at `max_steps` (default: the scale's sim.max_steps of the task). Two levers, measured here and
-    not used by the pipeline: `sampler` overrides the checkpoint's eval.sampler; `onednn` computes
-    the policy's linear layers with oneDNN (alter.benchmarks.onednn_linears: other rounding, so the
-    episodes are not those of the default path)."""
+    at `max_steps` (default: the scale's sim.max_steps of the task). Levers, measured here and not
+    used by the pipeline: `sampler` and `sampler_steps` override the checkpoint's eval.sampler and
+    eval.steps; `onednn` computes the policy's linear layers with oneDNN
+    (alter.benchmarks.onednn_linears: other rounding, so the episodes are not those of the default
+    path)."""
     import torch
 
     from alter.checkpoints import load_policy
@@ -338,6 +340,8 @@ def panel_profile(
     sampling = load_policy(policy).eval_config.replace(max_steps=max_steps)
     if sampler is not None:
         sampling = sampling.replace(sampler=sampler)
+    if sampler_steps is not None:
+        sampling = sampling.replace(steps=sampler_steps)
     with tempfile.TemporaryDirectory() as scratch, contextlib.ExitStack() as stack:
         start = time.perf_counter()
         report = evaluate_panel(

@@ -124,7 +124,8 @@ def bench_panel_profile(args: argparse.Namespace) -> int:
     from alter.cost import panel_profile
 
     report = panel_profile(args.policy, args.task, args.episodes, args.seed, args.batch_episodes,
-                           args.max_steps, args.scale, sampler=args.sampler, onednn=args.onednn)  # fmt: skip
+                           args.max_steps, args.scale, sampler=args.sampler, onednn=args.onednn,
+                           sampler_steps=args.sampler_steps)  # fmt: skip
     _write(args.out, report)
     print(f"{report['env_steps']} env steps in {report['wall_s']:.1f} s ({report['panel_steps_per_s']:.0f}/s): "
           f"policy {report['policy_share']:.0%} ({report['policy_calls']} calls, {report['ms_per_act_call']:.1f} ms "
@@ -353,6 +354,11 @@ def _add_panel_profile_parser(bench: argparse._SubParsersAction) -> None:
         "--sampler",
         choices=("heun", "euler"),
         help="override the checkpoint's eval.sampler (a lever: Euler makes one denoiser call per step)",
+    )
+    parser.add_argument(
+        "--sampler-steps",
+        type=int,
+        help="override the checkpoint's eval.steps (a lever: fewer denoiser calls)",
     )
     parser.add_argument(
         "--onednn",
