@@ -23,6 +23,7 @@ import numpy as np
 import torch
 
 from alter.checkpoints import save_policy
+from alter.cost import paired_ratio
 from alter.data.sampler import ACTION_DIM, ChunkSampler, Stream
 from alter.methods import (
     AdaptationData,
@@ -88,8 +89,7 @@ def _alternating_ratio(first, second, repeats: int, rounds: int = 5) -> tuple[fl
     for _ in range(rounds):
         firsts.append(_mean_ms(first, repeats))
         seconds.append(_mean_ms(second, repeats))
-    ratios = [b / a for a, b in zip(firsts, seconds, strict=True)]
-    return float(np.median(firsts)), float(np.median(seconds)), float(np.median(ratios))
+    return float(np.median(firsts)), float(np.median(seconds)), paired_ratio(seconds, firsts)
 
 
 def _page_faults(fn, repeats: int) -> float:
@@ -386,7 +386,7 @@ def benchmark_methods(
             "batch": batch,
             "s_per_step": per_step,
             "s_per_step_rounds": seconds[name],
-            "vs_first": statistics.median(a / b for a, b in zip(seconds[name], seconds[first], strict=True)),
+            "vs_first": paired_ratio(seconds[name], seconds[first]),
             "samples_per_s": batch / per_step,
             "trainable": trainable,
             "total": total,

@@ -180,6 +180,12 @@ def gpu_estimate(
 # --- evaluation panels against workers ----------------------------------------------------------
 
 
+def paired_ratio(numerators, denominators) -> float:
+    """The median of the ratios of paired measurements (numerators[r] / denominators[r], one pair
+    per round): on a machine whose speed drifts between rounds, each ratio compares neighbours."""
+    return statistics.median(a / b for a, b in zip(numerators, denominators, strict=True))
+
+
 def run_panel(panel: tuple) -> dict:
     """One fresh panel (its journal in a new temporary folder, so nothing is resumed)."""
     from alter.panels import evaluate_panel
@@ -258,11 +264,10 @@ def eval_scaling(
             f"successes {successes}")  # fmt: skip
     first = next(iter(runs))
 
-    def per_panel(key: str, round_: int) -> float:
-        return runs[key]["wall_s"][round_] / runs[key]["jobs"]
+    def per_panel(key: str) -> list[float]:
+        return [wall / runs[key]["jobs"] for wall in runs[key]["wall_s"]]
 
-    speedup = {key: statistics.median(per_panel(first, r) / per_panel(key, r) for r in range(repeats))
-               for key in runs}  # fmt: skip
+    speedup = {key: paired_ratio(per_panel(first), per_panel(key)) for key in runs}
     return {"policy": str(policy), "task": task, "episodes": episodes, "seed": seed, "max_steps": max_steps,
             "runs": runs, "speedup": speedup, "cpus": os.cpu_count()}  # fmt: skip
 

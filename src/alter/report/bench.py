@@ -18,11 +18,11 @@ Each target is a ratio measured within one run, so the machine's speed cancels o
 A file that is missing leaves its rows out (its command has not run).
 """
 
-import statistics
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from alter.cost import paired_ratio
 from alter.errors import AlterError
 from alter.io import read_json
 from alter.study import ALTER, COLLAB_TASK, FT_MIXED, PRIMARY_SIZE
@@ -89,9 +89,8 @@ def bench_targets(folder: str | Path = "results/bench") -> list[Target]:
         full = _get(adapt, "adapt.json", ("methods", FT_MIXED, "s_per_step_rounds"))
         if not alter or len(alter) != len(full):
             raise AlterError("adapt.json: the two methods have no paired rounds; rerun make bench")
-        ratio = statistics.median(a / f for a, f in zip(alter, full, strict=True))
-        rows.append(Target(f"{ALTER}-{PRIMARY_SIZE} adaptation step / {FT_MIXED}'s", ratio, 1.5, False,
-                           "adapt.json"))  # fmt: skip
+        name = f"{ALTER}-{PRIMARY_SIZE} adaptation step / {FT_MIXED}'s"
+        rows.append(Target(name, paired_ratio(alter, full), 1.5, False, "adapt.json"))
     scaling = _read(folder, "eval_scaling.json")
     if scaling is not None:
         speedup = _get(scaling, "eval_scaling.json", ("speedup",))
